@@ -1,0 +1,76 @@
+"""Wing-rock roll dynamics (eqs. 38–39), the uncertainty basis and the RK4 integrator.
+
+Pure functions on Python floats: the plant has two states, and scalar arithmetic is several
+times faster than numpy for vectors this short.
+
+All quantities are in radians: φ rad, p rad/s, δ rad/s².
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+N_BASIS = 6
+
+
+def basis(phi: float, p: float) -> np.ndarray:
+    """Uncertainty basis φ(x) = [1, φ, p, |φ|p, |p|p, φ³] of eq. (39).
+
+    Parameters
+    ----------
+    phi
+        Roll angle, rad.
+    p
+        Roll rate, rad/s.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (6,).
+    """
+    return np.array((1.0, phi, p, abs(phi) * p, abs(p) * p, phi * phi * phi))
+
+
+def uncertainty(phi: float, p: float, w: Sequence[float]) -> float:
+    """Modelling error Δ(x) = W*ᵀφ(x) of eq. (39), rad/s²."""
+    return (w[0] + w[1] * phi + w[2] * p + w[3] * abs(phi) * p + w[4] * abs(p) * p
+            + w[5] * phi * phi * phi)
+
+
+def wing_rock(phi: float, p: float, delta: float, w: Sequence[float]) -> tuple[float, float]:
+    """Right-hand side of eqs. (38)–(39): (φ̇, ṗ) = (p, δ + Δ(x)).
+
+    Parameters
+    ----------
+    phi, p
+        State, rad and rad/s.
+    delta
+        Aileron input, rad/s².
+    w
+        True weights W* (6 values, radian units).
+    """
+    return p, delta + uncertainty(phi, p, w)
+
+
+def rk4_step(phi: float, p: float, delta: float, w: Sequence[float], dt: float
+             ) -> tuple[float, float]:
+    """Advance the wing-rock plant by ``dt`` seconds with classic RK4, δ held over the step."""
+    k1a, k1b = wing_rock(phi, p, delta, w)
+    h = 0.5 * dt
+    k2a, k2b = wing_rock(phi + h * k1a, p + h * k1b, delta, w)
+    k3a, k3b = wing_rock(phi + h * k2a, p + h * k2b, delta, w)
+    k4a, k4b = wing_rock(phi + dt * k3a, p + dt * k3b, delta, w)
+    s = dt / 6.0
+    return (phi + s * (k1a + 2.0 * k2a + 2.0 * k3a + k4a),
+            p + s * (k1b + 2.0 * k2b + 2.0 * k3b + k4b))
+
+
+def rk4(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, dt: float) -> np.ndarray:
+    """One generic RK4 step of ẋ = f(x) (used by tests to check the order of accuracy)."""
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)

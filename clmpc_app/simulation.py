@@ -1,0 +1,446 @@
+"""The closed loop of Fig. 1: plant, CL-MRAC, switch supervisor and MPC, one sample a step.
+
+:class:`Simulation` owns all state and advances one sample per :meth:`Simulation.step`,
+returning a :class:`~clmpc_app.records.StepRecord`; a background thread can drive it, and
+:func:`run` drives it to the end. Internally everything is in radians; records are in the
+user's units (DESIGN.md section 1).
+
+Per step k (t = k·dt):
+
+1. scheduled true-plant changes; measurement x̃ = x + noise;
+2. derivative estimate Δ̂ for the sample h steps back (fixed-lag smoother) or now (exact);
+   the switch residual Wᵀφ − Δ̂ and the history-stack offer of that sample;
+3. supervisor decision (eq. 11, switch back), with bumpless transfer;
+4. control: adaptive δ = ν_rm + K e − ν_ad (eq. 6), or MPC δ = ν_fb + K_B ν_avail − ν_ad
+   (eq. 12) with ν_avail from the QP every Δt_MPC and clipped to eq. (14) every step;
+5. the record; then the weight update (eq. 9/10 in adaptive mode, eq. 18 in MPC mode,
+   explicit Euler) and the plant (RK4, δ held), reference model and input integral.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .command import Chirp, ReferenceModel, command_signal
+from .learning import FixedLagSmoother, HistoryStack, lyapunov_p
+from .mpc import IncrementalMPC, MPCSettings
+from .params import SPEC_BY_KEY, ParamError, Params
+from .plant import N_BASIS, basis, rk4_step, uncertainty
+from .records import (
+    MODE_ADAPTIVE,
+    MODE_MPC,
+    Event,
+    Prediction,
+    StepRecord,
+    Trace,
+)
+from .supervisor import Supervisor, SwitchSettings
+
+DEG = 180.0 / math.pi
+RAD = math.pi / 180.0
+
+#: Controllers that learn on stored data (and so keep a history stack).
+_USES_STACK = ("clmpc", "clmrac")
+
+
+class SimulationError(RuntimeError):
+    """The simulation cannot continue (already finished, or an internal fault)."""
+
+
+@dataclass(slots=True)
+class _Live:
+    """Live-tunable values in internal units, refreshed by :meth:`Simulation.set_params`."""
+
+    k: tuple[float, float] = (4.0, 2.0)
+    pb: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    gamma_w: float = 6.0
+    gamma_wb: float = 6.0
+    kappa: float = 0.01
+    gamma_mpc: float = 6.0
+    w_true: tuple[float, ...] = ()
+    noise: tuple[float, float] = (0.0, 0.0)
+    p_max: float = 0.0
+    p_plan: float = 0.0
+    d_min: float = 0.0
+    d_max: float = 0.0
+    saturate: bool = True
+    bump_decay: float = 0.0
+
+
+class Simulation:
+    """One closed-loop run of the wing-rock problem.
+
+    Parameters
+    ----------
+    params
+        Validated parameters; see :mod:`clmpc_app.params`.
+
+    Attributes
+    ----------
+    k
+        Index of the next sample to emit.
+    n_samples
+        duration/dt + 1.
+    done
+        True once every sample was emitted, or the run diverged.
+    diverged
+        True if the state left its physical bounds or became non-finite.
+    """
+
+    def __init__(self, params: Params) -> None:
+        self.params = params
+        v = params
+        self.controller: str = v["controller"]
+        self.dt = dt = v["sim.dt"]
+        self.n_samples = int(round(v["sim.duration"] / dt)) + 1
+        self.k = 0
+        self.done = False
+        self.diverged = False
+        self.qp_solves = 0
+        self.qp_failures = 0
+        self._rng = np.random.default_rng(v["sim.seed"])
+        x0 = v["sim.x0"]
+        self.phi, self.p = x0[0] * RAD, x0[1] * RAD
+        self.w = np.array(v["adaptive.w0"], dtype=float)
+        self.mode = MODE_ADAPTIVE
+        self._changes = list(v["plant.changes"])
+        self._pending: list[Event] = []
+        self._live = _Live()
+        self._refresh_live(v)
+        self._phi_limit = v["sim.phi_limit"] * RAD
+        self._p_limit = v["sim.p_limit"] * RAD
+
+        times = np.arange(self.n_samples) * dt
+        chirp = None
+        if v["command.kind"] == "chirp":
+            chirp = Chirp(v["command.amplitude"] * RAD, v["command.f0"], v["command.f1"],
+                          v["command.t_start"], v["command.t_end"])
+        segments = [(a, b, c * RAD) for a, b, c in v["command.segments"]]
+        self._r = command_signal(times, segments, chirp).tolist()
+
+        self.ref = ReferenceModel(v["reference_model.wn"], v["reference_model.zeta"], dt)
+        self.ref.reset(self.phi, self.p)
+
+        self.stack = HistoryStack(v["adaptive.stack_size"], N_BASIS, v["adaptive.rank_tol"],
+                                  v["adaptive.novelty_tol"], v["adaptive.normalize"])
+        self._exact = v["adaptive.derivative"] == "exact"
+        self.smoother = FixedLagSmoother(v["adaptive.smoother_half_width"], dt)
+        lag = 0 if self._exact else self.smoother.lag
+        self._lag = lag
+        self._hist_phi = [0.0] * (lag + 1)   # measured states of the last lag+1 samples
+        self._hist_p = [0.0] * (lag + 1)
+        self._integral = 0.0                 # ∫δ dt of the applied input, rad/s
+
+        self.supervisor = Supervisor(int(round(v["switch.window"] / dt)), SwitchSettings(
+            v["switch.enabled"] and self.controller == "clmpc", v["switch.eps_tol"],
+            v["switch.x_min"], v["switch.dwell"], v["switch.switch_back"],
+            v["switch.eps_back"]))
+        self._purge_on_back = v["switch.purge_on_back"]
+
+        km = v["mpc.K_M"]
+        self._km = (km[0], km[1])
+        self._kb = v["mpc.K_B"]
+        self._mpc_every = int(round(v["mpc.dt"] / dt))
+        self.mpc = self._build_mpc(v) if self.controller == "clmpc" else None
+        self._nu_avail = 0.0
+        self._mpc_phase = 0
+        self._bump = 0.0          # decaying offset added to δ after a switch, rad/s²
+        self._last_qp_us = 0.0
+        self.wall_s = 0.0
+
+    # ------------------------------------------------------------------ configuration
+    def _build_mpc(self, v: Mapping[str, Any]) -> IncrementalMPC:
+        km, kb = self._km, self._kb
+        a_m = np.array([[0.0, 1.0], [km[0], km[1]]])
+        b_m = np.array([[0.0], [kb]])
+        return IncrementalMPC(a_m, b_m, MPCSettings(
+            v["mpc.dt"], v["mpc.horizon"], v["mpc.control_horizon"], v["mpc.q_phi"],
+            v["mpc.r_du"], v["mpc.slack_quadratic"], v["mpc.slack_linear"], v["mpc.eps"],
+            v["mpc.max_iter"]))
+
+    def _refresh_live(self, v: Mapping[str, Any]) -> None:
+        lv = self._live
+        lv.k = tuple(v["adaptive.K"])  # type: ignore[assignment]
+        lv.pb = lyapunov_p(lv.k, tuple(v["adaptive.Q"]))[:, 1].copy()  # P B with B = [0, 1]ᵀ
+        lv.gamma_w = v["adaptive.gamma_w"]
+        lv.gamma_wb = v["adaptive.gamma_wb"]
+        lv.kappa = v["adaptive.kappa"]
+        lv.gamma_mpc = v["mpc.gamma"]
+        lv.w_true = tuple(v["plant.W"])
+        lv.noise = (v["plant.noise"][0] * RAD, v["plant.noise"][1] * RAD)
+        lv.p_max = v["limits.p_max"] * RAD
+        lv.p_plan = lv.p_max * (1.0 - v["mpc.p_margin"])
+        lv.d_min = v["limits.delta_min"] * RAD
+        lv.d_max = v["limits.delta_max"] * RAD
+        lv.saturate = v["limits.saturate"]
+        tau = v["switch.bumpless_tau"]
+        lv.bump_decay = math.exp(-self.dt / tau) if tau > 0 else 0.0
+
+    def set_params(self, updates: Mapping[str, Any], source: str = "user") -> list[Event]:
+        """Apply live-tunable values at the next step; return one event per changed value.
+
+        Raises
+        ------
+        ParamError
+            If a key is unknown, not live-tunable, or a value is invalid; nothing is applied.
+        """
+        for key in updates:
+            spec = SPEC_BY_KEY.get(key)
+            if spec is not None and not spec.live:
+                raise ParamError(f"{key} cannot change while running; it is applied on Reset")
+        new = self.params.replace(updates)
+        events = []
+        t = self.k * self.dt
+        for key in updates:
+            old, val = self.params[key], new[key]
+            if old != val:
+                kind = "plant_change" if key == "plant.W" else "param_change"
+                events.append(Event(t, self.k, kind, f"{key}: {_fmt(old)} -> {_fmt(val)}"
+                                    f" ({source})"))
+        self.params = new
+        self._refresh_live(new)
+        ref = self.ref
+        if (ref.wn, ref.zeta) != (new["reference_model.wn"], new["reference_model.zeta"]):
+            ref.set_dynamics(new["reference_model.wn"], new["reference_model.zeta"])
+        st = self.stack
+        st.rank_tol, st.novelty_tol = new["adaptive.rank_tol"], new["adaptive.novelty_tol"]
+        ss = self.supervisor.settings
+        ss.enabled = new["switch.enabled"] and self.controller == "clmpc"
+        ss.eps_tol, ss.x_min = new["switch.eps_tol"], new["switch.x_min"]
+        ss.dwell, ss.switch_back = new["switch.dwell"], new["switch.switch_back"]
+        ss.eps_back = new["switch.eps_back"]
+        self._purge_on_back = new["switch.purge_on_back"]
+        if self.mpc is not None and any(k.startswith("mpc.") and k != "mpc.gamma"
+                                        and k != "mpc.p_margin" for k in updates):
+            self.mpc = self._build_mpc(new)
+        self._pending.extend(events)
+        return events
+
+    def note(self, event_text: str, kind: str = "info", level: str = "INFO") -> Event:
+        """Attach an external event (e.g. a preset load) to the next record."""
+        ev = Event(self.k * self.dt, self.k, kind, event_text, level)  # type: ignore[arg-type]
+        self._pending.append(ev)
+        return ev
+
+    @property
+    def t(self) -> float:
+        """Time of the next sample, s."""
+        return self.k * self.dt
+
+    @property
+    def w_true(self) -> np.ndarray:
+        return np.array(self._live.w_true)
+
+    # ------------------------------------------------------------------ the loop
+    def step(self) -> StepRecord:
+        """Emit the sample at t = k·dt and advance the closed loop to t + dt."""
+        if self.done:
+            raise SimulationError("the simulation has finished; reset it to run again")
+        t0 = time.perf_counter()
+        k, dt, lv = self.k, self.dt, self._live
+        t = k * dt
+        events = self._pending
+        self._pending = []
+        while self._changes and self._changes[0][0] <= t + 1e-9:
+            _, w_new = self._changes.pop(0)
+            events.append(Event(t, k, "plant_change",
+                                f"plant change: W* -> {_fmt(w_new)} (scheduled)"))
+            self.params = self.params.replace({"plant.W": w_new})
+            lv.w_true = tuple(w_new)
+
+        phi, p = self.phi, self.p
+        if lv.noise[0] > 0.0 or lv.noise[1] > 0.0:
+            n0, n1 = self._rng.standard_normal(2)
+            phi_m, p_m = phi + lv.noise[0] * n0, p + lv.noise[1] * n1
+        else:
+            phi_m, p_m = phi, p
+        r = self._r[k]
+        w = self.w
+
+        # --- derivative estimate, residual, history stack (sample j = k − lag)
+        hp, hq = self._hist_phi, self._hist_p
+        hp.pop(0)
+        hp.append(phi_m)
+        hq.pop(0)
+        hq.append(p_m)
+        if self._exact:
+            dhat: float | None = uncertainty(phi, p, lv.w_true)
+        else:
+            dhat = self.smoother.push(p_m - self._integral)
+        if dhat is not None:
+            phj, pj = hp[0], hq[0]
+            bj = basis(phj, pj)
+            resid = float(w @ bj) - dhat
+            self.supervisor.push(resid, math.hypot(phj * DEG, pj * DEG))
+            if self.controller in _USES_STACK:
+                self.stack.offer(bj, dhat)
+
+        # --- supervisor
+        decision = self.supervisor.decide(t, self.stack.full_rank)
+        bx = basis(phi_m, p_m)
+        nu_ad = float(w @ bx)
+        ref = self.ref
+        kk = lv.k
+        delta_adapt = ref.accel(r) + kk[0] * (ref.phi - phi_m) + kk[1] * (ref.p - p_m) - nu_ad
+        nu_fb = self._km[0] * phi_m + self._km[1] * p_m
+        prediction = None
+        qp_us = 0.0
+        if decision == "to_mpc":
+            self.supervisor.commit(decision, t)
+            self.mode = MODE_MPC
+            self._nu_avail = (delta_adapt + self._bump - nu_fb + nu_ad) / self._kb
+            self._mpc_phase = 0
+            events.append(Event(t, k, "switch_to_mpc",
+                                f"switch to MPC: residual RMS {self.supervisor.rms:.4f} <= "
+                                f"eps_tol {self.supervisor.settings.eps_tol:g} rad/s^2, rank "
+                                f"{self.stack.rank}, sigma_min {self.stack.sigma_min:.3f}"))
+        elif decision == "back":
+            self.supervisor.commit(decision, t)
+            self.mode = MODE_ADAPTIVE
+            delta_prev = self._mpc_delta(nu_fb, nu_ad, self._nu_avail)
+            text = (f"switch back to adaptive: residual RMS {self.supervisor.rms:.4f} > "
+                    f"eps_back {self.supervisor.settings.eps_back:g} rad/s^2")
+            ref.reset(phi_m, p_m)
+            delta_adapt = ref.accel(r) - nu_ad
+            self._bump = delta_prev + self._bump - delta_adapt
+            if self._purge_on_back:
+                self.stack.purge()
+                text += "; history stack purged"
+            events.append(Event(t, k, "switch_back", text, "WARN"))
+
+        if self.mode == MODE_MPC:
+            lo = (lv.d_min + nu_ad - nu_fb - self._bump) / self._kb
+            hi = (lv.d_max + nu_ad - nu_fb - self._bump) / self._kb
+            if self._mpc_phase == 0:
+                x = np.array((phi_m, p_m))
+                sol = self.mpc.solve(x, self._nu_avail, r, lo, hi, lv.p_plan)  # type: ignore[union-attr]
+                qp_us = sol.solve_us
+                self.qp_solves += 1
+                nu_prev = self._nu_avail
+                if sol.ok:
+                    self._nu_avail = nu_prev + float(sol.du[0])
+                    pred = self.mpc.predict(x, nu_prev, sol.du)  # type: ignore[union-attr]
+                    tp = t + self.mpc.settings.dt * np.arange(1, self.mpc.np + 1)  # type: ignore[union-attr]
+                    nu_plan = nu_prev + np.cumsum(sol.du)
+                    prediction = Prediction(tp, pred[:, 0] * DEG, pred[:, 1] * DEG,
+                                            nu_plan * DEG)
+                else:
+                    self.qp_failures += 1
+                    events.append(Event(t, k, "qp_failure",
+                                        f"QP failure ({sol.status}, {sol.iterations} "
+                                        "iterations): holding the last feasible input", "WARN"))
+            self._mpc_phase = (self._mpc_phase + 1) % self._mpc_every
+            self._nu_avail = min(max(self._nu_avail, lo), hi)
+            delta_cmd = self._mpc_delta(nu_fb, nu_ad, self._nu_avail) + self._bump
+        else:
+            delta_cmd = delta_adapt + self._bump
+        delta = min(max(delta_cmd, lv.d_min), lv.d_max) if lv.saturate else delta_cmd
+
+        stack = self.stack
+        rec = StepRecord(
+            k, t, phi * DEG, p * DEG, phi_m * DEG, p_m * DEG, ref.phi * DEG, ref.p * DEG,
+            r * DEG, delta * DEG, delta_cmd * DEG, nu_ad * DEG, w.copy(),
+            np.array(lv.w_true), self.mode, stack.rank, stack.sigma_min,
+            self.supervisor.rms, qp_us, lv.d_min * DEG, lv.d_max * DEG, lv.p_max * DEG,
+            stack.count, tuple(events), prediction,
+        )
+
+        # --- learning (explicit Euler)
+        if self.controller != "baseline":
+            if self.mode == MODE_MPC:
+                w -= (dt * lv.gamma_mpc) * stack.cl_gradient(w)
+            else:
+                e_pb = (ref.phi - phi_m) * lv.pb[0] + (ref.p - p_m) * lv.pb[1]
+                wdot = (-lv.gamma_w * e_pb) * bx
+                if self.controller in _USES_STACK and stack.count:
+                    wdot -= lv.gamma_wb * stack.cl_gradient(w)
+                if not stack.full_rank and lv.kappa > 0.0:
+                    wdot -= (lv.gamma_w * lv.kappa) * w
+                w += dt * wdot
+
+        # --- plant, reference model, input integral
+        self.phi, self.p = rk4_step(phi, p, delta, lv.w_true, dt)
+        ref.step(r)
+        self._integral += delta * dt
+        self._bump *= lv.bump_decay
+        self.k = k + 1
+        if self.k >= self.n_samples:
+            self.done = True
+        if not (math.isfinite(self.phi) and math.isfinite(self.p) and np.all(np.isfinite(w))
+                and abs(self.phi) <= self._phi_limit and abs(self.p) <= self._p_limit):
+            self.diverged = True
+            self.done = True
+            rec.events = rec.events + (Event(
+                t + dt, k + 1, "divergence",
+                f"divergence: state left its bounds after t = {t:.2f} s (|phi| <= "
+                f"{self._phi_limit * DEG:g} deg, |p| <= {self._p_limit * DEG:g} deg/s); "
+                "run stopped", "ERROR"),)
+        self.wall_s += time.perf_counter() - t0
+        return rec
+
+    def _mpc_delta(self, nu_fb: float, nu_ad: float, nu_avail: float) -> float:
+        """δ of eq. (12) with the inversion ν = δ."""
+        return nu_fb + self._kb * nu_avail - nu_ad
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+@dataclass(slots=True)
+class RunResult:
+    """A finished run: its parameters, columns, events and timing."""
+
+    params: Params
+    trace: Trace
+    diverged: bool
+    wall_s: float
+    qp_solves: int
+    qp_failures: int
+    qp_us: list[float] = field(default_factory=list)
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        return self.trace.columns()
+
+
+def run(params: Params, on_record: Callable[[StepRecord], None] | None = None,
+        progress: Callable[[int, int], None] | None = None) -> RunResult:
+    """Run ``params`` to the end (or to divergence).
+
+    Parameters
+    ----------
+    params
+        Validated parameters.
+    on_record
+        Called with every record, e.g. a recorder.
+    progress
+        Called as ``progress(k, n_samples)`` about every 1 % of the run.
+    """
+    sim = Simulation(params)
+    trace = Trace()
+    qp_us: list[float] = []
+    every = max(1, sim.n_samples // 100)
+    while not sim.done:
+        rec = sim.step()
+        trace.append(rec)
+        if rec.qp_us > 0.0:
+            qp_us.append(rec.qp_us)
+        if on_record is not None:
+            on_record(rec)
+        if progress is not None and rec.step % every == 0:
+            progress(rec.step + 1, sim.n_samples)
+    if progress is not None:
+        progress(sim.n_samples if not sim.diverged else sim.k, sim.n_samples)
+    return RunResult(sim.params, trace, sim.diverged, sim.wall_s, sim.qp_solves,
+                     sim.qp_failures, qp_us)
