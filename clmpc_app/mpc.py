@@ -169,17 +169,9 @@ class IncrementalMPC:
         p_bound
             Planned roll-rate bound (already backed off), rad/s.
         """
-        nc, np_ = self.nc, self.np
-        free_phi = self.f_phi @ x + self.g_phi * nu_prev
-        free_p = self.f_p @ x + self.g_p * nu_prev
-        q = self._q
-        q[:nc] = -(self._rhs_phi @ (r - free_phi))
-        lo, hi = self._l, self._u
-        lo[:nc] = nu_lo - nu_prev
-        hi[:nc] = nu_hi - nu_prev
-        hi[nc:nc + np_] = p_bound - free_p
-        lo[nc + np_:nc + 2 * np_] = -p_bound - free_p
+        nc = self.nc
         t0 = time.perf_counter()
+        q, lo, hi = self.qp_vectors(x, nu_prev, r, nu_lo, nu_hi, p_bound)
         self.solver.update(q=q, l=lo, u=hi)
         res = self.solver.solve(raise_error=False)
         us = (time.perf_counter() - t0) * 1e6
@@ -191,6 +183,22 @@ class IncrementalMPC:
             return MPCSolution(False, str(info.status), np.zeros(nc), 0.0, int(info.iter), us)
         return MPCSolution(True, str(info.status), res.x[:nc].copy(), float(res.x[nc]),
                            int(info.iter), us)
+
+    def qp_vectors(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float, nu_hi: float,
+                   p_bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, l and u of the QP ½zᵀPz + qᵀz s.t. l ≤ Az ≤ u for one solve (arguments as
+        :meth:`solve`); P is :attr:`hessian` and A is :attr:`constraints`."""
+        nc, np_ = self.nc, self.np
+        free_phi = self.f_phi @ x + self.g_phi * nu_prev
+        free_p = self.f_p @ x + self.g_p * nu_prev
+        q = self._q
+        q[:nc] = -(self._rhs_phi @ (r - free_phi))
+        lo, hi = self._l, self._u
+        lo[:nc] = nu_lo - nu_prev
+        hi[:nc] = nu_hi - nu_prev
+        hi[nc:nc + np_] = p_bound - free_p
+        lo[nc + np_:nc + 2 * np_] = -p_bound - free_p
+        return q, lo, hi
 
     def predict(self, x: np.ndarray, nu_prev: float, du: np.ndarray) -> np.ndarray:
         """Predicted states of (17), shape (N_p, 2), for a plan ``du``."""

@@ -244,7 +244,7 @@ class Simulation:
             raise SimulationError("the simulation has finished; reset it to run again")
         t0 = time.perf_counter()
         k, dt, lv = self.k, self.dt, self._live
-        t = k * dt
+        t = round(k * dt, 9)
         events = self._pending
         self._pending = []
         while self._changes and self._changes[0][0] <= t + 1e-9:
@@ -337,7 +337,10 @@ class Simulation:
                                         "iterations): holding the last feasible input", "WARN"))
             self._mpc_phase = (self._mpc_phase + 1) % self._mpc_every
             self._nu_avail = min(max(self._nu_avail, lo), hi)
-            delta_cmd = self._mpc_delta(nu_fb, nu_ad, self._nu_avail) + self._bump
+            delta_mpc = self._mpc_delta(nu_fb, nu_ad, self._nu_avail)
+            if decision == "to_mpc":  # bumpless: start from the adaptive law's δ
+                self._bump = delta_adapt + self._bump - delta_mpc
+            delta_cmd = delta_mpc + self._bump
         else:
             delta_cmd = delta_adapt + self._bump
         delta = min(max(delta_cmd, lv.d_min), lv.d_max) if lv.saturate else delta_cmd

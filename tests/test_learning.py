@@ -1,0 +1,157 @@
+"""History stack (rank growth, novelty, σ_min-maximizing replacement, purge) and smoother."""
+
+import numpy as np
+import pytest
+
+from clmpc_app.learning import FixedLagSmoother, HistoryStack, savgol_derivative
+from clmpc_app.plant import basis
+
+
+def random_points(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return [basis(*rng.uniform(-1.2, 1.2, size=2)) for _ in range(n)]
+
+
+def test_rank_grows_only_with_rank_raising_points():
+    stack = HistoryStack(10)
+    e = np.eye(6)
+    assert stack.offer(e[0] + 0.1 * e[1], 0.0)
+    assert stack.rank == 1
+    assert not stack.offer(2.0 * (e[0] + 0.1 * e[1]), 0.0)    # parallel: no new direction
+    assert not stack.offer(e[0] + 0.1 * e[1] + 0.05 * e[2], 0.0)  # only 5 % new: below 0.1
+    assert stack.rank == 1 and stack.count == 1
+    for i in range(1, 6):
+        assert stack.offer(e[i], 0.0)
+        assert stack.rank == i + 1
+    assert stack.full_rank
+    assert stack.sigma_min > 0
+    assert stack.sigma_min == pytest.approx(stack.sigma_min_of_z(), rel=1e-9)
+
+
+def test_rank_equals_numerical_rank_of_z():
+    stack = HistoryStack(10)
+    for x in random_points(200, seed=3):
+        before = stack.rank
+        stack.offer(x, 0.0)
+        assert stack.rank in (before, before + 1)
+        z = stack.zn[:, : stack.count]
+        assert stack.rank == np.linalg.matrix_rank(z, tol=1e-9)
+        if stack.full_rank:
+            break
+    assert stack.full_rank
+
+
+def test_novelty_test_rejects_points_close_to_the_last_stored():
+    stack = HistoryStack(10, novelty_tol=0.08)
+    for x in np.eye(6):
+        stack.offer(x + 0.01, 0.0)
+    assert stack.full_rank and stack.count == 6
+    last = stack.z[:, 5].copy()
+    assert not stack.offer(last * 1.05, 0.0)        # 5 % away: not novel
+    assert stack.count == 6
+    assert stack.offer(last + 0.2 * np.ones(6), 0.0)   # clearly novel: appended
+    assert stack.count == 7
+
+
+def test_replacement_never_lowers_sigma_min_and_respects_the_size():
+    stack = HistoryStack(10, novelty_tol=0.0)
+    history = []
+    for x in random_points(400, seed=5):
+        stack.offer(x, float(x.sum()))
+        assert stack.count <= 10
+        if stack.full_rank:
+            history.append(stack.sigma_min)
+            assert stack.sigma_min == pytest.approx(stack.sigma_min_of_z(), rel=1e-7)
+    assert stack.count == 10
+    assert np.all(np.diff(history) >= -1e-12)
+    assert history[-1] > history[0]
+
+
+def test_replacement_picks_the_best_slot():
+    stack = HistoryStack(7, novelty_tol=0.0)
+    for x in random_points(7, seed=9):
+        stack.offer(x, 0.0)
+    while not stack.full_rank or stack.count < 7:
+        stack.offer(random_points(1, seed=stack.count + 50)[0], 0.0)
+    cand = basis(0.9, -1.1)
+    zn = stack.zn.copy()
+    v = cand / np.linalg.norm(cand)
+    best = max(np.linalg.svd(np.column_stack([*np.delete(zn, i, axis=1).T, v]),
+                             compute_uv=False)[-1] for i in range(7))
+    old = stack.sigma_min
+    stored = stack.offer(cand, 0.0)
+    assert stored == (best > old)
+    assert stack.sigma_min == pytest.approx(max(best, old), rel=1e-9)
+
+
+def test_purge_empties_the_stack():
+    stack = HistoryStack(10)
+    for x in random_points(100):
+        stack.offer(x, 1.0)
+    assert stack.full_rank
+    stack.purge()
+    assert (stack.count, stack.rank, stack.sigma_min) == (0, 0, 0.0)
+    assert not stack.full_rank
+    np.testing.assert_array_equal(stack.cl_gradient(np.ones(6)), np.zeros(6))
+    assert stack.offer(random_points(1)[0], 0.0) and stack.rank == 1
+
+
+def test_cl_gradient_is_eq_10():
+    stack = HistoryStack(10)
+    pts = random_points(100, seed=11)
+    w_star = np.array([0.8, 6.2, 2.2, -0.6, 0.01, 0.02])
+    for x in pts:
+        stack.offer(x, float(w_star @ x))
+    w = np.zeros(6)
+    z, d = stack.z[:, : stack.count], stack.dhat[: stack.count]
+    expected = sum(z[:, j] * (w @ z[:, j] - d[j]) for j in range(stack.count)) / stack.count
+    np.testing.assert_allclose(stack.cl_gradient(w), expected)
+    np.testing.assert_allclose(stack.cl_gradient(w_star), 0.0, atol=1e-12)
+
+
+def test_rejects_capacity_below_basis_size():
+    with pytest.raises(ValueError):
+        HistoryStack(5)
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3, 4])
+def test_smoother_is_exact_on_polynomials_up_to_degree_4(degree):
+    """Cubic Savitzky–Golay on a symmetric window: exact derivative up to degree 4."""
+    dt, h = 0.01, 10
+    rng = np.random.default_rng(degree)
+    coef = rng.normal(size=degree + 1)
+    poly = np.polynomial.Polynomial(coef)
+    sm = FixedLagSmoother(h, dt)
+    t = np.arange(60) * dt
+    for k, tk in enumerate(t):
+        out = sm.push(poly(tk))
+        if k < 2 * h:
+            assert out is None
+        else:
+            # The estimate at step k is the derivative at the sample `lag` steps back.
+            assert out == pytest.approx(poly.deriv()(t[k - sm.lag]), abs=1e-8)
+
+
+def test_smoother_is_not_exact_beyond_its_order():
+    dt, h = 0.01, 10
+    sm = FixedLagSmoother(h, dt)
+    outs = [sm.push((k * dt) ** 6) for k in range(2 * h + 1)]
+    true = 6 * (h * dt) ** 5
+    assert abs(outs[-1] - true) > 1e-6
+
+
+def test_smoother_lag_is_half_width():
+    sm = FixedLagSmoother(7, 0.01)
+    assert sm.lag == 7
+    # A ramp that starts at sample 30 gives a derivative estimate that reaches the slope
+    # exactly `lag` samples after the window has fully passed the corner.
+    ys = [max(0.0, (k - 30) * 0.01) for k in range(80)]
+    outs = [sm.push(y) for y in ys]
+    k_full = next(k for k, o in enumerate(outs) if o is not None and abs(o - 1.0) < 1e-9)
+    assert k_full - sm.lag == 30 + sm.lag  # centre sample 30 + h is the first fully on the ramp
+
+
+def test_savgol_coefficients_sum_to_zero_and_are_antisymmetric():
+    c = savgol_derivative(10, 0.01)
+    assert abs(c.sum()) < 1e-9
+    np.testing.assert_allclose(c, -c[::-1], atol=1e-9)

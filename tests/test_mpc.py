@@ -1,0 +1,106 @@
+"""Incremental MPC: closed form, an independent QP solver, input and roll-rate bounds."""
+
+import daqp
+import numpy as np
+import pytest
+
+from clmpc_app.mpc import IncrementalMPC, MPCSettings, discretize, prediction_matrices
+
+A_M = np.array([[0.0, 1.0], [-4.0, -2.0]])
+B_M = np.array([[0.0], [4.0]])
+P_MAX = np.deg2rad(80.0)
+
+
+@pytest.fixture(scope="module")
+def mpc():
+    return IncrementalMPC(A_M, B_M, MPCSettings())
+
+
+def test_prediction_matrices_match_a_rollout():
+    ad, bd = discretize(A_M, B_M, 0.05)
+    f, g, phi = prediction_matrices(ad, bd, 12, 4)
+    rng = np.random.default_rng(0)
+    x0, nu_prev, du = rng.normal(size=2), 0.3, rng.normal(size=4)
+    u = nu_prev + np.cumsum(np.concatenate([du, np.zeros(8)]))
+    x, rows = x0.copy(), []
+    for i in range(12):
+        x = ad @ x + bd[:, 0] * u[i]
+        rows.append(x)
+    np.testing.assert_allclose(f @ x0 + g[:, 0] * nu_prev + phi @ du, np.concatenate(rows),
+                               atol=1e-12)
+
+
+def test_zoh_discretization_of_a_double_integrator():
+    ad, bd = discretize(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]), 0.1)
+    np.testing.assert_allclose(ad, [[1.0, 0.1], [0.0, 1.0]], atol=1e-14)
+    np.testing.assert_allclose(bd[:, 0], [0.005, 0.1], atol=1e-14)
+
+
+def test_without_active_constraints_the_solution_is_least_squares(mpc):
+    x, nu_prev, r = np.array([0.05, 0.0]), 0.05, 0.1
+    sol = mpc.solve(x, nu_prev, r, -10.0, 10.0, 10.0)
+    assert sol.ok and sol.status == "solved"
+    s = mpc.settings
+    free = mpc.f_phi @ x + mpc.g_phi * nu_prev
+    lhs = s.q_phi * mpc.phi_phi.T @ mpc.phi_phi + s.r_du * np.eye(mpc.nc)
+    du_ls = np.linalg.solve(lhs, s.q_phi * mpc.phi_phi.T @ (r - free))
+    np.testing.assert_allclose(sol.du, du_ls, atol=1e-6)
+    assert sol.slack == pytest.approx(0.0, abs=1e-7)
+
+
+def random_instance(rng):
+    x = rng.uniform([-1.0, -1.5], [1.0, 1.5])
+    nu_prev = rng.uniform(-0.8, 0.8)
+    r = rng.uniform(-0.9, 0.9)
+    lo = rng.uniform(-2.0, -0.1)
+    hi = rng.uniform(0.1, 2.0)
+    return x, nu_prev, r, lo, hi
+
+
+def dense_reference(mpc, x, nu_prev, r, lo, hi, pb):
+    q, l_vec, u_vec = (v.copy() for v in mpc.qp_vectors(x, nu_prev, r, lo, hi, pb))
+    big = 1e30
+    z, _f, flag, _info = daqp.solve(mpc.hessian, q, mpc.constraints,
+                                    np.minimum(u_vec, big), np.maximum(l_vec, -big))
+    assert flag == 1, flag
+    return z
+
+
+def test_osqp_matches_an_independent_active_set_solver_and_keeps_input_bounds(mpc):
+    rng = np.random.default_rng(42)
+    worst = 0.0
+    for _ in range(200):
+        x, nu_prev, r, lo, hi = random_instance(rng)
+        sol = mpc.solve(x, nu_prev, r, lo, hi, 0.98 * P_MAX)
+        assert sol.ok, sol.status
+        z = dense_reference(mpc, x, nu_prev, r, lo, hi, 0.98 * P_MAX)
+        worst = max(worst, abs(sol.du[0] - z[0]) / (hi - lo))
+        np.testing.assert_allclose(sol.du, z[:-1], atol=2e-4)
+        nu = nu_prev + np.cumsum(sol.du)
+        assert np.all(nu >= lo - 1e-6) and np.all(nu <= hi + 1e-6)
+    assert worst < 1e-4
+
+
+def test_roll_rate_bound_holds_on_the_ideal_system(mpc):
+    """Closed loop of (17) under the MPC: |p| stays within p_max for large commands."""
+    ad, bd = discretize(A_M, B_M, 0.005)
+    x, nu = np.zeros(2), 0.0
+    lo, hi = -np.deg2rad(600.0) / 4, np.deg2rad(600.0) / 4
+    max_p = 0.0
+    for k in range(800):
+        r = np.deg2rad(60.0) if (k // 200) % 2 == 0 else -np.deg2rad(60.0)
+        if k % 10 == 0:
+            sol = mpc.solve(x, nu, r, lo, hi, 0.98 * P_MAX)
+            assert sol.ok
+            nu = nu + sol.du[0]
+        x = ad @ x + bd[:, 0] * nu
+        max_p = max(max_p, abs(x[1]))
+    assert max_p <= P_MAX * (1 + 1e-6), np.rad2deg(max_p)
+    assert max_p > 0.9 * P_MAX  # the bound is actually reached: the test is not vacuous
+
+
+def test_osqp_workspace_is_set_up_once(mpc):
+    solver = mpc.solver
+    for _ in range(3):
+        mpc.solve(np.zeros(2), 0.0, 0.2, -1.0, 1.0, 1.0)
+    assert mpc.solver is solver
