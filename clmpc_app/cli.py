@@ -8,7 +8,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -135,6 +137,43 @@ def _progress_bar(quiet: bool):
     return show
 
 
+class _StopOnSignal:
+    """SIGINT / SIGTERM during ``clmpc run``: stop cleanly at the next sample boundary.
+
+    The first signal sets a flag that :meth:`check` (called after every record) turns into
+    ``KeyboardInterrupt`` between samples, so ``finally:`` closes a consistent recording; a
+    second signal interrupts at once. Handlers are installed only on the main thread and
+    restored on exit.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopOnSignal:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+
+    @property
+    def reason(self) -> str | None:
+        return None if self.signum is None else f"interrupted by {signal.Signals(self.signum).name}"
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from . import export, metrics
     from .simulation import run
@@ -145,17 +184,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     export_path = _check_output(args.export, "--export", (".npz", ".csv"))
 
     recorder = None
-    on_record = None
     if record is not None:
         from .recording import Recorder
 
         recorder = Recorder.to_file(record, params)
-        on_record = recorder.log
-    try:
-        result = run(params, on_record=on_record, progress=_progress_bar(args.quiet))
-    finally:
+    stop = _StopOnSignal()
+
+    def on_record(rec: Any) -> None:
         if recorder is not None:
-            recorder.close()
+            recorder.log(rec)
+        stop.check()
+
+    with stop:
+        try:
+            result = run(params, on_record=on_record, progress=_progress_bar(args.quiet))
+        finally:
+            if recorder is not None:
+                recorder.close(stop.reason)
     m = metrics.compute(result)
     if metrics_path is not None:
         export.write_text_atomic(metrics_path, json.dumps(m, indent=2) + "\n")

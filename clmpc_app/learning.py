@@ -7,6 +7,8 @@ or enough logic to be tested alone.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 from scipy.signal import savgol_coeffs
@@ -64,27 +66,27 @@ class HistoryStack:
         self._basis = np.zeros((self.m, 0))     # orthonormal basis of the stored span
         self._last: np.ndarray | None = None
         self._omega = np.zeros((self.m, self.m))  # Σ zn_j zn_jᵀ
+        self.gram = np.zeros((self.m, self.m))    # Σ z_j z_jᵀ (raw), for eq. (10)
+        self.zd = np.zeros(self.m)                # Σ z_j Δ̂_j
+        self._lam2 = (0.0, 0.0)                   # two smallest eigenvalues of Ω
+        self._q2 = np.zeros((2, self.m))
+        self._zt = np.zeros((2, 0))
+        self.version = getattr(self, "version", -1) + 1  # bumped on every change of the data
 
     @property
     def full_rank(self) -> bool:
         return self.rank >= self.m
 
-    def _judged(self, x: np.ndarray) -> np.ndarray:
-        if not self.normalize:
-            return x
-        n = float(np.sqrt(x @ x))
-        return x / n if n > 0.0 else x
-
     def offer(self, x: np.ndarray, dhat: float) -> bool:
         """Consider one point φ(x) with its Δ̂; return True if it was stored."""
-        norm = float(np.sqrt(x @ x))
-        if norm == 0.0 or not np.isfinite(norm) or not np.isfinite(dhat):
+        norm = math.sqrt(float(x @ x))
+        if norm == 0.0 or not math.isfinite(norm) or not math.isfinite(dhat):
             return False
-        v = self._judged(x)
+        v = x / norm if self.normalize else x
         if self.rank < self.m:
-            vn = float(np.sqrt(v @ v))
+            vn = 1.0 if self.normalize else norm
             resid = v - self._basis @ (self._basis.T @ v)
-            rn = float(np.sqrt(resid @ resid))
+            rn = math.sqrt(float(resid @ resid))
             if rn <= self.rank_tol * vn:
                 return False
             self._basis = np.column_stack((self._basis, resid / rn))
@@ -94,8 +96,10 @@ class HistoryStack:
             self._update_sigma()
             return True
         last = self._last
-        if last is not None and float(np.sqrt(((x - last) ** 2).sum())) < self.novelty_tol * norm:
-            return False
+        if last is not None:
+            d = x - last
+            if float(d @ d) < (self.novelty_tol * norm) ** 2:
+                return False
         if self.count < self.capacity:
             self._store(self.count, x, v, dhat)
             self.count += 1
@@ -104,33 +108,51 @@ class HistoryStack:
         return self._replace(x, v, dhat)
 
     def _store(self, slot: int, x: np.ndarray, v: np.ndarray, dhat: float) -> None:
-        if slot < self.count:
-            old = self.zn[:, slot]
-            self._omega -= np.outer(old, old)
         self.z[:, slot] = x
         self.zn[:, slot] = v
         self.dhat[slot] = dhat
-        self._omega += np.outer(v, v)
         self._last = x.copy()
+        n = max(self.count, slot + 1)
+        z, zn = self.z[:, :n], self.zn[:, :n]
+        self._omega = zn @ zn.T
+        self.gram = z @ z.T
+        self.zd = z @ self.dhat[:n]
+        self.version += 1
 
     def _update_sigma(self) -> None:
         if self.rank < self.m:
             self.sigma_min = 0.0
-        else:
-            lam = float(np.linalg.eigvalsh(self._omega)[0])
-            self.sigma_min = float(np.sqrt(max(lam, 0.0)))
+            return
+        lam, vec = np.linalg.eigh(self._omega)
+        self.sigma_min = float(np.sqrt(max(lam[0], 0.0)))
+        self._lam2 = (float(lam[0]), float(lam[1]))
+        self._q2 = vec[:, :2].T.copy()                   # two bottom eigenvectors of Ω
+        self._zt = self._q2 @ self.zn[:, : self.count]   # stored columns in that basis
 
     def _replace(self, x: np.ndarray, v: np.ndarray, dhat: float) -> bool:
-        zn = self.zn[:, : self.count]
-        # Ω_i = Ω − z_i z_iᵀ + v vᵀ for every slot i, one batched eigen-decomposition.
+        # Cheap exact screens before any eigen-decomposition. With Ω_i = Ω − z_i z_iᵀ + v vᵀ
+        # and u₁, u₂ the bottom eigenvectors of Ω, Cauchy interlacing gives
+        # λ_min(Ω_i) ≤ λ_min(C_i), C_i = [u₁ u₂]ᵀ Ω_i [u₁ u₂] (2 × 2), so slot i can raise
+        # λ_min(Ω) = λ₁ only if λ_min(C_i) > λ₁ (and, from C_i's corner, (u₁·v)² > (u₁·z_i)²).
+        v0, v1 = (float(a) for a in self._q2 @ v)
+        z0, z1 = self._zt
+        lam1, lam2 = self._lam2
+        a = lam1 + v0 * v0 - z0 * z0
+        d = lam2 + v1 * v1 - z1 * z1
+        b = v0 * v1 - z0 * z1
+        c_min = 0.5 * (a + d) - np.sqrt(0.25 * (a - d) ** 2 + b * b)
+        better = c_min > lam1
+        if not better.any():
+            return False
+        slots = np.flatnonzero(better)
+        zn = self.zn[:, slots]
         omegas = (self._omega + np.outer(v, v))[None, :, :] - np.einsum("ik,jk->kij", zn, zn)
         lam_min = np.linalg.eigvalsh(omegas)[:, 0]
         best = int(np.argmax(lam_min))
         candidate = float(np.sqrt(max(lam_min[best], 0.0)))
         if candidate <= self.sigma_min:
             return False
-        self._store(best, x, v, dhat)
-        self._omega = self.zn[:, : self.count] @ self.zn[:, : self.count].T  # no drift
+        self._store(int(slots[best]), x, v, dhat)
         self._update_sigma()
         return True
 
@@ -142,12 +164,14 @@ class HistoryStack:
         return float(s[-1]) if self.count >= self.m else 0.0
 
     def cl_gradient(self, w: np.ndarray) -> np.ndarray:
-        """(1/p) Σ_j φ(x_j) ε_j with ε_j = Wᵀφ(x_j) − Δ̂_j (eq. 10); zeros when empty."""
+        """(1/p) Σ_j φ(x_j) ε_j with ε_j = Wᵀφ(x_j) − Δ̂_j (eq. 10); zeros when empty.
+
+        Computed as (Σ z_j z_jᵀ W − Σ z_j Δ̂_j)/p from sums kept up to date on every store.
+        """
         p = self.count
         if p == 0:
             return np.zeros(self.m)
-        z = self.z[:, :p]
-        return z @ (w @ z - self.dhat[:p]) / p
+        return (self.gram @ w - self.zd) / p
 
 
 def savgol_derivative(half_width: int, dt: float, order: int = 3) -> np.ndarray:
@@ -179,15 +203,19 @@ class FixedLagSmoother:
         self.half_width = half_width
         self.lag = half_width
         self.coeffs = savgol_derivative(half_width, dt)
-        self._buf = np.zeros(2 * half_width + 1)
+        self._size = 2 * half_width + 1
+        self._buf = np.zeros(2 * self._size)   # each sample written twice: windows are views
+        self._i = 0
         self._n = 0
 
     def push(self, y: float) -> float | None:
         """Add the newest y; return ẏ at the sample ``lag`` steps back, once defined."""
+        size, i = self._size, self._i
         buf = self._buf
-        buf[:-1] = buf[1:]
-        buf[-1] = y
+        buf[i] = y
+        buf[i + size] = y
+        self._i = i = (i + 1) % size
         self._n += 1
-        if self._n < buf.size:
+        if self._n < size:
             return None
-        return float(self.coeffs @ buf)
+        return float(self.coeffs @ buf[i:i + size])

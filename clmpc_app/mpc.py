@@ -11,10 +11,20 @@ the input bounds of eq. (14), recomputed every step and held over the horizon, o
 
 P and A never change, so OSQP is set up (and factorizes) once; each solve only updates q, l
 and u. Units: rad, rad/s and rad/s² (ν_avail is in rad: K_B ν_avail is an acceleration).
+
+Solver coordinates. The incremental problem above is what is posed (:attr:`hessian`,
+:attr:`constraints`, :meth:`IncrementalMPC.qp_vectors`); OSQP receives it after the exact,
+invertible change of variables U = ν_avail(k−1) + M2 ΔU (the planned inputs themselves). With
+D = M2⁻¹ (first differences) the prediction becomes X = F x + Φ D U, the ΔU penalty
+r_Δu ‖D U − e₁ ν_avail(k−1)‖², and the input constraints (31) turn from cumulative sums into
+simple bounds. The optimum is the same point (ΔU = D U − e₁ ν_avail(k−1) is recovered
+exactly), but ADMM needs about 3× fewer iterations on the paper run because the cumulative-sum
+rows M2 are badly conditioned (bench/bench_mpc.py measures both).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -24,6 +34,7 @@ from scipy import sparse
 from scipy.linalg import expm
 
 _SOLVED = 1  # osqp.SolverStatus.OSQP_SOLVED
+_INF = 1e30  # OSQP_INFTY: osqp treats bounds beyond it as infinite
 
 
 def discretize(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -107,10 +118,15 @@ class IncrementalMPC:
         Ideal system (17), continuous time, shapes (2, 2) and (2, 1).
     settings
         Horizons, weights and solver tolerances.
+    coordinates
+        "input" (default): OSQP works on U, see the module docstring; "increment": OSQP works
+        on ΔU directly (kept for the benchmark that compares the two).
     """
 
-    def __init__(self, a_m: np.ndarray, b_m: np.ndarray, settings: MPCSettings) -> None:
+    def __init__(self, a_m: np.ndarray, b_m: np.ndarray, settings: MPCSettings,
+                 coordinates: str = "input") -> None:
         self.settings = s = settings
+        self.coordinates = coordinates
         self.a_m, self.b_m = np.asarray(a_m, float), np.asarray(b_m, float).reshape(2, 1)
         self.ad, self.bd = discretize(self.a_m, self.b_m, s.dt)
         np_, nc = s.horizon, s.control_horizon
@@ -119,38 +135,110 @@ class IncrementalMPC:
         self.f, self.g, self.phi = f, g, phi
         self.f_phi, self.g_phi, self.phi_phi = f[0::2], g[0::2, 0], phi[0::2]
         self.f_p, self.g_p, self.phi_p = f[1::2], g[1::2, 0], phi[1::2]
-        nz = nc + 1
-        h = np.zeros((nz, nz))
-        h[:nc, :nc] = 2.0 * (s.q_phi * self.phi_phi.T @ self.phi_phi + s.r_du * np.eye(nc))
-        h[nc, nc] = 2.0 * s.slack_quadratic
-        self.hessian = h
-        a = np.zeros((nc + 2 * np_ + 1, nz))
-        a[:nc, :nc] = np.tril(np.ones((nc, nc)))        # M2: cumulative ΔU
-        a[nc:nc + np_, :nc] = self.phi_p
-        a[nc:nc + np_, nc] = -1.0                        # p_i − s ≤ p̄
-        a[nc + np_:nc + 2 * np_, :nc] = self.phi_p
-        a[nc + np_:nc + 2 * np_, nc] = 1.0               # p_i + s ≥ −p̄
-        a[-1, nc] = 1.0                                  # s ≥ 0
-        self.constraints = a
-        self._l = np.full(a.shape[0], -np.inf)
-        self._u = np.full(a.shape[0], np.inf)
+        self.hessian, self.constraints = self._incremental_qp(self.phi_phi, self.phi_p,
+                                                              np.tril(np.ones((nc, nc))))
+        nrow = self.constraints.shape[0]
+        self._l = np.full(nrow, -_INF)
+        self._u = np.full(nrow, _INF)
         self._l[-1] = 0.0
-        self._q = np.zeros(nz)
+        self._q = np.zeros(nc + 1)
         self._q[nc] = s.slack_linear
-        self._rhs_phi = 2.0 * s.q_phi * self.phi_phi.T     # q_u = −rhs_phi · (R − free_φ)
+        self._rhs_phi = 2.0 * s.q_phi * self.phi_phi.T     # q_ΔU = −rhs_phi · (R − free_φ)
+
+        if coordinates == "input":
+            diff = np.eye(nc) - np.eye(nc, k=-1)           # D = M2⁻¹
+            self._psi_phi = self.phi_phi @ diff            # X_φ = F_φ x + Ψ_φ U
+            self._psi_p = self.phi_p @ diff
+            h, a = self._incremental_qp(self._psi_phi, self._psi_p, np.eye(nc), diff)
+            self._rhs_u = 2.0 * s.q_phi * self._psi_phi.T
+            self._r_e1 = 2.0 * s.r_du * diff[0]            # 2 r_Δu Dᵀe₁
+            self._map = self._affine_map()
+        elif coordinates == "increment":
+            h, a = self.hessian, self.constraints
+        else:
+            raise ValueError(f"unknown coordinates {coordinates!r}")
+        self._sq = self._q.copy()
+        self._sl, self._su = self._l.copy(), self._u.copy()
+        q_setup = np.zeros(nc + 1)  # OSQP's cost scaling looks at q at setup: keep ρ_lin out
         self.solver = osqp.OSQP()
         self.solver.setup(
-            sparse.csc_matrix(np.triu(h)), self._q.copy(), sparse.csc_matrix(a),
-            self._l.copy(), self._u.copy(),
+            sparse.csc_matrix(np.triu(h)), q_setup, sparse.csc_matrix(a), self._sl, self._su,
             eps_abs=s.eps, eps_rel=s.eps, max_iter=s.max_iter, polishing=True,
             warm_starting=True, verbose=False, check_termination=5,
         )
+        # osqp's public update()/solve() wrap every call in Python bookkeeping (infinity
+        # clipping, a namespace of every info field) that costs more than the solve itself
+        # here; the extension object underneath takes the same calls directly.
+        self._fast = getattr(self.solver, "_solver", None)
         self.solves = 0
         self.failures = 0
+        self.last_args: tuple[np.ndarray, float, float, float, float, float] | None = None
+
+    def _incremental_qp(self, cost_rows: np.ndarray, rate_rows: np.ndarray,
+                        input_rows: np.ndarray, penalty: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Hessian and constraint matrix over z = [v, s] for prediction rows of v."""
+        s, nc, np_ = self.settings, self.nc, self.np
+        pen = np.eye(nc) if penalty is None else penalty
+        h = np.zeros((nc + 1, nc + 1))
+        h[:nc, :nc] = 2.0 * (s.q_phi * cost_rows.T @ cost_rows + s.r_du * pen.T @ pen)
+        h[nc, nc] = 2.0 * s.slack_quadratic
+        a = np.zeros((nc + 2 * np_ + 1, nc + 1))
+        a[:nc, :nc] = input_rows                         # ν_avail(k+i) within (14)
+        a[nc:nc + np_, :nc] = rate_rows
+        a[nc:nc + np_, nc] = -1.0                        # p_i − s ≤ p̄
+        a[nc + np_:nc + 2 * np_, :nc] = rate_rows
+        a[nc + np_:nc + 2 * np_, nc] = 1.0               # p_i + s ≥ −p̄
+        a[-1, nc] = 1.0                                  # s ≥ 0
+        return h, a
 
     def free_response(self, x: np.ndarray, nu_prev: float) -> np.ndarray:
         """Predicted states (N_p·n) with ΔU = 0."""
         return self.f @ x + self.g[:, 0] * nu_prev
+
+    def qp_vectors(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float, nu_hi: float,
+                   p_bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, l and u of the incremental QP ½zᵀPz + qᵀz s.t. l ≤ Az ≤ u, z = [ΔU, s]
+        (arguments as :meth:`solve`); P is :attr:`hessian` and A is :attr:`constraints`."""
+        nc, np_ = self.nc, self.np
+        free_phi = self.f_phi @ x + self.g_phi * nu_prev
+        free_p = self.f_p @ x + self.g_p * nu_prev
+        q, lo, hi = self._q, self._l, self._u
+        q[:nc] = -(self._rhs_phi @ (r - free_phi))
+        lo[:nc] = nu_lo - nu_prev
+        hi[:nc] = nu_hi - nu_prev
+        hi[nc:nc + np_] = p_bound - free_p
+        lo[nc + np_:nc + 2 * np_] = -p_bound - free_p
+        return q, lo, hi
+
+    def _affine_map(self) -> np.ndarray:
+        """[q_U, finite l, finite u] of the solver's QP = M @ (x₀, x₁, r, ν, lo, hi, p̄)."""
+        nc, np_ = self.nc, self.np
+        m = np.zeros((3 * nc + 2 * np_, 7))
+        m[:nc, :2] = self._rhs_u @ self.f_phi       # q_U = −rhs_u (r − F_φ x) − 2 r_Δu D ᵀe₁ ν
+        m[:nc, 2] = -self._rhs_u.sum(axis=1)
+        m[:nc, 3] = -self._r_e1
+        m[nc:2 * nc, 4] = 1.0                       # l: U ≥ lo
+        m[2 * nc:2 * nc + np_, :2] = -self.f_p      # l: p_i + s ≥ −p̄ − F_p x
+        m[2 * nc:2 * nc + np_, 6] = -1.0
+        m[2 * nc + np_:3 * nc + np_, 5] = 1.0       # u: U ≤ hi
+        m[3 * nc + np_:, :2] = -self.f_p            # u: p_i − s ≤ p̄ − F_p x
+        m[3 * nc + np_:, 6] = 1.0
+        return m
+
+    def _solver_vectors(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float,
+                        nu_hi: float, p_bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.coordinates == "increment":
+            return self.qp_vectors(x, nu_prev, r, nu_lo, nu_hi, p_bound)
+        nc, np_ = self.nc, self.np
+        v = self._map @ np.array((x[0], x[1], r, nu_prev, nu_lo, nu_hi, p_bound))
+        q, lo, hi = self._sq, self._sl, self._su
+        q[:nc] = v[:nc]
+        lo[:nc] = v[nc:2 * nc]
+        lo[nc + np_:nc + 2 * np_] = v[2 * nc:2 * nc + np_]
+        hi[:nc] = v[2 * nc + np_:3 * nc + np_]
+        hi[nc:nc + np_] = v[3 * nc + np_:]
+        return q, lo, hi
 
     def solve(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float, nu_hi: float,
               p_bound: float) -> MPCSolution:
@@ -170,36 +258,40 @@ class IncrementalMPC:
             Planned roll-rate bound (already backed off), rad/s.
         """
         nc = self.nc
+        self.last_args = (x, nu_prev, r, nu_lo, nu_hi, p_bound)
         t0 = time.perf_counter()
-        q, lo, hi = self.qp_vectors(x, nu_prev, r, nu_lo, nu_hi, p_bound)
-        self.solver.update(q=q, l=lo, u=hi)
-        res = self.solver.solve(raise_error=False)
+        q, lo, hi = self._solver_vectors(x, nu_prev, r, nu_lo, nu_hi, p_bound)
+        fast = self._fast
+        if fast is not None:
+            fast.update_data_vec(q=q, l=lo, u=hi)
+            fast.solve()
+            info = fast.info
+            z = fast.solution.x
+        else:
+            self.solver.update(q=q, l=lo, u=hi)
+            res = self.solver.solve(raise_error=False)
+            info, z = res.info, res.x
+        status_val, iterations = info.status_val, int(info.iter)
         us = (time.perf_counter() - t0) * 1e6
         self.solves += 1
-        info = res.info
-        ok = info.status_val == _SOLVED and res.x is not None and bool(np.all(np.isfinite(res.x)))
+        ok = status_val == _SOLVED and z is not None and math.isfinite(float(z.sum()))
         if not ok:
             self.failures += 1
-            return MPCSolution(False, str(info.status), np.zeros(nc), 0.0, int(info.iter), us)
-        return MPCSolution(True, str(info.status), res.x[:nc].copy(), float(res.x[nc]),
-                           int(info.iter), us)
-
-    def qp_vectors(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float, nu_hi: float,
-                   p_bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """q, l and u of the QP ½zᵀPz + qᵀz s.t. l ≤ Az ≤ u for one solve (arguments as
-        :meth:`solve`); P is :attr:`hessian` and A is :attr:`constraints`."""
-        nc, np_ = self.nc, self.np
-        free_phi = self.f_phi @ x + self.g_phi * nu_prev
-        free_p = self.f_p @ x + self.g_p * nu_prev
-        q = self._q
-        q[:nc] = -(self._rhs_phi @ (r - free_phi))
-        lo, hi = self._l, self._u
-        lo[:nc] = nu_lo - nu_prev
-        hi[:nc] = nu_hi - nu_prev
-        hi[nc:nc + np_] = p_bound - free_p
-        lo[nc + np_:nc + 2 * np_] = -p_bound - free_p
-        return q, lo, hi
+            return MPCSolution(False, _status_text(status_val), np.zeros(nc), 0.0, iterations,
+                               us)
+        du = z[:nc].copy()
+        if self.coordinates == "input":
+            du[1:] -= z[:nc - 1]
+            du[0] -= nu_prev
+        return MPCSolution(True, "solved", du, float(z[nc]), iterations, us)
 
     def predict(self, x: np.ndarray, nu_prev: float, du: np.ndarray) -> np.ndarray:
         """Predicted states of (17), shape (N_p, 2), for a plan ``du``."""
         return (self.free_response(x, nu_prev) + self.phi @ du).reshape(self.np, 2)
+
+
+def _status_text(status_val: int) -> str:
+    try:
+        return osqp.SolverStatus(status_val).name.removeprefix("OSQP_").lower().replace("_", " ")
+    except ValueError:
+        return f"status {status_val}"

@@ -56,14 +56,27 @@ def wing_rock(phi: float, p: float, delta: float, w: Sequence[float]) -> tuple[f
 
 def rk4_step(phi: float, p: float, delta: float, w: Sequence[float], dt: float
              ) -> tuple[float, float]:
-    """Advance the wing-rock plant by ``dt`` seconds with classic RK4, δ held over the step."""
-    k1a, k1b = wing_rock(phi, p, delta, w)
+    """Advance the wing-rock plant by ``dt`` seconds with classic RK4, δ held over the step.
+
+    Equivalent to four evaluations of :func:`wing_rock`, written out on floats because this
+    runs every sample.
+    """
+    w0, w1, w2, w3, w4, w5 = w
+    c = delta + w0
+
+    def accel(f: float, q: float) -> float:
+        return c + w1 * f + w2 * q + w3 * abs(f) * q + w4 * abs(q) * q + w5 * f * f * f
+
     h = 0.5 * dt
-    k2a, k2b = wing_rock(phi + h * k1a, p + h * k1b, delta, w)
-    k3a, k3b = wing_rock(phi + h * k2a, p + h * k2b, delta, w)
-    k4a, k4b = wing_rock(phi + dt * k3a, p + dt * k3b, delta, w)
+    k1b = accel(phi, p)
+    k2a = p + h * k1b
+    k2b = accel(phi + h * p, k2a)
+    k3a = p + h * k2b
+    k3b = accel(phi + h * k2a, k3a)
+    k4a = p + dt * k3b
+    k4b = accel(phi + dt * k3a, k4a)
     s = dt / 6.0
-    return (phi + s * (k1a + 2.0 * k2a + 2.0 * k3a + k4a),
+    return (phi + s * (p + 2.0 * k2a + 2.0 * k3a + k4a),
             p + s * (k1b + 2.0 * k2b + 2.0 * k3b + k4b))
 
 

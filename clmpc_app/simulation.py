@@ -71,6 +71,8 @@ class _Live:
     d_max: float = 0.0
     saturate: bool = True
     bump_decay: float = 0.0
+    version: int = 0
+    w_true_arr: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
 
 class Simulation:
@@ -107,7 +109,7 @@ class Simulation:
         self._rng = np.random.default_rng(v["sim.seed"])
         x0 = v["sim.x0"]
         self.phi, self.p = x0[0] * RAD, x0[1] * RAD
-        self.w = np.array(v["adaptive.w0"], dtype=float)
+        self.w = np.array(v["adaptive.w0"], dtype=float)  # replaced, never mutated, each step
         self.mode = MODE_ADAPTIVE
         self._changes = list(v["plant.changes"])
         self._pending: list[Event] = []
@@ -150,6 +152,9 @@ class Simulation:
         self.mpc = self._build_mpc(v) if self.controller == "clmpc" else None
         self._nu_avail = 0.0
         self._mpc_phase = 0
+        self._learns = self.controller != "baseline"
+        self._map_key: tuple[int, int, int] | None = None
+        self._map = (np.eye(N_BASIS), np.zeros(N_BASIS))
         self._bump = 0.0          # decaying offset added to δ after a switch, rad/s²
         self._last_qp_us = 0.0
         self.wall_s = 0.0
@@ -181,6 +186,8 @@ class Simulation:
         lv.saturate = v["limits.saturate"]
         tau = v["switch.bumpless_tau"]
         lv.bump_decay = math.exp(-self.dt / tau) if tau > 0 else 0.0
+        lv.w_true_arr = np.array(lv.w_true)
+        lv.version += 1
 
     def set_params(self, updates: Mapping[str, Any], source: str = "user") -> list[Event]:
         """Apply live-tunable values at the next step; return one event per changed value.
@@ -253,6 +260,7 @@ class Simulation:
                                 f"plant change: W* -> {_fmt(w_new)} (scheduled)"))
             self.params = self.params.replace({"plant.W": w_new})
             lv.w_true = tuple(w_new)
+            lv.w_true_arr = np.array(w_new)
 
         phi, p = self.phi, self.p
         if lv.noise[0] > 0.0 or lv.noise[1] > 0.0:
@@ -348,24 +356,20 @@ class Simulation:
         stack = self.stack
         rec = StepRecord(
             k, t, phi * DEG, p * DEG, phi_m * DEG, p_m * DEG, ref.phi * DEG, ref.p * DEG,
-            r * DEG, delta * DEG, delta_cmd * DEG, nu_ad * DEG, w.copy(),
-            np.array(lv.w_true), self.mode, stack.rank, stack.sigma_min,
+            r * DEG, delta * DEG, delta_cmd * DEG, nu_ad * DEG, w, lv.w_true_arr, self.mode,
+            stack.rank, stack.sigma_min,
             self.supervisor.rms, qp_us, lv.d_min * DEG, lv.d_max * DEG, lv.p_max * DEG,
             stack.count, tuple(events), prediction,
         )
 
         # --- learning (explicit Euler)
-        if self.controller != "baseline":
-            if self.mode == MODE_MPC:
-                w -= (dt * lv.gamma_mpc) * stack.cl_gradient(w)
-            else:
+        if self._learns:
+            mat, off = self._learning_map()
+            w_next = mat @ w + off
+            if self.mode != MODE_MPC:
                 e_pb = (ref.phi - phi_m) * lv.pb[0] + (ref.p - p_m) * lv.pb[1]
-                wdot = (-lv.gamma_w * e_pb) * bx
-                if self.controller in _USES_STACK and stack.count:
-                    wdot -= lv.gamma_wb * stack.cl_gradient(w)
-                if not stack.full_rank and lv.kappa > 0.0:
-                    wdot -= (lv.gamma_w * lv.kappa) * w
-                w += dt * wdot
+                w_next -= (dt * lv.gamma_w * e_pb) * bx
+            self.w = w_next
 
         # --- plant, reference model, input integral
         self.phi, self.p = rk4_step(phi, p, delta, lv.w_true, dt)
@@ -375,8 +379,8 @@ class Simulation:
         self.k = k + 1
         if self.k >= self.n_samples:
             self.done = True
-        if not (math.isfinite(self.phi) and math.isfinite(self.p) and np.all(np.isfinite(w))
-                and abs(self.phi) <= self._phi_limit and abs(self.p) <= self._p_limit):
+        if not (abs(self.phi) <= self._phi_limit and abs(self.p) <= self._p_limit  # NaN fails
+                and math.isfinite(float(self.w @ self.w))):
             self.diverged = True
             self.done = True
             rec.events = rec.events + (Event(
@@ -386,6 +390,30 @@ class Simulation:
                 "run stopped", "ERROR"),)
         self.wall_s += time.perf_counter() - t0
         return rec
+
+    def _learning_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """W(k+1) = M W(k) + c (− the eq. 9 term in adaptive mode), cached until the stack,
+        the mode or a live gain changes.
+
+        Adaptive mode (eq. 10 with σ-modification until full rank):
+        M = I − dt Γ_Wb/p Σ z_j z_jᵀ − dt Γ_W κ I, c = dt Γ_Wb/p Σ z_j Δ̂_j.
+        MPC mode (Lemma 1, eq. 18 with 1/p): M = I − dt Γ/p Σ z_j z_jᵀ, c = dt Γ/p Σ z_j Δ̂_j.
+        """
+        stack, lv = self.stack, self._live
+        key = (stack.version, self.mode, lv.version)
+        if key != self._map_key:
+            dt, p = self.dt, stack.count
+            mat = np.eye(N_BASIS)
+            off = np.zeros(N_BASIS)
+            gain = lv.gamma_mpc if self.mode == MODE_MPC else lv.gamma_wb
+            if self.controller in _USES_STACK and p:
+                mat -= (dt * gain / p) * stack.gram
+                off = (dt * gain / p) * stack.zd
+            if self.mode != MODE_MPC and not stack.full_rank:
+                mat -= (dt * lv.gamma_w * lv.kappa) * np.eye(N_BASIS)
+            self._map = (mat, off)
+            self._map_key = key
+        return self._map
 
     def _mpc_delta(self, nu_fb: float, nu_ad: float, nu_avail: float) -> float:
         """δ of eq. (12) with the inversion ν = δ."""

@@ -16,8 +16,6 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-import numpy as np
-
 from .records import MODE_ADAPTIVE, MODE_MPC
 
 Decision = Literal["to_mpc", "back"] | None
@@ -61,16 +59,16 @@ class Supervisor:
         self.settings = settings
         self.mode = MODE_ADAPTIVE
         self.last_switch_t = -math.inf
-        self._res2 = np.zeros(self.n)
-        self._low = np.zeros(self.n, dtype=bool)
+        self._res2 = [0.0] * self.n
+        self._low = [False] * self.n
         self._i = 0
         self._filled = 0
         self._sum = 0.0
         self._low_count = 0
 
     def reset_window(self) -> None:
-        self._res2[:] = 0.0
-        self._low[:] = False
+        self._res2 = [0.0] * self.n
+        self._low = [False] * self.n
         self._i = self._filled = self._low_count = 0
         self._sum = 0.0
 
@@ -81,16 +79,18 @@ class Supervisor:
         low = x_norm < self.settings.x_min
         if self._filled == self.n:
             self._sum -= self._res2[i]
-            self._low_count -= int(self._low[i])
+            self._low_count -= self._low[i]
         else:
             self._filled += 1
         self._res2[i] = r2
         self._low[i] = low
         self._sum += r2
-        self._low_count += int(low)
-        self._i = (i + 1) % self.n
-        if self._i == 0:  # refresh the running sum once per window: no drift
-            self._sum = float(self._res2.sum())
+        self._low_count += low
+        i += 1
+        if i == self.n:  # refresh the running sum once per window: no drift
+            i = 0
+            self._sum = math.fsum(self._res2)
+        self._i = i
 
     def set_x_min(self, x_min: float) -> None:
         """Change the excitation gate; the flags already in the window are re-judged lazily."""
@@ -115,11 +115,11 @@ class Supervisor:
     def decide(self, t: float, full_rank: bool) -> Decision:
         """Mode change proposed at time ``t`` (s), or None; applying it is the caller's job."""
         s = self.settings
-        if not self.ready or t - self.last_switch_t < s.dwell - 1e-9:
+        if self._filled < self.n or t - self.last_switch_t < s.dwell - 1e-9:
             return None
-        rms = self.rms
+        rms = math.sqrt(max(self._sum, 0.0) / self.n)
         if self.mode == MODE_ADAPTIVE:
-            if s.enabled and full_rank and self.excited and rms <= s.eps_tol:
+            if s.enabled and full_rank and self._low_count == 0 and rms <= s.eps_tol:
                 return "to_mpc"
         elif s.switch_back and rms > s.eps_back:
             return "back"

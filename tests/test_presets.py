@@ -44,7 +44,7 @@ def test_save_user_is_atomic_and_refuses_builtins_and_traversal(tmp_path, monkey
 
 
 @pytest.mark.parametrize("text, match", [
-    ("controller = 'clmpc'\n[swich]\neps_tol = 0.1", r"unknown section \[swich\].*\[switch\]|switch"),
+    ("controller = 'clmpc'\n[swich]\neps_tol = 0.1", r"unknown section \[swich\]"),
     ("[switch]\neps_tl = 0.1", "did you mean 'switch.eps_tol'"),
     ("[switch]\neps_tol = 'big'", "switch.eps_tol: expected a number"),
     ("[switch]\neps_tol = nan", "finite"),

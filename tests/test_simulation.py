@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from clmpc_app import metrics, presets
-from clmpc_app.params import Params, ParamError
+from clmpc_app.params import ParamError, Params
 from clmpc_app.simulation import Simulation, SimulationError, run
 
 
@@ -63,7 +63,7 @@ def test_switch_is_bumpless(paper):
 
 
 def test_one_row_per_sample_and_units(paper):
-    result, c, m = paper
+    _, c, m = paper
     assert m["steps"] == 6001 == len(c["t"])
     np.testing.assert_allclose(np.diff(c["t"]), 0.01, atol=1e-9)
     assert c["r"].max() == pytest.approx(45.0)   # degrees

@@ -1,0 +1,124 @@
+"""Recording overhead on a preset run (default: the paper run) and the size of its ``.rrd``.
+
+Runs, in one process, the simulation alone and the simulation with a :class:`Recorder`
+(file, and optionally the live gRPC stream with no viewer attached), a few times each, and
+prints a table: wall time of the loop, time spent in the recorder (``log`` + ``close``,
+measured directly), the overhead ratio recorder / simulation, µs per sample and file size.
+
+Usage::
+
+    python bench/bench_recording.py [--preset paper] [--repeats 3] [--live]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from clmpc_app import presets
+from clmpc_app.params import Params
+from clmpc_app.recording import Recorder
+from clmpc_app.records import StepRecord
+from clmpc_app.simulation import run
+
+TARGET = 0.15
+
+
+@dataclass(slots=True)
+class Sample:
+    """One timed run."""
+
+    loop_s: float          # wall time of run() (simulation + on_record calls)
+    sim_s: float           # the simulation's own wall_s
+    rec_s: float           # time inside the recorder (log calls + close)
+    samples: int
+    size: int = 0
+
+
+def _timed(fn: Callable[[StepRecord], None], acc: list[float]) -> Callable[[StepRecord], None]:
+    clock = time.perf_counter
+
+    def wrapper(rec: StepRecord) -> None:
+        t0 = clock()
+        fn(rec)
+        acc[0] += clock() - t0
+
+    return wrapper
+
+
+def run_plain(params: Params) -> Sample:
+    t0 = time.perf_counter()
+    result = run(params)
+    loop = time.perf_counter() - t0
+    return Sample(loop, result.wall_s, 0.0, len(result.trace))
+
+
+def run_recorded(params: Params, make: Callable[[], Recorder], path: Path | None) -> Sample:
+    acc = [0.0]
+    t0 = time.perf_counter()
+    recorder = make()
+    acc[0] += time.perf_counter() - t0
+    t1 = time.perf_counter()
+    result = run(params, on_record=_timed(recorder.log, acc))
+    loop = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    recorder.close()
+    acc[0] += time.perf_counter() - t2
+    size = path.stat().st_size if path is not None else 0
+    return Sample(loop, result.wall_s, acc[0], len(result.trace), size)
+
+
+def _row(name: str, runs: list[Sample]) -> str:
+    loop = statistics.median(s.loop_s for s in runs)
+    sim = statistics.median(s.sim_s for s in runs)
+    rec = statistics.median(s.rec_s for s in runs)
+    n = runs[0].samples
+    size = runs[0].size
+    ratio = rec / sim if sim > 0 else float("nan")
+    size_txt = f"{size / 2**20:8.2f}" if size else "       –"
+    return (f"| {name:<24} | {loop:7.3f} | {sim:7.3f} | {rec:7.3f} | {ratio:6.1%} | "
+            f"{rec / n * 1e6:6.2f} | {size_txt} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="paper")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--live", action="store_true", help="also time the live gRPC stream")
+    args = ap.parse_args()
+    params = presets.load(args.preset)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.rrd"
+        run_recorded(params, lambda: Recorder.to_file(path, params), path)   # warm-up
+        plain, rec_file, rec_live = [], [], []
+        for _ in range(args.repeats):
+            plain.append(run_plain(params))
+            rec_file.append(run_recorded(params, lambda: Recorder.to_file(path, params), path))
+            if args.live:
+                rec_live.append(run_recorded(params, lambda: Recorder.serve_grpc(0, params),
+                                             None))
+
+    n = plain[0].samples
+    print(f"preset {args.preset}: {n} samples, median of {args.repeats} runs, one process")
+    print("| run                      | loop s  | sim s   | rec s   | rec/sim| µs/smp | file MiB |")
+    print("|--------------------------|---------|---------|---------|--------|--------|----------|")
+    print(_row("simulation alone", plain))
+    print(_row("+ Recorder.to_file", rec_file))
+    if rec_live:
+        print(_row("+ Recorder.serve_grpc", rec_live))
+    sim_alone = statistics.median(s.loop_s for s in plain)
+    loop_rec = statistics.median(s.loop_s for s in rec_file)
+    rec = statistics.median(s.rec_s for s in rec_file)
+    sim = statistics.median(s.sim_s for s in rec_file)
+    print(f"\nloop with recording / loop alone: {loop_rec / sim_alone:.3f}; recorder time / "
+          f"simulation time: {rec / sim:.1%} (target < {TARGET:.0%})")
+
+
+if __name__ == "__main__":
+    main()

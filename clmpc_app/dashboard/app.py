@@ -1,0 +1,235 @@
+"""The viser application: layout, the UI thread, and :func:`serve` (``clmpc serve``).
+
+Threads: the :class:`~clmpc_app.runner.Runner` steps the simulation; viser's event loop and
+thread pool run the GUI callbacks, which only issue runner commands; one UI thread of this
+module pushes the status line and the charts (``plot_hz``) and the 3D scene (``scene_hz``,
+independent of the charts) to the browsers, and turns events into notifications.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import signal
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+from types import FrameType
+
+import viser
+
+from ..params import Params
+from ..records import Event, StepRecord
+from ..runner import Runner
+from .controls import Controls
+from .panel import Panel
+from .plots import Charts, Trace
+from .scene import Scene
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+TITLE = "clmpc · concurrent learning adaptive MPC on wing rock"
+
+
+class Dashboard:
+    """A viser server showing and steering one :class:`Runner`, shared by every browser.
+
+    Parameters
+    ----------
+    runner
+        The simulation to show; the dashboard does not start or stop it.
+    host, port
+        Where to listen (viser takes the next free port if ``port`` is busy; see
+        :attr:`port`).
+    record
+        Start recording to this .rrd file at once (the panel's Record toggle).
+    plot_hz
+        Chart and status updates per second.
+    scene_hz
+        3D scene updates per second.
+    slow_every
+        The weight and learning charts update every ``slow_every``-th chart update.
+    window_s, points
+        Chart window (simulated seconds) and rows per window.
+    """
+
+    def __init__(self, runner: Runner, *, host: str = "127.0.0.1", port: int = 8080,
+                 record: Path | None = None, plot_hz: float = 10.0, scene_hz: float = 30.0,
+                 slow_every: int = 4, window_s: float = 20.0, points: int = 250) -> None:
+        self.runner = runner
+        self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
+        self.server = server = viser.ViserServer(host=host, port=port, label=TITLE,
+                                                 verbose=False)
+        gui = server.gui
+        gui.configure_theme(show_share_button=False, show_logo=False, control_width="large",
+                            brand_color=(28, 126, 214))
+        gui.main_panel.dock_right()
+        self.trace = Trace(window_s, points)
+        self.trace.set_thresholds(runner.params)
+        self._events: queue.SimpleQueue[Event] = queue.SimpleQueue()
+        self.panel = Panel(server, runner, record)
+        self.controls = Controls(gui, runner, self.panel.show_message)
+        charts_panel = gui.add_panel()
+        with charts_panel.add_tab("Plots"):
+            self.charts = Charts(gui, self.trace)
+        charts_panel.dock_left()
+        charts_panel.set_width(560)
+        self.scene = Scene(server)
+        self._unsubscribe = (
+            runner.subscribe(self._on_record),
+            runner.subscribe_notices(self._events.put),
+            runner.subscribe_reset(self._on_reset),
+            runner.subscribe_params(self._on_params),
+        )
+        self._stop = threading.Event()
+        self.ui_errors = 0
+        self._thread = threading.Thread(target=self._ui_loop, name="clmpc-ui", daemon=True)
+        self._thread.start()
+        if record is not None:
+            self.panel.start_recording(record)
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        host = f"[{host}]" if ":" in host else host
+        return f"http://{host}:{self.port}/"
+
+    def stop(self) -> None:
+        """Stop the UI thread, close a recording and stop the viser server (frees the port)."""
+        self._stop.set()
+        self._thread.join(5.0)
+        for unsubscribe in self._unsubscribe:
+            unsubscribe()
+        self.panel.stop_recording()
+        self.server.stop()
+
+    # ------------------------------------------------------------------ runner callbacks
+    def _on_record(self, rec: StepRecord) -> None:
+        self.trace.push(rec)
+        for event in rec.events:
+            self._events.put(event)
+
+    def _on_reset(self, params: Params, generation: int) -> None:
+        self.trace.set_thresholds(params)
+        self.trace.clear()
+
+    def _on_params(self, params: Params, source: str) -> None:
+        self.trace.set_thresholds(params)
+        if source != "dashboard":
+            self.controls.sync(params)
+        if source == "preset":
+            self.panel.sync_preset(params["name"])
+
+    # ------------------------------------------------------------------ UI thread
+    def _ui_loop(self) -> None:
+        clock = time.monotonic
+        next_plot = next_scene = clock()
+        while not self._stop.is_set():
+            try:
+                self._drain_events()
+                now = clock()
+                if now >= next_scene:
+                    next_scene = max(next_scene + 1.0 / self.scene_hz, now)
+                    rec = self.trace.latest
+                    if rec is not None:
+                        self.scene.update(rec.phi, rec.phi_rm, rec.r)
+                if now >= next_plot:
+                    next_plot = max(next_plot + 1.0 / self.plot_hz, now)
+                    self.panel.update(self.runner.snapshot())
+                    self.charts.update(self.slow_every)
+            except Exception as exc:  # keep the UI alive, but say so
+                self.ui_errors += 1
+                traceback.print_exc(file=sys.stderr)
+                with contextlib.suppress(Exception):
+                    self.panel.show_message("error", f"dashboard fault: {exc}", None)
+            self._stop.wait(max(0.0, min(next_plot, next_scene) - clock()))
+
+    def _drain_events(self) -> None:
+        for _ in range(200):
+            try:
+                event = self._events.get_nowait()
+            except queue.Empty:
+                return
+            self.panel.on_event(event)
+
+
+def exposure_warning(host: str) -> str | None:
+    """The warning printed when ``host`` is not a loopback address, else None."""
+    if host in LOOPBACK:
+        return None
+    return (f"warning: listening on {host}: anyone who can reach this address can watch and "
+            "steer the simulation (use --host 127.0.0.1 to keep it local)")
+
+
+def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
+          record: Path | None = None, rerun_port: int | None = None,
+          paused: bool = False) -> int:
+    """Run the dashboard until SIGINT or SIGTERM (``clmpc serve``).
+
+    Parameters
+    ----------
+    params
+        Parameters of the first simulation.
+    host, port
+        Where to listen; anything but a loopback address exposes the controls to the
+        network, which is warned about.
+    record
+        Record the session to this .rrd file.
+    rerun_port
+        Also serve a live rerun gRPC stream on this port.
+    paused
+        Start paused instead of playing at 1×.
+
+    Returns
+    -------
+    int
+        Exit status: 0 after a clean stop, 2 if the rerun stream cannot start.
+    """
+    warning = exposure_warning(host)
+    if warning:
+        print(warning, file=sys.stderr)
+    runner = Runner(params, playing=not paused)
+    live = None
+    if rerun_port is not None:
+        try:
+            from ..recording import Recorder
+
+            live = Recorder.serve_grpc(rerun_port, params)
+        except Exception as exc:
+            print(f"error: cannot serve the rerun stream: {type(exc).__name__}: {exc}",
+                  file=sys.stderr)
+            return 2
+        runner.subscribe(live.log)
+        runner.subscribe_notices(live.log_event)
+    dashboard = Dashboard(runner, host=host, port=port, record=record)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, on_signal)
+    try:
+        runner.start()
+        print(f"clmpc dashboard: {dashboard.url}  ({'paused' if paused else 'playing at 1×'};"
+              " Ctrl+C to stop)", flush=True)
+        if live is not None:
+            print(f"rerun live stream: {getattr(live, 'connect_hint', '')}", flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        runner.stop()
+        dashboard.stop()
+        if live is not None:
+            live.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print("clmpc dashboard stopped", flush=True)
+    return 0

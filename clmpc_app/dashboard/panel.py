@@ -1,0 +1,307 @@
+"""The top of the side panel: status line, transport, speed, presets, plant change,
+recording, messages and the event log (DESIGN.md section 3, "Dashboard").
+
+Every callback only issues commands to the :class:`~clmpc_app.runner.Runner`.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from .. import presets
+from ..params import ParamError
+from ..records import MODE_NAMES, Event
+from ..runner import SPEED_FASTEST, Runner, Snapshot, speed_label
+
+SPEEDS: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, SPEED_FASTEST)
+SPEED_OPTIONS: tuple[str, ...] = tuple(speed_label(s) for s in SPEEDS)
+CURRENT = "(current)"
+_MODE_COLORS = {0: "#1c7ed6", 1: "#e8590c"}
+_TOASTS = {
+    "switch_to_mpc": ("Switch to MPC", "orange"),
+    "switch_back": ("Switch back to adaptive", "yellow"),
+    "plant_change": ("Plant change", "grape"),
+}
+_LEVEL_COLORS = {"ERROR": "#c92a2a", "WARN": "#e67700", "INFO": "#495057"}
+
+
+def status_text(snap: Snapshot) -> str:
+    """``"t = 27.74 s · MPC"``."""
+    return snap.status_line
+
+
+def mode_badge(mode: int) -> str:
+    color = _MODE_COLORS.get(mode, "#495057")
+    name = html.escape(MODE_NAMES.get(mode, str(mode)))
+    return (f'<div style="padding:2px 0 4px 0"><span style="background:{color};color:white;'
+            f'border-radius:4px;padding:2px 8px;font-weight:600">● {name}</span></div>')
+
+
+def info_text(snap: Snapshot) -> str:
+    state = "playing" if snap.playing else ("finished" if snap.finished else "paused")
+    line = f"{state} at {speed_label(snap.speed)}"
+    if snap.playing:
+        line += f" (measured {snap.measured_speed:.2f}× real time)"
+    if snap.pending:
+        line += " · on Reset: " + ", ".join(snap.pending)
+    return line
+
+
+def _colored(text: str, color: str) -> str:
+    return f'<div style="color:{color};font-size:0.85em">{html.escape(text)}</div>'
+
+
+class Panel:
+    """Status, transport and session controls in the current GUI container.
+
+    Parameters
+    ----------
+    server
+        The viser server (notifications go to every connected client).
+    runner
+        Receives the commands.
+    record_path
+        Default file of the Record toggle.
+    """
+
+    def __init__(self, server: viser.ViserServer, runner: Runner,
+                 record_path: Path | None = None) -> None:
+        self.server = server
+        self.runner = runner
+        gui = server.gui
+        snap = runner.snapshot()
+        self.status = gui.add_markdown(status_text(snap))
+        self.mode = gui.add_html(mode_badge(snap.mode))
+        self.info = gui.add_markdown(info_text(snap))
+        self.message = gui.add_html("")
+        self._shown: dict[str, Any] = {"status": status_text(snap), "mode": snap.mode,
+                                       "info": info_text(snap), "playing": snap.playing,
+                                       "error": None}
+        self.play = gui.add_button("Pause" if snap.playing else "Play",
+                                   hint="Play or pause the simulation (shared by all viewers).")
+        self.step = gui.add_button("Step", hint="Pause and advance one sample (Δt).")
+        self.step_mpc = gui.add_button("Step Δt_MPC", hint="Pause and advance one MPC interval.")
+        self.reset = gui.add_button("Reset", hint="Restart at t = 0 with the current values "
+                                    "(applies the values marked 'on Reset').")
+        self.speed = gui.add_dropdown("Speed", options=SPEED_OPTIONS,
+                                      initial_value=speed_label(snap.speed),
+                                      hint="Simulated seconds per wall-clock second.")
+        self.preset = gui.add_dropdown("Preset", options=self._preset_options(snap.preset),
+                                       initial_value=self._preset_value(snap.preset),
+                                       hint="Load a built-in or saved preset (restarts at t = 0).")
+        with gui.add_folder("Plant change"):
+            self.perturb = gui.add_button(
+                "Plant change (−W*₀)", hint="Flip the sign of the true constant term W*₀ while "
+                "running: the residual jumps and the supervisor switches back to adaptive.")
+            self.restore = gui.add_button("Restore W*", hint="Set W* back to the preset's.")
+        with gui.add_folder("Save & record", expand_by_default=False):
+            self.save_name = gui.add_text("Preset name", initial_value="",
+                                          hint="Letters, digits, '-' or '_'; not a built-in.")
+            self.save = gui.add_button("Save preset", hint="Save the current values as a user "
+                                       f"preset in {presets.user_dir()}.")
+            default = record_path or Path.cwd() / "clmpc-session.rrd"
+            self.record_file = gui.add_text("Recording file", initial_value=str(default))
+            self.record = gui.add_checkbox("Record", initial_value=False,
+                                           hint="Record the session to the .rrd file (rerun).")
+        with gui.add_folder("Events"):
+            self.events = gui.add_html(_colored("switches, plant changes and parameter changes "
+                                                "appear here", _LEVEL_COLORS["INFO"]))
+        self._log: deque[Event] = deque(maxlen=8)
+        self._recorder: Any = None
+        self._record_unsubs: tuple[Callable[[], None], ...] = ()
+        self._record_lock = threading.Lock()
+        self._last_toast: dict[str, float] = {}
+        self._wire()
+
+    # ------------------------------------------------------------------ callbacks
+    def _wire(self) -> None:
+        r = self.runner
+        self.play.on_click(lambda e: self._play(e.client))
+        self.step.on_click(lambda e: r.step())
+        self.step_mpc.on_click(lambda e: r.step_mpc_interval())
+        self.reset.on_click(lambda e: self._reset())
+        self.perturb.on_click(lambda e: self._perturb(e.client))
+        self.restore.on_click(lambda e: self._restore(e.client))
+        self.save.on_click(lambda e: self._save(e.client))
+
+        @self.speed.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                r.set_speed(SPEEDS[SPEED_OPTIONS.index(self.speed.value)])
+
+        @self.preset.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None and self.preset.value != CURRENT:
+                self._load(self.preset.value, event.client)
+
+        @self.record.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is None:
+                return
+            if self.record.value:
+                self.start_recording(Path(self.record_file.value), event.client)
+            else:
+                self.stop_recording()
+
+    def _play(self, client: viser.ClientHandle | None) -> None:
+        playing = self.runner.toggle()
+        if not playing and self.runner.error:
+            self.show_message("refused", "the run is paused by an error; press Reset", client)
+        self.play.label = "Pause" if playing else "Play"
+
+    def _reset(self) -> None:
+        self.runner.reset()
+        self.message.content = ""
+
+    def _perturb(self, client: viser.ClientHandle | None) -> None:
+        try:
+            self.runner.perturb_plant()
+        except ParamError as exc:
+            self.show_message("refused", f"refused: {exc}", client)
+
+    def _restore(self, client: viser.ClientHandle | None) -> None:
+        try:
+            self.runner.restore_plant()
+        except ParamError as exc:
+            self.show_message("refused", f"refused: {exc}", client)
+
+    def _load(self, name: str, client: viser.ClientHandle | None) -> None:
+        try:
+            self.runner.load_preset(name)
+        except ParamError as exc:
+            self.show_message("refused", f"preset not loaded: {exc}", client)
+            self.preset.value = self._preset_value(self.runner.params["name"])
+            return
+        self.message.content = ""
+        self.notify_all(f"Preset '{name}' loaded", "Restarted at t = 0.", "blue")
+
+    def _save(self, client: viser.ClientHandle | None) -> None:
+        name = self.save_name.value.strip()
+        try:
+            path = presets.save_user(self.runner.params, name)
+        except (ParamError, OSError) as exc:
+            self.show_message("refused", f"preset not saved: {exc}", client)
+            return
+        self.preset.options = self._preset_options(name)
+        self.preset.value = name
+        self.show_message("info", f"saved preset '{name}' to {path}", client)
+
+    # ------------------------------------------------------------------ recording
+    def start_recording(self, path: Path, client: viser.ClientHandle | None = None) -> bool:
+        """Record every following step to ``path`` (rerun .rrd); False if impossible."""
+        with self._record_lock:
+            if self._recorder is not None:
+                return True
+            if path.suffix.lower() != ".rrd" or not path.parent.is_dir():
+                self.show_message("refused", f"cannot record to {path}: need a .rrd file in "
+                                  "an existing folder", client)
+                self.record.value = False
+                return False
+            try:
+                from ..recording import Recorder
+
+                rec = Recorder.to_file(path, self.runner.params)
+            except Exception as exc:  # missing module, rerun or disk errors
+                self.show_message("refused", f"cannot record: {type(exc).__name__}: {exc}",
+                                  client)
+                self.record.value = False
+                return False
+            self._recorder = rec
+            self._record_unsubs = (self.runner.subscribe(rec.log),
+                                   self.runner.subscribe_notices(rec.log_event))
+            self.record.value = True
+            self.record_file.value = str(path)
+            self.show_message("info", f"recording to {path}", client)
+            return True
+
+    def stop_recording(self) -> None:
+        with self._record_lock:
+            rec, self._recorder = self._recorder, None
+            for unsubscribe in self._record_unsubs:
+                unsubscribe()
+            self._record_unsubs = ()
+            if rec is not None:
+                rec.close()
+                self.show_message("info", f"recording saved to {self.record_file.value}", None)
+            self.record.value = False
+
+    # ------------------------------------------------------------------ display
+    def show_message(self, kind: str, text: str, client: viser.ClientHandle | None) -> None:
+        """Show ``text`` in the message line; a refusal also pops up for ``client``."""
+        color = {"refused": _LEVEL_COLORS["ERROR"], "error": _LEVEL_COLORS["ERROR"],
+                 "on_reset": _LEVEL_COLORS["WARN"]}.get(kind, _LEVEL_COLORS["INFO"])
+        self.message.content = _colored(("⚠ " if kind in ("refused", "error") else "")
+                                        + text, color)
+        if kind == "refused" and client is not None:
+            client.add_notification("Value refused", text, auto_close_seconds=8.0, color="red")
+
+    def notify_all(self, title: str, body: str, color: str, min_interval: float = 0.5) -> None:
+        """A notification in every connected browser (rate-limited per title)."""
+        now = time.monotonic()
+        if now - self._last_toast.get(title, -math.inf) < min_interval:
+            return
+        self._last_toast[title] = now
+        for client in self.server.get_clients().values():
+            client.add_notification(title, body, auto_close_seconds=6.0,
+                                    color=color)  # type: ignore[arg-type]
+
+    def on_event(self, event: Event) -> None:
+        """Show an event of the run (UI thread): log it, notify switches and failures."""
+        log = self._log
+        if log and event.kind == "param_change" == log[0].kind and \
+                event.text.split(":")[0] == log[0].text.split(":")[0]:
+            log.popleft()
+        log.appendleft(event)
+        toast = _TOASTS.get(event.kind)
+        if toast is not None:
+            self.notify_all(toast[0], f"t = {event.t:.2f} s: {event.text}", toast[1])
+        elif event.level == "ERROR":
+            self.notify_all("Simulation paused", event.text, "red")
+        self.events.content = "".join(
+            _colored(f"{e.t:.2f} s  {e.text}", _LEVEL_COLORS.get(e.level, "#495057"))
+            for e in log)
+
+    def update(self, snap: Snapshot) -> None:
+        """Refresh the status line, mode badge and info line (UI thread)."""
+        shown = self._shown
+        text = status_text(snap)
+        if text != shown["status"]:
+            self.status.content = shown["status"] = text
+        if snap.mode != shown["mode"]:
+            shown["mode"] = snap.mode
+            self.mode.content = mode_badge(snap.mode)
+        info = info_text(snap)
+        if info != shown["info"]:
+            self.info.content = shown["info"] = info
+        if snap.playing != shown["playing"]:
+            shown["playing"] = snap.playing
+            self.play.label = "Pause" if snap.playing else "Play"
+        if snap.error != shown["error"]:
+            shown["error"] = snap.error
+            if snap.error:
+                self.show_message("error", f"{snap.error} — press Reset", None)
+        label = speed_label(snap.speed)
+        if self.speed.value != label:
+            self.speed.value = label
+
+    def sync_preset(self, name: str) -> None:
+        """Show ``name`` in the Preset dropdown."""
+        self.preset.options = self._preset_options(name)
+        self.preset.value = self._preset_value(name)
+
+    @staticmethod
+    def _preset_options(current: str) -> tuple[str, ...]:
+        names = tuple(dict.fromkeys(presets.builtin_names() + presets.user_names()))
+        return names if current in names else (CURRENT, *names)
+
+    def _preset_value(self, current: str) -> str:
+        return current if current in self._preset_options(current) else CURRENT

@@ -1,0 +1,149 @@
+"""The 3D view: the aircraft rolling by φ, a ghost at the reference model's φ_rm, and the
+commanded roll angle r as a line across a roll dial.
+
+The mesh is ``static/fighter.obj`` (axes x forward, y left, z up). A positive roll angle
+lowers the right wing: a rotation by +φ about +x. The camera looks from behind, so a
+positive φ turns the aircraft clockwise on screen.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import viser
+
+MESH_FILE = "fighter.obj"
+
+_COLORS: dict[str, tuple[int, int, int]] = {
+    "fuselage": (150, 160, 172),
+    "wings": (132, 143, 156),
+    "canards": (132, 143, 156),
+    "fin": (140, 150, 162),
+    "nozzle": (55, 55, 60),
+    "canopy": (40, 60, 95),
+    "navlight_left": (220, 30, 30),
+    "navlight_right": (30, 180, 60),
+}
+_GHOST = (40, 160, 255)
+_COMMAND = (255, 140, 0)
+_DIAL = (150, 150, 150)
+_DIAL_RADIUS = 1.45
+_DIAL_X = 1.3
+
+
+def static_path(name: str) -> Path:
+    """Path of a file shipped in ``static/`` (package ``clmpc_app.static``)."""
+    try:
+        path = Path(str(resources.files("clmpc_app.static") / name))
+        if path.is_file():
+            return path
+    except (ModuleNotFoundError, TypeError):
+        pass
+    return Path(__file__).resolve().parents[2] / "static" / name
+
+
+def load_obj(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Read the triangles of a Wavefront OBJ file, one entry per ``o`` object.
+
+    Returns
+    -------
+    dict
+        Object name -> (vertices (V, 3) float32, faces (F, 3) uint32, indices local to the
+        object).
+    """
+    verts: list[tuple[float, float, float]] = []
+    objects: dict[str, list[tuple[int, int, int]]] = {}
+    current = "mesh"
+    for line in path.read_text(encoding="utf-8").splitlines():
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        if parts[0] == "o":
+            current = parts[1] if len(parts) > 1 else f"object{len(objects)}"
+        elif parts[0] == "v":
+            verts.append((float(parts[1]), float(parts[2]), float(parts[3])))
+        elif parts[0] == "f":
+            idx = [int(p.split("/")[0]) - 1 for p in parts[1:]]
+            tris = objects.setdefault(current, [])
+            tris.extend((idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1))
+    all_v = np.asarray(verts, dtype=np.float32)
+    out = {}
+    for name, tris in objects.items():
+        faces = np.asarray(tris, dtype=np.int64)
+        used, local = np.unique(faces, return_inverse=True)
+        out[name] = (all_v[used], local.reshape(-1, 3).astype(np.uint32))
+    return out
+
+
+def roll_wxyz(phi_deg: float) -> tuple[float, float, float, float]:
+    """Quaternion (w, x, y, z) of a roll by ``phi_deg`` about +x."""
+    half = math.radians(phi_deg) / 2.0
+    return (math.cos(half), math.sin(half), 0.0, 0.0)
+
+
+class Scene:
+    """Aircraft, ghost and command indicator in a viser scene.
+
+    Parameters
+    ----------
+    server
+        The viser server; the scene is shared by all clients.
+    """
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        scene = server.scene
+        scene.set_up_direction("+z")
+        server.initial_camera.position = (-4.4, -1.3, 1.5)
+        server.initial_camera.look_at = (0.4, 0.0, 0.1)
+        scene.add_grid("/ground", width=8.0, height=8.0, position=(0.0, 0.0, -1.3),
+                       cell_size=0.5, section_size=2.0)
+        parts = load_obj(static_path(MESH_FILE))
+        self.aircraft = scene.add_frame("/aircraft", show_axes=False)
+        self.ghost = scene.add_frame("/ghost", show_axes=False)
+        for name, (v, f) in parts.items():
+            scene.add_mesh_simple(f"/aircraft/{name}", v, f, color=_COLORS.get(name, (150,) * 3),
+                                  side="double", flat_shading=name in ("wings", "canards", "fin"))
+            scene.add_mesh_simple(f"/ghost/{name}", v * 1.001, f, color=_GHOST, opacity=0.28,
+                                  side="double", cast_shadow=False, receive_shadow=False)
+        self._add_dial(scene)
+        self.command = scene.add_frame("/command", show_axes=False)
+        r = _DIAL_RADIUS
+        scene.add_line_segments(
+            "/command/line", np.array([[[_DIAL_X, -r, 0.0], [_DIAL_X, r, 0.0]]], np.float32),
+            _COMMAND, thickness=0.03)
+        self.label = scene.add_label("/command/label", "r = 0°", position=(_DIAL_X, -r - 0.1, 0.0),
+                                     anchor="center-left")
+        self._last = [math.inf, math.inf, math.inf]
+
+    @staticmethod
+    def _add_dial(scene: viser.SceneApi) -> None:
+        r = _DIAL_RADIUS
+        segs = []
+        n = 72
+        for i in range(n):
+            a0, a1 = 2 * math.pi * i / n, 2 * math.pi * (i + 1) / n
+            segs.append([[_DIAL_X, r * math.cos(a0), r * math.sin(a0)],
+                         [_DIAL_X, r * math.cos(a1), r * math.sin(a1)]])
+        for deg in range(-90, 91, 15):
+            a = math.radians(deg)
+            inner = r - (0.16 if deg % 45 == 0 else 0.08)
+            for side in (1.0, -1.0):
+                y, z = -side * math.cos(a), -side * math.sin(a)
+                segs.append([[_DIAL_X, inner * y, inner * z], [_DIAL_X, r * y, r * z]])
+        scene.add_line_segments("/dial", np.asarray(segs, np.float32), _DIAL, thickness=0.012)
+
+    def update(self, phi: float, phi_rm: float, r: float) -> None:
+        """Show roll angle ``phi``, reference ``phi_rm`` and command ``r`` (deg).
+
+        Only angles that moved by more than 0.05° are sent.
+        """
+        for i, (handle, value) in enumerate(((self.aircraft, phi), (self.ghost, phi_rm),
+                                             (self.command, r))):
+            if abs(value - self._last[i]) > 0.05:
+                handle.wxyz = roll_wxyz(value)
+                self._last[i] = value
+                if handle is self.command:
+                    self.label.text = f"r = {value:.0f}°"

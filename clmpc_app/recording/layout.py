@@ -1,0 +1,226 @@
+"""What a clmpc recording contains and how it is laid out in the rerun viewer.
+
+Entity paths and timelines are the contract of DESIGN.md section 3; this module adds extra
+entities (constraint lines, measured state, thresholds, the MPC plan) and never renames or
+drops a contracted one. Every per-sample entity is one multi-scalar ``rr.Scalars`` whose
+series are named (``rr.SeriesLines``, logged once as static) with the export column names,
+so a column of ``--export`` and a series of the recording correspond one to one.
+
+=========================  ====================================  ==========================
+entity                     series (names)                        unit
+=========================  ====================================  ==========================
+``/roll/angle``            phi, phi_rm, r                        deg
+``/roll/rate``             p, p_rm                               deg/s
+``/roll/rate_limits``      p_max, -p_max                         deg/s
+``/roll/measured``         phi_meas, p_meas                      deg, deg/s
+``/control/delta``         delta (applied)                       deg/s²
+``/control/delta_cmd``     delta_cmd (before saturation)         deg/s²
+``/control/delta_limits``  delta_min, delta_max                  deg/s²
+``/control/nu_ad``         nu_ad                                 deg/s²
+``/weights/W``             W0 … W5                               native
+``/weights/W_true``        Wtrue0 … Wtrue5 (W*)                  native
+``/mode``                  mode (0 adaptive, 1 MPC)              –
+``/learning/sigma_min``    sigma_min                             –
+``/learning/rank``         rank                                  –
+``/learning/stack_points`` stack_points                          –
+``/switch/residual``       residual (window RMS)                 rad/s²
+``/switch/thresholds``     eps_tol, eps_back                     rad/s²
+``/mpc/qp_us``             qp_us (0 where no QP ran)             µs
+``/events``                rr.TextLog                            –
+``/mpc/prediction``        rr.LineStrips2D: φ, p, ν_avail plans  see below
+``/mpc/prediction/guides`` rr.LineStrips2D: r, ±p_max            see below
+``/params``                rr.TextDocument (static): the preset  –
+=========================  ====================================  ==========================
+
+The MPC plan is drawn in a 2D view: x is the time ahead of the solve in hundredths of a
+second (:data:`PLAN_X_PER_S` units per second; the first point is the measured state at the
+solve), y is the value in deg, deg/s or deg. Rerun's 2D views point y down, so the strips store
+``-value`` (:data:`PLAN_Y_SIGN`) and the plot reads the right way up; :func:`plan_values`
+undoes it. In the viewer, scrub the timeline and the view shows the latest plan.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from ..records import COLUMNS
+
+TIMELINE_TIME = "sim_time"
+TIMELINE_STEP = "step"
+APPLICATION_ID = "clmpc"
+
+EVENTS = "/events"
+PARAMS_DOC = "/params"
+PLAN = "/mpc/prediction"
+PLAN_GUIDES = "/mpc/prediction/guides"
+
+#: x units per second of time ahead in the plan view.
+PLAN_X_PER_S = 100.0
+#: The plan stores ``PLAN_Y_SIGN * value`` as y (rerun 2D views point y down).
+PLAN_Y_SIGN = -1.0
+#: Instances of :data:`PLAN` in order, and of :data:`PLAN_GUIDES`.
+PLAN_SERIES = ("phi", "p", "nu_avail")
+PLAN_GUIDE_SERIES = ("r", "p_max", "-p_max")
+
+Color = tuple[int, int, int]
+BLUE: Color = (31, 119, 180)
+ORANGE: Color = (255, 127, 14)
+GREEN: Color = (44, 160, 44)
+RED: Color = (214, 39, 40)
+PURPLE: Color = (148, 103, 189)
+GRAY: Color = (127, 127, 127)
+DARK: Color = (60, 60, 60)
+LIGHT_BLUE: Color = (120, 180, 230)
+WEIGHT_COLORS: tuple[Color, ...] = (BLUE, ORANGE, GREEN, RED, PURPLE, (140, 86, 75))
+
+#: Per-sample fields kept by the recorder's buffer (export columns plus a few extras).
+FIELDS: tuple[str, ...] = (
+    "step", "t", "phi", "p", "phi_meas", "p_meas", "phi_rm", "p_rm", "r", "delta",
+    "delta_cmd", "nu_ad", "mode", "rank", "sigma_min", "residual", "qp_us", "delta_min",
+    "delta_max", "p_max", "stack_points",
+)
+#: Fields computed at flush time from other fields or from the parameters.
+DERIVED: tuple[str, ...] = ("-p_max", "eps_tol", "eps_back")
+
+
+@dataclass(frozen=True, slots=True)
+class Series:
+    """One per-sample entity: a multi-scalar ``rr.Scalars`` and its static styling.
+
+    Attributes
+    ----------
+    path
+        Entity path.
+    names
+        Series names; each is a :data:`FIELDS` or :data:`DERIVED` name, or ``W<i>`` /
+        ``Wtrue<i>``.
+    colors
+        One RGB color per series.
+    widths
+        One line width (UI points) per series.
+    step
+        Draw as a staircase (discrete signals such as the mode).
+    """
+
+    path: str
+    names: tuple[str, ...]
+    colors: tuple[Color, ...]
+    widths: tuple[float, ...]
+    step: bool = False
+
+    def styling(self) -> rr.SeriesLines:
+        """The static ``rr.SeriesLines`` of this entity."""
+        mode = rr.components.InterpolationMode.StepAfter if self.step else None
+        return rr.SeriesLines(names=list(self.names), colors=list(self.colors),
+                              widths=list(self.widths), interpolation_mode=mode)
+
+
+def _s(path: str, names: tuple[str, ...], colors: tuple[Color, ...],
+       widths: tuple[float, ...] | None = None, step: bool = False) -> Series:
+    return Series(path, names, colors, widths or (2.0,) * len(names), step)
+
+
+SERIES: tuple[Series, ...] = (
+    _s("/roll/angle", ("phi", "phi_rm", "r"), (BLUE, ORANGE, DARK), (2.0, 1.5, 1.0)),
+    _s("/roll/rate", ("p", "p_rm"), (BLUE, ORANGE), (2.0, 1.5)),
+    _s("/roll/rate_limits", ("p_max", "-p_max"), (RED, RED), (1.0, 1.0)),
+    _s("/roll/measured", ("phi_meas", "p_meas"), (LIGHT_BLUE, GRAY), (1.0, 1.0)),
+    _s("/control/delta", ("delta",), (BLUE,)),
+    _s("/control/delta_cmd", ("delta_cmd",), (LIGHT_BLUE,), (1.0,)),
+    _s("/control/delta_limits", ("delta_min", "delta_max"), (RED, RED), (1.0, 1.0)),
+    _s("/control/nu_ad", ("nu_ad",), (GREEN,), (1.0,)),
+    _s("/weights/W", tuple(f"W{i}" for i in range(6)), WEIGHT_COLORS),
+    _s("/weights/W_true", tuple(f"Wtrue{i}" for i in range(6)), WEIGHT_COLORS, (1.0,) * 6),
+    _s("/mode", ("mode",), (PURPLE,), step=True),
+    _s("/learning/sigma_min", ("sigma_min",), (GREEN,)),
+    _s("/learning/rank", ("rank",), (GRAY,), (1.0,), step=True),
+    _s("/learning/stack_points", ("stack_points",), (DARK,), (1.0,), step=True),
+    _s("/switch/residual", ("residual",), (BLUE,)),
+    _s("/switch/thresholds", ("eps_tol", "eps_back"), (GREEN, RED), (1.0, 1.0)),
+    _s("/mpc/qp_us", ("qp_us",), (GRAY,), (1.0,)),
+)
+SERIES_BY_PATH: dict[str, Series] = {s.path: s for s in SERIES}
+
+#: Export column -> (entity path, series index): where each ``--export`` column is recorded.
+COLUMN_ENTITY: dict[str, tuple[str, int]] = {
+    name: (s.path, i)
+    for s in SERIES for i, name in enumerate(s.names)
+    if name in COLUMNS
+}
+COLUMN_ENTITY.update({f"W{i}": ("/weights/W", i) for i in range(6)})
+COLUMN_ENTITY.update({f"Wtrue{i}": ("/weights/W_true", i) for i in range(6)})
+assert set(COLUMN_ENTITY) == set(COLUMNS) - {"t"}, "every export column is recorded"
+
+PLAN_COLORS: tuple[Color, ...] = (BLUE, ORANGE, GREEN)
+PLAN_LABELS = ("φ plan (deg)", "p plan (deg/s)", "ν_avail plan (deg)")
+GUIDE_COLORS: tuple[Color, ...] = (DARK, RED, RED)
+GUIDE_LABELS = ("r (deg)", "+p_max (deg/s)", "-p_max (deg/s)")
+
+
+def static_styling() -> list[tuple[str, Any]]:
+    """Every static (entity, archetype) pair: series styling and plan legends."""
+    items: list[tuple[str, Any]] = [(s.path, s.styling()) for s in SERIES]
+    radius = rr.Radius.ui_points(1.5)
+    items.append((PLAN, rr.LineStrips2D.from_fields(
+        colors=list(PLAN_COLORS), labels=list(PLAN_LABELS), radii=radius, show_labels=True)))
+    items.append((PLAN_GUIDES, rr.LineStrips2D.from_fields(
+        colors=list(GUIDE_COLORS), labels=list(GUIDE_LABELS), radii=rr.Radius.ui_points(0.75),
+        show_labels=False)))
+    return items
+
+
+def params_document(params: Mapping[str, Any]) -> rr.TextDocument:
+    """The run's parameters as a static TOML document (the preset that reproduces the run)."""
+    from ..presets import to_toml
+
+    text = f"# parameters of this run\n\n```toml\n{to_toml(params)}```\n"  # type: ignore[arg-type]
+    return rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN)
+
+
+def _plot(name: str, *paths: str, legend: bool = True) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(
+        name=name, origin="/", contents=list(paths),
+        plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=legend))
+
+
+def blueprint(horizon_s: float = 1.5) -> rrb.Blueprint:
+    """The default layout: the loop on the left, learning, switch, plan and events on the right.
+
+    Parameters
+    ----------
+    horizon_s
+        MPC prediction horizon (N_p · Δt_MPC), s; sets the plan view's x range.
+    """
+    x_end = horizon_s * PLAN_X_PER_S
+    plan = rrb.Spatial2DView(
+        name="MPC plan at the last solve (x: time ahead, 1/100 s)", origin=PLAN,
+        contents=["$origin/**"],
+        visual_bounds=rrb.VisualBounds2D(x_range=[-0.05 * x_end, 1.05 * x_end],
+                                         y_range=[-100.0, 100.0]))
+    left = rrb.Vertical(
+        _plot("Roll angle φ, φ_rm, r (deg)", "/roll/angle"),
+        _plot("Roll rate p, p_rm and ±p_max (deg/s)", "/roll/rate", "/roll/rate_limits"),
+        _plot("Input δ and its limits (deg/s²)", "/control/delta", "/control/delta_cmd",
+              "/control/delta_limits"),
+        _plot("Weights W vs W* (thin)", "/weights/W", "/weights/W_true"),
+    )
+    right = rrb.Vertical(
+        _plot("History stack: σ_min(Z), rank", "/learning/sigma_min", "/learning/rank"),
+        _plot("Switch residual and ε_tol, ε_back (rad/s²)", "/switch/residual",
+              "/switch/thresholds"),
+        _plot("Mode (0 adaptive, 1 MPC)", "/mode", legend=False),
+        plan,
+        rrb.TextLogView(name="Events", origin=EVENTS),
+        row_shares=[1.0, 1.0, 0.6, 1.4, 1.4],
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(left, right, column_shares=[3.0, 2.0]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=TIMELINE_TIME, state="expanded"),
+    )

@@ -1,0 +1,144 @@
+"""Reading a clmpc ``.rrd`` back into numpy with rerun's own reader (``rerun.chunk``).
+
+For tests, notebooks and cross-checks against ``--export``: :func:`load_recording` reads
+every chunk of the file's recording (also a file without footer, e.g. one cut short) and
+:class:`LoadedRecording` returns the series of an entity sorted by step.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from rerun.chunk import RrdReader
+
+from .layout import PLAN_X_PER_S, PLAN_Y_SIGN, TIMELINE_STEP, TIMELINE_TIME
+
+
+@dataclass(frozen=True, slots=True)
+class ScalarSeries:
+    """One multi-scalar entity: ``values[i, j]`` is series ``names[j]`` at ``step[i]``."""
+
+    step: np.ndarray
+    t: np.ndarray
+    values: np.ndarray
+    names: tuple[str, ...]
+
+    def column(self, name: str) -> np.ndarray:
+        """The values of series ``name``."""
+        return self.values[:, self.names.index(name)]
+
+
+@dataclass(frozen=True, slots=True)
+class LoggedEvent:
+    """A ``/events`` row."""
+
+    t: float
+    step: int
+    level: str
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class LoggedPlan:
+    """One MPC plan: ``t_ahead`` (s, from the solve) and the strips' values in user units."""
+
+    t: float
+    step: int
+    t_ahead: np.ndarray
+    values: dict[str, np.ndarray]
+
+
+@dataclass(slots=True)
+class LoadedRecording:
+    """All temporal rows and static components of a recording, by entity path."""
+
+    path: Path
+    rows: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
+    static: dict[str, dict[str, Any]] = field(default_factory=lambda: defaultdict(dict))
+    timelines: dict[str, set[str]] = field(default_factory=lambda: defaultdict(set))
+    blueprints: int = 0
+
+    @property
+    def entities(self) -> set[str]:
+        """Entity paths with temporal data."""
+        return set(self.rows)
+
+    def _sorted(self, entity: str) -> list[dict[str, Any]]:
+        if entity not in self.rows:
+            raise KeyError(f"no temporal data on {entity} in {self.path}")
+        return sorted(self.rows[entity], key=lambda r: (r[TIMELINE_STEP], r[TIMELINE_TIME]))
+
+    def scalars(self, entity: str) -> ScalarSeries:
+        """The ``rr.Scalars`` rows of ``entity`` sorted by step."""
+        rows = self._sorted(entity)
+        values = np.array([r["Scalars:scalars"] for r in rows], dtype=np.float64)
+        names = tuple(self.static.get(entity, {}).get("SeriesLines:names") or ())
+        return ScalarSeries(_steps(rows), _times(rows), values, names)
+
+    def events(self) -> list[LoggedEvent]:
+        """The ``/events`` rows sorted by step."""
+        out = []
+        for r in self._sorted("/events"):
+            for text, level in zip(r["TextLog:text"], r.get("TextLog:level") or [],
+                                   strict=False):
+                out.append(LoggedEvent(_seconds(r[TIMELINE_TIME]), int(r[TIMELINE_STEP]),
+                                       level, text))
+        return out
+
+    def plans(self, entity: str = "/mpc/prediction",
+              names: tuple[str, ...] = ("phi", "p", "nu_avail")) -> list[LoggedPlan]:
+        """The MPC plans (``rr.LineStrips2D``) with the y sign and x scale undone."""
+        out = []
+        for r in self._sorted(entity):
+            strips = [np.asarray(s, dtype=np.float64) for s in r["LineStrips2D:strips"]]
+            values = {n: s[:, 1] * PLAN_Y_SIGN for n, s in zip(names, strips, strict=False)}
+            out.append(LoggedPlan(_seconds(r[TIMELINE_TIME]), int(r[TIMELINE_STEP]),
+                                  strips[0][:, 0] / PLAN_X_PER_S, values))
+        return out
+
+
+def _seconds(value: Any) -> float:
+    return float(value.total_seconds()) if hasattr(value, "total_seconds") else float(value)
+
+
+def _steps(rows: list[dict[str, Any]]) -> np.ndarray:
+    return np.array([r[TIMELINE_STEP] for r in rows], dtype=np.int64)
+
+
+def _times(rows: list[dict[str, Any]]) -> np.ndarray:
+    return np.array([_seconds(r[TIMELINE_TIME]) for r in rows], dtype=np.float64)
+
+
+def _rows(batch: pa.RecordBatch) -> list[dict[str, Any]]:
+    names = [n for n in batch.schema.names if n != "rerun.controls.RowId"]
+    cols = {n: batch.column(n).to_pylist() for n in names}
+    return [{n: cols[n][i] for n in names} for i in range(batch.num_rows)]
+
+
+def load_recording(path: str | Path) -> LoadedRecording:
+    """Read the (first) recording of ``path``, also if the file has no footer.
+
+    Raises
+    ------
+    RuntimeError
+        If rerun cannot read the file at all.
+    """
+    path = Path(path)
+    reader = RrdReader(path)
+    out = LoadedRecording(path)
+    out.blueprints = len(reader.blueprints())
+    for chunk in reader.stream():
+        rows = _rows(chunk.to_record_batch())
+        entity = chunk.entity_path
+        if chunk.is_static:
+            for r in rows:
+                out.static[entity].update({k: v for k, v in r.items() if v is not None})
+            continue
+        out.timelines[entity].update(chunk.timeline_names)
+        out.rows[entity].extend(rows)
+    return out

@@ -1,0 +1,398 @@
+"""The :class:`Recorder`: step records in, rerun recordings (files, a live gRPC stream) out."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+import uuid
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
+
+import rerun as rr
+
+from ..records import Event, StepRecord
+from .batch import SampleBuffer, send_batch, send_events
+from .layout import APPLICATION_ID, PARAMS_DOC, blueprint, params_document, static_styling
+
+#: Address the live stream binds; never anything else (DESIGN.md section 3).
+LOOPBACK = "127.0.0.1"
+
+
+class RecorderError(RuntimeError):
+    """A recording cannot be started (port in use, already recording to a file, closed)."""
+
+
+@dataclass(slots=True)
+class _Sink:
+    """One rerun stream and where it goes.
+
+    ``announced`` is False until the sink has received its first sample of the current run
+    (then it gets the run's opening event: the preset load, or "recording starts" mid-run).
+    """
+
+    kind: Literal["file", "grpc"]
+    stream: rr.RecordingStream
+    target: str
+    announced: bool = False
+
+    def close(self) -> None:
+        self.stream.flush()
+        self.stream.disconnect()
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((LOOPBACK, 0))
+        return int(s.getsockname()[1])
+
+
+def _check_port_free(port: int) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((LOOPBACK, port))
+        except OSError as exc:
+            raise RecorderError(f"rerun port {port} on {LOOPBACK} is in use ({exc.strerror}); "
+                                "pick another with --rerun-port") from None
+
+
+def _wait_listening(port: int, timeout_s: float = 3.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(0.2)
+            if s.connect_ex((LOOPBACK, port)) == 0:
+                return
+        if time.monotonic() > deadline:
+            raise RecorderError(f"the rerun gRPC server did not start on {LOOPBACK}:{port}")
+        time.sleep(0.02)
+
+
+class Recorder:
+    """Consumes :class:`~clmpc_app.records.StepRecord` s and writes them to rerun.
+
+    Build one with :meth:`to_file` or :meth:`serve_grpc`; see the package docstring for the
+    whole API and the thread model.
+
+    Parameters
+    ----------
+    params
+        Parameters of the run (preset name, thresholds, MPC horizon, the ``/params`` doc).
+    batch_size
+        Samples buffered before they are sent.
+    max_latency_s
+        Wall-clock time after which buffered samples are sent even if the batch is not full.
+    announce
+        Log the run's opening event (preset load at step 0, "recording starts" later).
+    """
+
+    def __init__(self, params: Mapping[str, Any], *, batch_size: int = 1000,
+                 max_latency_s: float = 0.5, announce: bool = True) -> None:
+        if batch_size < 1:
+            raise ValueError("batch_size must be >= 1")
+        self._params = params
+        self._thresholds = _thresholds(params)
+        self._batch_size = int(batch_size)
+        self._max_latency_s = float(max_latency_s)
+        self._announce = announce
+        self._lock = threading.Lock()
+        self._buf = SampleBuffer()
+        self._run_id = uuid.uuid4().hex
+        self._run = 1
+        self._file: _Sink | None = None
+        self._live: _Sink | None = None        # receives the current run's data
+        self._server: _Sink | None = None      # owns the gRPC server (kept until close)
+        self._port: int | None = None
+        self._external: set[Event] = set()
+        self._last: tuple[float, int] | None = None
+        self._last_flush = time.perf_counter()
+        self._closed = False
+        self.connect_hint: str | None = None
+        self.files: list[Path] = []
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def to_file(cls, path: str | Path, params: Mapping[str, Any], **kwargs: Any) -> Recorder:
+        """A recorder writing ``path`` (an ``.rrd``), with the default blueprint."""
+        rec = cls(params, **kwargs)
+        rec.start_file(path)
+        return rec
+
+    @classmethod
+    def serve_grpc(cls, port: int, params: Mapping[str, Any], **kwargs: Any) -> Recorder:
+        """A recorder serving a live gRPC stream on 127.0.0.1:``port`` (0: any free port).
+
+        The server buffers the session for viewers that connect late; ``connect_hint`` is the
+        command that opens it. ``max_latency_s`` defaults to 0.1 s here.
+
+        Raises
+        ------
+        RecorderError
+            If the port is in use or the server does not start.
+        """
+        kwargs.setdefault("max_latency_s", 0.1)
+        rec = cls(params, **kwargs)
+        rec._start_server(port)
+        return rec
+
+    def _new_stream(self) -> rr.RecordingStream:
+        return rr.RecordingStream(APPLICATION_ID, recording_id=self._run_id)
+
+    def _blueprint(self) -> Any:
+        p = self._params
+        return blueprint(p["mpc.horizon"] * p["mpc.dt"])
+
+    def _init_stream(self, stream: rr.RecordingStream) -> None:
+        stream.send_recording_name(f"{self._params['name']} · run {self._run}")
+        for path, archetype in static_styling():
+            stream.log(path, archetype, static=True)
+        stream.log(PARAMS_DOC, params_document(self._params), static=True)
+
+    def _start_server(self, port: int) -> None:
+        port = _free_port() if port == 0 else int(port)
+        _check_port_free(port)
+        stream = self._new_stream()
+        stream.set_sinks(rr.GrpcServerSink(bind_ip=LOOPBACK, port=port),
+                         default_blueprint=self._blueprint())
+        _wait_listening(port)
+        self._init_stream(stream)
+        self._port = port
+        self._server = self._live = _Sink("grpc", stream, self.url or "")
+        self.connect_hint = f"rerun --connect {self.url}"
+
+    def _open_file(self, path: Path) -> _Sink:
+        stream = self._new_stream()
+        stream.set_sinks(rr.FileSink(path), default_blueprint=self._blueprint())
+        self._init_stream(stream)
+        self.files.append(path)
+        return _Sink("file", stream, str(path))
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def url(self) -> str | None:
+        """``rerun+http://127.0.0.1:PORT/proxy`` of the live stream, or None."""
+        return None if self._port is None else f"rerun+http://{LOOPBACK}:{self._port}/proxy"
+
+    @property
+    def port(self) -> int | None:
+        """Port of the live stream, or None."""
+        return self._port
+
+    @property
+    def path(self) -> Path | None:
+        """The file being recorded, or None."""
+        return None if self._file is None else Path(self._file.target)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    # ------------------------------------------------------------------ file toggle
+    def start_file(self, path: str | Path) -> Path:
+        """Start recording to ``path`` (the dashboard's Record toggle); returns the path.
+
+        Samples logged from now on go to the file (and to the live stream, if any).
+
+        Raises
+        ------
+        RecorderError
+            If a file is already being recorded or the recorder is closed.
+        """
+        path = Path(path)
+        with self._lock:
+            self._check_open()
+            if self._file is not None:
+                raise RecorderError(f"already recording to {self._file.target}")
+            self._flush_locked()
+            self._file = self._open_file(path)
+        return path
+
+    def stop_file(self) -> Path | None:
+        """Finish the file being recorded (flush, footer) and return its path, or None."""
+        with self._lock:
+            if self._file is None:
+                return None
+            self._flush_locked()
+            sink, self._file = self._file, None
+            sink.close()
+        return Path(sink.target)
+
+    # ------------------------------------------------------------------ logging
+    def log(self, rec: StepRecord) -> None:
+        """Buffer one sample (and its events and MPC plan); send when the batch is due.
+
+        Cheap (a list append; the conversion happens per batch); call it for every record,
+        from the thread that steps the simulation, and do not mutate the record afterwards.
+        Does nothing once closed.
+        """
+        with self._lock:
+            if self._closed:
+                return
+            self._buf.records.append(rec)
+            if rec.events:
+                self._queue_events(rec.events)
+            self._last = (rec.t, rec.step)
+            if (len(self._buf) >= self._batch_size
+                    or time.perf_counter() - self._last_flush >= self._max_latency_s):
+                self._flush_locked()
+
+    def log_event(self, event: Event) -> None:
+        """Log an event from outside the record stream now (any thread).
+
+        For param changes from the dashboard, preset loads and the like. An event logged
+        here and also attached to a later record (as ``Simulation.set_params`` does) is
+        recorded once.
+        """
+        with self._lock:
+            if self._closed:
+                return
+            self._external.add(event)
+            for sink in self._sinks():
+                send_events(sink.stream, [event])
+
+    def log_events(self, events: Iterable[Event]) -> None:
+        """:meth:`log_event` for each of ``events``."""
+        for event in events:
+            self.log_event(event)
+
+    def _queue_events(self, events: Iterable[Event]) -> None:
+        for event in events:
+            if event in self._external:
+                self._external.discard(event)
+            else:
+                self._buf.events.append(event)
+
+    def set_params(self, params: Mapping[str, Any]) -> None:
+        """Tell the recorder about live parameter changes (switch thresholds in the plots)."""
+        with self._lock:
+            self._flush_locked()
+            self._params = params
+            self._thresholds = _thresholds(params)
+
+    def new_run(self, params: Mapping[str, Any]) -> None:
+        """Begin a new run (dashboard Reset or preset load): t restarts at 0.
+
+        The live stream continues as a new recording in the same viewer (the run's data
+        never overlay the previous run's on the timeline); a file continues in a numbered
+        sibling (``name-run2.rrd``, …), listed in :attr:`files`.
+        """
+        with self._lock:
+            self._check_open()
+            self._flush_locked()
+            self._params = params
+            self._thresholds = _thresholds(params)
+            self._run += 1
+            self._run_id = uuid.uuid4().hex
+            self._last = None
+            self._external.clear()
+            if self._live is not None:
+                self._next_live_run()
+            if self._file is not None:
+                old, self._file = self._file, None
+                old.close()
+                base = Path(self.files[0])
+                self._file = self._open_file(
+                    base.with_name(f"{base.stem}-run{self._run}{base.suffix}"))
+
+    def _next_live_run(self) -> None:
+        if self._live is not None and self._live is not self._server:
+            self._live.close()
+        stream = self._new_stream()
+        stream.set_sinks(rr.GrpcSink(self.url), default_blueprint=self._blueprint())
+        self._init_stream(stream)
+        self._live = _Sink("grpc", stream, self.url or "")
+
+    # ------------------------------------------------------------------ flushing
+    def _sinks(self) -> list[_Sink]:
+        return [s for s in (self._live, self._file) if s is not None]
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RecorderError("the recorder is closed")
+
+    def _opening_events(self, buf: SampleBuffer) -> None:
+        """The first sample a sink gets in a run opens with a preset-load or start event.
+
+        A run whose first record already carries a preset-load event (the dashboard runner's
+        ``load_preset``) keeps that one only.
+        """
+        first = buf.records[0]
+        step, t = first.step, first.t
+        p = self._params
+        loaded = any(e.kind == "preset_load" and e.step == step for e in buf.events)
+        for sink in self._sinks():
+            if sink.announced:
+                continue
+            sink.announced = True
+            if not self._announce or (step == 0 and loaded):
+                continue
+            if step == 0:
+                text = (f"preset load: {p['name']} (controller {p['controller']}, "
+                        f"{p['sim.duration']:g} s at dt = {p['sim.dt']:g} s)")
+                kind = "preset_load"
+            else:
+                text = f"recording starts at t = {t:.2f} s (preset {p['name']})"
+                kind = "info"
+            send_events(sink.stream, [Event(t, step, kind, text)])  # type: ignore[arg-type]
+
+    def _flush_locked(self) -> None:
+        self._last_flush = time.perf_counter()
+        if not self._buf.records and not self._buf.events:
+            return
+        buf = self._buf.take()
+        if buf.records:
+            self._opening_events(buf)
+        send_batch([s.stream for s in self._sinks()], buf, self._thresholds)
+
+    def flush(self) -> None:
+        """Send everything buffered now (e.g. when the dashboard pauses)."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def close(self, reason: str | None = None) -> None:
+        """Flush and close every sink (a file gets its footer); idempotent.
+
+        Parameters
+        ----------
+        reason
+            If given (e.g. "interrupted"), a WARN event "recording stopped: REASON" is logged
+            at the last recorded sample first.
+        """
+        with self._lock:
+            if self._closed:
+                return
+            if reason and self._last is not None:
+                t, step = self._last
+                self._buf.events.append(Event(t, step, "info", f"recording stopped: {reason}",
+                                              "WARN"))
+            try:
+                self._flush_locked()
+            finally:
+                self._closed = True
+                sinks: list[_Sink] = []
+                for sink in (self._file, self._live, self._server):
+                    if sink is not None and all(sink is not s for s in sinks):
+                        sinks.append(sink)
+                self._file = self._live = self._server = None
+                for sink in sinks:
+                    sink.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close(None if exc_type is None else f"{exc_type.__name__}")
+
+    def __repr__(self) -> str:
+        where = [s.target for s in self._sinks()]
+        return f"Recorder(run={self._run}, sinks={where}, closed={self._closed})"
+
+
+def _thresholds(params: Mapping[str, Any]) -> dict[str, float]:
+    return {"eps_tol": float(params["switch.eps_tol"]),
+            "eps_back": float(params["switch.eps_back"])}

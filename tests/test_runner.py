@@ -1,0 +1,351 @@
+"""In-process tests of :mod:`clmpc_app.runner`: transport, parameter updates, failures."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+
+from clmpc_app import presets
+from clmpc_app.params import ParamError, Params
+from clmpc_app.records import Event, StepRecord
+from clmpc_app.runner import SPEED_FASTEST, Runner, check_speed, speed_label
+
+
+def wait_for(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return pred()
+
+
+@pytest.fixture
+def make_runner() -> Iterator[Callable[..., Runner]]:
+    made: list[Runner] = []
+
+    def make(params: Params | None = None, **kw) -> Runner:
+        runner = Runner(params or presets.load("paper"), **kw).start()
+        made.append(runner)
+        return runner
+
+    yield make
+    for runner in made:
+        runner.stop()
+        assert not runner.alive
+
+
+def test_live_value_reaches_the_simulation_at_the_next_step(make_runner) -> None:
+    runner = make_runner()
+    records: list[StepRecord] = []
+    runner.subscribe(records.append)
+    result = runner.set_param("limits.p_max", 55.0)
+    assert result.live == ("limits.p_max",) and result.on_reset == ()
+    runner.step()
+    assert runner.wait_applied()
+    assert records[-1].p_max == pytest.approx(55.0)
+    assert runner.sim_params["limits.p_max"] == 55.0
+
+
+def test_live_value_while_playing_changes_every_later_step(make_runner) -> None:
+    runner = make_runner(playing=True, speed=SPEED_FASTEST)
+    records: list[StepRecord] = []
+    runner.subscribe(records.append)
+    assert wait_for(lambda: len(records) > 50)
+    runner.set_param("limits.p_max", 42.0)
+    n = len(records)
+    assert wait_for(lambda: len(records) > n + 20)
+    later = records[n + 1:]
+    assert later and all(r.p_max == pytest.approx(42.0) for r in later)
+
+
+def test_pause_stops_time(make_runner) -> None:
+    runner = make_runner(playing=True)
+    assert wait_for(lambda: runner.snapshot().t > 0.1)
+    runner.pause()
+    assert runner.wait_applied()
+    t1 = runner.snapshot().t
+    time.sleep(0.3)
+    snap = runner.snapshot()
+    assert snap.t == t1 and not snap.playing and snap.measured_speed == 0.0
+
+
+def test_step_advances_exactly_one_sample(make_runner) -> None:
+    runner = make_runner()
+    k0 = runner.snapshot().step
+    runner.step()
+    assert runner.wait_applied()
+    time.sleep(0.1)
+    snap = runner.snapshot()
+    assert snap.step == k0 + 1 and snap.t == pytest.approx(0.01) and not snap.playing
+    n = runner.step_mpc_interval()
+    assert n == 5 and runner.wait_applied()
+    assert runner.snapshot().step == k0 + 1 + n
+
+
+def test_step_while_playing_pauses_then_steps(make_runner) -> None:
+    runner = make_runner(playing=True)
+    assert wait_for(lambda: runner.snapshot().step > 5)
+    runner.step()
+    assert runner.wait_applied()
+    k = runner.snapshot().step
+    time.sleep(0.1)
+    assert runner.snapshot().step == k and not runner.snapshot().playing
+
+
+@pytest.mark.parametrize("playing", [True, False])
+def test_reset_restarts_at_zero_with_current_params(make_runner, playing: bool) -> None:
+    runner = make_runner(playing=True, speed=5.0)
+    assert wait_for(lambda: runner.snapshot().t > 0.5)
+    if not playing:
+        runner.pause()
+    runner.set_params({"adaptive.gamma_w": 3.0, "mpc.horizon": 20})
+    generation = runner.snapshot().generation
+    runner.reset()
+    assert runner.wait_applied()
+    snap = runner.snapshot()
+    assert snap.generation == generation + 1
+    assert snap.playing is playing
+    assert snap.t < 0.2 if playing else snap.t == 0.0
+    assert runner.sim_params["adaptive.gamma_w"] == 3.0
+    assert runner.sim_params["mpc.horizon"] == 20
+    assert snap.pending == ()
+
+
+def test_reset_subscribers_see_the_rebuild(make_runner) -> None:
+    runner = make_runner()
+    seen: list[tuple[Params, int]] = []
+    runner.subscribe_reset(lambda p, g: seen.append((p, g)))
+    records: list[StepRecord] = []
+    runner.subscribe(records.append)
+    runner.reset()
+    runner.step()
+    assert runner.wait_applied()
+    assert [g for _, g in seen] == [1]
+    assert any("restarted at t = 0" in e.text for e in records[0].events)
+
+
+def test_rebuild_only_values_wait_for_reset(make_runner) -> None:
+    runner = make_runner(playing=True, speed=SPEED_FASTEST)
+    result = runner.set_param("adaptive.stack_size", 20)
+    assert result.live == () and result.on_reset == ("adaptive.stack_size",)
+    assert wait_for(lambda: runner.snapshot().step > 200)
+    assert runner.sim_params["adaptive.stack_size"] == 10
+    assert runner.pending == {"adaptive.stack_size": 20}
+    assert runner.snapshot().pending == ("adaptive.stack_size",)
+    assert runner.params["adaptive.stack_size"] == 20
+    runner.reset()
+    assert runner.wait_applied()
+    assert runner.sim_params["adaptive.stack_size"] == 20 and runner.pending == {}
+
+
+def test_rebuild_only_value_set_back_is_no_longer_pending(make_runner) -> None:
+    runner = make_runner()
+    runner.set_param("mpc.horizon", 25)
+    assert runner.pending == {"mpc.horizon": 25}
+    assert runner.set_param("mpc.horizon", 30).on_reset == ()
+    assert runner.pending == {}
+
+
+@pytest.mark.parametrize(("key", "value"), [
+    ("switch.eps_tol", -1.0),                # out of range
+    ("switch.eps_tol", 0.9),                 # must stay below eps_back = 0.5
+    ("adaptive.gamma_w", "fast"),            # wrong type
+    ("mpc.horizon", 2.5),                    # not an integer
+    ("mpc.control_horizon", 50),             # exceeds the horizon
+    ("switch.eps", 0.1),                     # unknown key
+    ("plant.W", [1.0, 2.0]),                 # wrong length
+])
+def test_invalid_value_is_refused_and_changes_nothing(make_runner, key: str,
+                                                      value: object) -> None:
+    runner = make_runner()
+    before = runner.params
+    with pytest.raises(ParamError):
+        runner.set_param(key, value)
+    assert runner.params == before
+    runner.step()
+    assert runner.wait_applied()
+    assert runner.sim_params == before and runner.error is None
+
+
+def test_speed_is_validated() -> None:
+    assert check_speed(0.1) == 0.1 and check_speed(10) == 10.0
+    assert check_speed(SPEED_FASTEST) == SPEED_FASTEST
+    for bad in (0.05, 11.0, float("nan"), -1.0, True):
+        with pytest.raises(ParamError):
+            check_speed(bad)  # type: ignore[arg-type]
+    assert speed_label(0.25) == "0.25×" and speed_label(SPEED_FASTEST) == "max"
+
+
+def test_real_time_pacing(make_runner) -> None:
+    runner = make_runner(playing=True)
+    t0, w0 = runner.snapshot().t, time.monotonic()
+    time.sleep(1.0)
+    rate = (runner.snapshot().t - t0) / (time.monotonic() - w0)
+    assert 0.85 < rate < 1.15
+    runner.set_speed(4.0)
+    t0, w0 = runner.snapshot().t, time.monotonic()
+    time.sleep(0.75)
+    rate = (runner.snapshot().t - t0) / (time.monotonic() - w0)
+    assert 3.4 < rate < 4.6
+    assert runner.snapshot().slips == 0
+
+
+def test_concurrent_updates_never_corrupt_state(make_runner) -> None:
+    runner = make_runner(playing=True, speed=SPEED_FASTEST)
+    errors: list[BaseException] = []
+    last: dict[str, float] = {}
+    keys = ("adaptive.gamma_w", "adaptive.gamma_wb", "limits.p_max", "switch.dwell")
+
+    def hammer(key: str, base: float) -> None:
+        try:
+            for i in range(200):
+                value = base + (i % 17) * 0.1
+                runner.set_param(key, value, source=f"thread {key}")
+                last[key] = value
+                if i % 50 == 0:
+                    runner.snapshot()
+        except BaseException as exc:
+            errors.append(exc)
+
+    def transport() -> None:
+        try:
+            for i in range(20):
+                (runner.pause if i % 2 else runner.play)()
+                runner.step()
+                with pytest.raises(ParamError):
+                    runner.set_param("switch.eps_tol", 5.0)
+                time.sleep(0.002)
+            runner.play()
+        except BaseException as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=hammer, args=(k, 2.0 + j)) for j, k in enumerate(keys)]
+    threads += [threading.Thread(target=hammer, args=("adaptive.gamma_w", 3.0)),
+                threading.Thread(target=transport)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(30)
+    assert not errors
+    assert runner.wait_applied()
+    runner.pause()
+    runner.step()
+    assert runner.wait_applied()
+    assert runner.alive and runner.error is None
+    sim, accepted = runner.sim_params, runner.params
+    for key in keys:
+        assert sim[key] == accepted[key]
+    for key in keys[1:]:
+        assert sim[key] == pytest.approx(last[key])
+    k = runner.snapshot().step
+    runner.step()
+    assert runner.wait_applied() and runner.snapshot().step == k + 1
+
+
+def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner) -> None:
+    runner = make_runner(playing=True)
+    notices: list[Event] = []
+    runner.subscribe_notices(notices.append)
+
+    def broken(rec: StepRecord) -> None:
+        if rec.step == 20:
+            raise RuntimeError("disk full")
+
+    runner.subscribe(broken)
+    assert wait_for(lambda: runner.error is not None)
+    snap = runner.snapshot()
+    assert "disk full" in (snap.error or "") and not snap.playing and runner.alive
+    assert notices and notices[-1].level == "ERROR" and "disk full" in notices[-1].text
+    assert runner.play() is False
+    runner.reset()
+    assert runner.wait_applied()
+    assert runner.error is None and runner.snapshot().t < 0.2
+    assert runner.play() is True
+    assert wait_for(lambda: runner.snapshot().t > 0.3)
+    assert runner.error is None
+
+
+def test_simulation_exception_pauses_without_killing_the_thread(make_runner) -> None:
+    runner = make_runner()
+
+    def explode() -> StepRecord:
+        raise FloatingPointError("boom")
+
+    runner._sim.step = explode  # type: ignore[method-assign]
+    runner.play()
+    assert wait_for(lambda: runner.error is not None)
+    assert "simulation error at t = 0.00 s" in (runner.error or "") and runner.alive
+    runner.reset()
+    runner.step()
+    assert runner.wait_applied() and runner.error is None and runner.snapshot().step == 1
+
+
+def test_divergence_pauses_with_the_message(make_runner) -> None:
+    params = presets.load("paper").replace({"sim.phi_limit": 10.0, "sim.x0": (30.0, 0.0)})
+    runner = make_runner(params, playing=True)
+    assert wait_for(lambda: runner.error is not None)
+    snap = runner.snapshot()
+    assert snap.diverged and not snap.playing and "divergence" in (snap.error or "")
+
+
+def test_finished_run_pauses_and_play_restarts(make_runner) -> None:
+    params = presets.load("paper").replace({"sim.duration": 0.2})
+    runner = make_runner(params, playing=True, speed=SPEED_FASTEST)
+    assert wait_for(lambda: runner.snapshot().finished)
+    snap = runner.snapshot()
+    assert not snap.playing and snap.step == snap.n_samples == 21
+    assert runner.play()
+    assert runner.wait_applied()
+    assert runner.snapshot().generation == snap.generation + 1
+
+
+def test_load_preset_rebuilds_and_unknown_is_refused(make_runner) -> None:
+    runner = make_runner(presets.load("paper").replace({"adaptive.gamma_w": 1.0}),
+                         playing=True, speed=5.0)
+    assert wait_for(lambda: runner.snapshot().t > 0.3)
+    seen: list[tuple[str, str]] = []
+    runner.subscribe_params(lambda p, s: seen.append((p["name"], s)))
+    runner.load_preset("paper")
+    assert runner.wait_applied()
+    assert runner.snapshot().t < 0.3 and runner.sim_params["adaptive.gamma_w"] == 6.0
+    assert seen == [("paper", "preset")]
+    with pytest.raises(ParamError):
+        runner.load_preset("no-such-preset")
+
+
+def test_perturb_plant_flips_w0_live_and_restore(make_runner) -> None:
+    runner = make_runner()
+    w = runner.perturb_plant()
+    assert w[0] == pytest.approx(-0.8)
+    records: list[StepRecord] = []
+    runner.subscribe(records.append)
+    runner.step()
+    assert runner.wait_applied()
+    assert records[-1].W_true[0] == pytest.approx(-0.8)
+    assert any(e.kind == "plant_change" for e in records[-1].events)
+    runner.restore_plant()
+    runner.step()
+    assert runner.wait_applied()
+    assert records[-1].W_true[0] == pytest.approx(0.8)
+
+
+def test_unsubscribe_stops_delivery(make_runner) -> None:
+    runner = make_runner(playing=True, speed=SPEED_FASTEST)
+    got: list[StepRecord] = []
+    unsubscribe = runner.subscribe(got.append)
+    assert wait_for(lambda: len(got) > 10)
+    unsubscribe()
+    n = len(got)
+    time.sleep(0.1)
+    assert len(got) == n
+
+
+def test_stop_ends_the_thread() -> None:
+    runner = Runner(presets.load("paper"), playing=True).start()
+    assert runner.alive
+    runner.stop()
+    assert not runner.alive
