@@ -70,7 +70,8 @@ class HistoryStack:
         self.zd = np.zeros(self.m)                # Σ z_j Δ̂_j
         self._lam2 = (0.0, 0.0)                   # two smallest eigenvalues of Ω
         self._q2 = np.zeros((2, self.m))
-        self._zt = np.zeros((2, 0))
+        self._zt_cols: list[tuple[float, float]] = []
+        self._z00_min = 0.0
         self.version = getattr(self, "version", -1) + 1  # bumped on every change of the data
 
     @property
@@ -82,6 +83,10 @@ class HistoryStack:
         norm = math.sqrt(float(x @ x))
         if norm == 0.0 or not math.isfinite(norm) or not math.isfinite(dhat):
             return False
+        if self.rank >= self.m and self._last is not None:
+            d = x - self._last
+            if float(d @ d) < (self.novelty_tol * norm) ** 2:
+                return False
         v = x / norm if self.normalize else x
         if self.rank < self.m:
             vn = 1.0 if self.normalize else norm
@@ -95,11 +100,6 @@ class HistoryStack:
             self.rank += 1
             self._update_sigma()
             return True
-        last = self._last
-        if last is not None:
-            d = x - last
-            if float(d @ d) < (self.novelty_tol * norm) ** 2:
-                return False
         if self.count < self.capacity:
             self._store(self.count, x, v, dhat)
             self.count += 1
@@ -127,24 +127,33 @@ class HistoryStack:
         self.sigma_min = float(np.sqrt(max(lam[0], 0.0)))
         self._lam2 = (float(lam[0]), float(lam[1]))
         self._q2 = vec[:, :2].T.copy()                   # two bottom eigenvectors of Ω
-        self._zt = self._q2 @ self.zn[:, : self.count]   # stored columns in that basis
+        zt = self._q2 @ self.zn[:, : self.count]         # stored columns in that basis
+        self._zt_cols = [(float(a), float(b)) for a, b in zt.T]
+        self._z00_min = float(np.min(zt[0] ** 2))
 
     def _replace(self, x: np.ndarray, v: np.ndarray, dhat: float) -> bool:
         # Cheap exact screens before any eigen-decomposition. With Ω_i = Ω − z_i z_iᵀ + v vᵀ
         # and u₁, u₂ the bottom eigenvectors of Ω, Cauchy interlacing gives
         # λ_min(Ω_i) ≤ λ_min(C_i), C_i = [u₁ u₂]ᵀ Ω_i [u₁ u₂] (2 × 2), so slot i can raise
         # λ_min(Ω) = λ₁ only if λ_min(C_i) > λ₁ (and, from C_i's corner, (u₁·v)² > (u₁·z_i)²).
-        v0, v1 = (float(a) for a in self._q2 @ v)
-        z0, z1 = self._zt
-        lam1, lam2 = self._lam2
-        a = lam1 + v0 * v0 - z0 * z0
-        d = lam2 + v1 * v1 - z1 * z1
-        b = v0 * v1 - z0 * z1
-        c_min = 0.5 * (a + d) - np.sqrt(0.25 * (a - d) ** 2 + b * b)
-        better = c_min > lam1
-        if not better.any():
+        v0, v1 = self._q2 @ v
+        v0, v1 = float(v0), float(v1)
+        v00 = v0 * v0
+        if v00 <= self._z00_min:
             return False
-        slots = np.flatnonzero(better)
+        gap = self._lam2[1] - self._lam2[0]
+        v11, v01 = gap + v1 * v1, v0 * v1
+        # C_i − λ₁I ≻ 0 ⇔ α > 0, δ > 0 and αδ > β² (α, δ the diagonal, β the off-diagonal).
+        slots = []
+        for i, (z0, z1) in enumerate(self._zt_cols):
+            alpha = v00 - z0 * z0
+            if alpha > 0.0:
+                delta = v11 - z1 * z1
+                beta = v01 - z0 * z1
+                if delta > 0.0 and alpha * delta > beta * beta:
+                    slots.append(i)
+        if not slots:
+            return False
         zn = self.zn[:, slots]
         omegas = (self._omega + np.outer(v, v))[None, :, :] - np.einsum("ik,jk->kij", zn, zn)
         lam_min = np.linalg.eigvalsh(omegas)[:, 0]
@@ -152,7 +161,7 @@ class HistoryStack:
         candidate = float(np.sqrt(max(lam_min[best], 0.0)))
         if candidate <= self.sigma_min:
             return False
-        self._store(int(slots[best]), x, v, dhat)
+        self._store(slots[best], x, v, dhat)
         self._update_sigma()
         return True
 

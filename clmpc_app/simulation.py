@@ -323,29 +323,8 @@ class Simulation:
             events.append(Event(t, k, "switch_back", text, "WARN"))
 
         if self.mode == MODE_MPC:
-            lo = (lv.d_min + nu_ad - nu_fb - self._bump) / self._kb
-            hi = (lv.d_max + nu_ad - nu_fb - self._bump) / self._kb
-            if self._mpc_phase == 0:
-                x = np.array((phi_m, p_m))
-                sol = self.mpc.solve(x, self._nu_avail, r, lo, hi, lv.p_plan)  # type: ignore[union-attr]
-                qp_us = sol.solve_us
-                self.qp_solves += 1
-                nu_prev = self._nu_avail
-                if sol.ok:
-                    self._nu_avail = nu_prev + float(sol.du[0])
-                    pred = self.mpc.predict(x, nu_prev, sol.du)  # type: ignore[union-attr]
-                    tp = t + self.mpc.settings.dt * np.arange(1, self.mpc.np + 1)  # type: ignore[union-attr]
-                    nu_plan = nu_prev + np.cumsum(sol.du)
-                    prediction = Prediction(tp, pred[:, 0] * DEG, pred[:, 1] * DEG,
-                                            nu_plan * DEG)
-                else:
-                    self.qp_failures += 1
-                    events.append(Event(t, k, "qp_failure",
-                                        f"QP failure ({sol.status}, {sol.iterations} "
-                                        "iterations): holding the last feasible input", "WARN"))
-            self._mpc_phase = (self._mpc_phase + 1) % self._mpc_every
-            self._nu_avail = min(max(self._nu_avail, lo), hi)
-            delta_mpc = self._mpc_delta(nu_fb, nu_ad, self._nu_avail)
+            delta_mpc, prediction, qp_us = self._mpc_input(t, k, phi_m, p_m, r, nu_fb, nu_ad,
+                                                           events)
             if decision == "to_mpc":  # bumpless: start from the adaptive law's δ
                 self._bump = delta_adapt + self._bump - delta_mpc
             delta_cmd = delta_mpc + self._bump
@@ -362,14 +341,8 @@ class Simulation:
             stack.count, tuple(events), prediction,
         )
 
-        # --- learning (explicit Euler)
         if self._learns:
-            mat, off = self._learning_map()
-            w_next = mat @ w + off
-            if self.mode != MODE_MPC:
-                e_pb = (ref.phi - phi_m) * lv.pb[0] + (ref.p - p_m) * lv.pb[1]
-                w_next -= (dt * lv.gamma_w * e_pb) * bx
-            self.w = w_next
+            self._learn(w, bx, ref.phi - phi_m, ref.p - p_m)
 
         # --- plant, reference model, input integral
         self.phi, self.p = rk4_step(phi, p, delta, lv.w_true, dt)
@@ -390,6 +363,47 @@ class Simulation:
                 "run stopped", "ERROR"),)
         self.wall_s += time.perf_counter() - t0
         return rec
+
+    def _mpc_input(self, t: float, k: int, phi_m: float, p_m: float, r: float, nu_fb: float,
+                   nu_ad: float, events: list[Event]) -> tuple[float, Prediction | None, float]:
+        """δ of eq. (12) in MPC mode: a QP every Δt_MPC, ν_avail held and clipped to (14)."""
+        lv, kb = self._live, self._kb
+        lo = (lv.d_min + nu_ad - nu_fb - self._bump) / kb
+        hi = (lv.d_max + nu_ad - nu_fb - self._bump) / kb
+        prediction = None
+        qp_us = 0.0
+        if self._mpc_phase == 0:
+            mpc = self.mpc
+            assert mpc is not None
+            x = np.array((phi_m, p_m))
+            nu_prev = self._nu_avail
+            sol = mpc.solve(x, nu_prev, r, lo, hi, lv.p_plan)
+            qp_us = sol.solve_us
+            self.qp_solves += 1
+            if sol.ok:
+                self._nu_avail = nu_prev + float(sol.du[0])
+                pred = mpc.predict(x, nu_prev, sol.du)
+                tp = t + mpc.settings.dt * np.arange(1, mpc.np + 1)
+                prediction = Prediction(tp, pred[:, 0] * DEG, pred[:, 1] * DEG,
+                                        (nu_prev + np.cumsum(sol.du)) * DEG)
+            else:
+                self.qp_failures += 1
+                events.append(Event(t, k, "qp_failure",
+                                    f"QP failure ({sol.status}, {sol.iterations} iterations): "
+                                    "holding the last feasible input", "WARN"))
+        self._mpc_phase = (self._mpc_phase + 1) % self._mpc_every
+        self._nu_avail = min(max(self._nu_avail, lo), hi)
+        return self._mpc_delta(nu_fb, nu_ad, self._nu_avail), prediction, qp_us
+
+    def _learn(self, w: np.ndarray, bx: np.ndarray, e_phi: float, e_p: float) -> None:
+        """One explicit-Euler step of eq. (9)+(10) (adaptive) or eq. (18) (MPC)."""
+        mat, off = self._learning_map()
+        w_next = mat @ w + off
+        if self.mode != MODE_MPC:
+            lv = self._live
+            e_pb = e_phi * lv.pb[0] + e_p * lv.pb[1]
+            w_next -= (self.dt * lv.gamma_w * e_pb) * bx
+        self.w = w_next
 
     def _learning_map(self) -> tuple[np.ndarray, np.ndarray]:
         """W(k+1) = M W(k) + c (− the eq. 9 term in adaptive mode), cached until the stack,

@@ -83,7 +83,7 @@ def test_switch_back_disabled_or_switch_disabled():
 
 def test_rms_is_nan_until_window_full_then_exact():
     sup = make()
-    for i in range(99):
+    for _ in range(99):
         sup.push(0.1, 10.0)
         assert sup.rms != sup.rms  # NaN
     sup.push(0.1, 10.0)

@@ -15,14 +15,17 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 import viser
 
 from ..params import Params
 from ..records import Event, StepRecord
 from ..runner import Runner
+from . import recorder_link
 from .controls import Controls
 from .panel import Panel
 from .plots import Charts, Trace
@@ -42,8 +45,9 @@ class Dashboard:
     host, port
         Where to listen (viser takes the next free port if ``port`` is busy; see
         :attr:`port`).
-    record
-        Start recording to this .rrd file at once (the panel's Record toggle).
+    recorder, record_path
+        A file recorder already writing ``record_path``, handed to the Record toggle; or
+        only ``record_path``, the toggle's default file.
     plot_hz
         Chart and status updates per second.
     scene_hz
@@ -55,8 +59,9 @@ class Dashboard:
     """
 
     def __init__(self, runner: Runner, *, host: str = "127.0.0.1", port: int = 8080,
-                 record: Path | None = None, plot_hz: float = 10.0, scene_hz: float = 30.0,
-                 slow_every: int = 4, window_s: float = 20.0, points: int = 250) -> None:
+                 recorder: Any = None, record_path: Path | None = None,
+                 plot_hz: float = 10.0, scene_hz: float = 30.0, slow_every: int = 4,
+                 window_s: float = 20.0, points: int = 250) -> None:
         self.runner = runner
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
         self.server = server = viser.ViserServer(host=host, port=port, label=TITLE,
@@ -68,7 +73,8 @@ class Dashboard:
         self.trace = Trace(window_s, points)
         self.trace.set_thresholds(runner.params)
         self._events: queue.SimpleQueue[Event] = queue.SimpleQueue()
-        self.panel = Panel(server, runner, record)
+        self._recorders: list[Any] = []
+        self.panel = Panel(server, runner, self.attach_recorder, record_path)
         self.controls = Controls(gui, runner, self.panel.show_message)
         charts_panel = gui.add_panel()
         with charts_panel.add_tab("Plots"):
@@ -86,8 +92,8 @@ class Dashboard:
         self.ui_errors = 0
         self._thread = threading.Thread(target=self._ui_loop, name="clmpc-ui", daemon=True)
         self._thread.start()
-        if record is not None:
-            self.panel.start_recording(record)
+        if recorder is not None and record_path is not None:
+            self.panel.adopt_recording(recorder, record_path)
 
     @property
     def port(self) -> int:
@@ -98,6 +104,21 @@ class Dashboard:
         host = self.server.get_host()
         host = f"[{host}]" if ":" in host else host
         return f"http://{host}:{self.port}/"
+
+    def attach_recorder(self, recorder: Any) -> Callable[[], None]:
+        """Feed ``recorder`` (a :mod:`clmpc_app.recording` recorder) from the run.
+
+        It is flushed whenever the run pauses. Returns the function that detaches it.
+        """
+        detach_runner = recorder_link.attach(self.runner, recorder)
+        self._recorders.append(recorder)
+
+        def detach() -> None:
+            detach_runner()
+            if recorder in self._recorders:
+                self._recorders.remove(recorder)
+
+        return detach
 
     def stop(self) -> None:
         """Stop the UI thread, close a recording and stop the viser server (frees the port)."""
@@ -129,6 +150,7 @@ class Dashboard:
     def _ui_loop(self) -> None:
         clock = time.monotonic
         next_plot = next_scene = clock()
+        was_playing = False
         while not self._stop.is_set():
             try:
                 self._drain_events()
@@ -140,7 +162,12 @@ class Dashboard:
                         self.scene.update(rec.phi, rec.phi_rm, rec.r)
                 if now >= next_plot:
                     next_plot = max(next_plot + 1.0 / self.plot_hz, now)
-                    self.panel.update(self.runner.snapshot())
+                    snap = self.runner.snapshot()
+                    if was_playing and not snap.playing:
+                        for recorder in tuple(self._recorders):
+                            recorder_link.flush(recorder)
+                    was_playing = snap.playing
+                    self.panel.update(snap)
                     self.charts.update(self.slow_every)
             except Exception as exc:  # keep the UI alive, but say so
                 self.ui_errors += 1
@@ -193,20 +220,29 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
     warning = exposure_warning(host)
     if warning:
         print(warning, file=sys.stderr)
+    opened: list[Any] = []
+    try:
+        file_rec = _recorder("to_file", record, params) if record is not None else None
+        if file_rec is not None:
+            opened.append(file_rec)
+        live = _recorder("serve_grpc", rerun_port, params) if rerun_port is not None else None
+        if live is not None:
+            opened.append(live)
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        for rec in opened:
+            rec.close()
+        return 2
     runner = Runner(params, playing=not paused)
-    live = None
-    if rerun_port is not None:
-        try:
-            from ..recording import Recorder
-
-            live = Recorder.serve_grpc(rerun_port, params)
-        except Exception as exc:
-            print(f"error: cannot serve the rerun stream: {type(exc).__name__}: {exc}",
-                  file=sys.stderr)
-            return 2
-        runner.subscribe(live.log)
-        runner.subscribe_notices(live.log_event)
-    dashboard = Dashboard(runner, host=host, port=port, record=record)
+    try:
+        dashboard = Dashboard(runner, host=host, port=port, recorder=file_rec,
+                              record_path=record)
+    except BaseException:
+        for rec in opened:
+            rec.close()
+        raise
+    if live is not None:
+        dashboard.attach_recorder(live)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -218,10 +254,10 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
             previous[sig] = signal.signal(sig, on_signal)
     try:
         runner.start()
-        print(f"clmpc dashboard: {dashboard.url}  ({'paused' if paused else 'playing at 1×'};"
-              " Ctrl+C to stop)", flush=True)
+        state = "paused" if paused else "playing at 1×"
+        print(f"clmpc dashboard: {dashboard.url}  ({state}; Ctrl+C to stop)", flush=True)
         if live is not None:
-            print(f"rerun live stream: {getattr(live, 'connect_hint', '')}", flush=True)
+            print(f"rerun live stream: {live.connect_hint}", flush=True)
         while not stop.wait(0.5):
             pass
     finally:
@@ -233,3 +269,14 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
             signal.signal(sig, handler)
     print("clmpc dashboard stopped", flush=True)
     return 0
+
+
+def _recorder(factory: str, target: Any, params: Params) -> Any:
+    """``Recorder.<factory>(target, params)``; RuntimeError with a readable message."""
+    what = "record to" if factory == "to_file" else "serve the rerun stream on port"
+    try:
+        from ..recording import Recorder
+
+        return getattr(Recorder, factory)(target, params)
+    except Exception as exc:
+        raise RuntimeError(f"cannot {what} {target}: {type(exc).__name__}: {exc}") from exc

@@ -69,12 +69,16 @@ class Panel:
         The viser server (notifications go to every connected client).
     runner
         Receives the commands.
+    attach
+        Subscribes a recorder to the run; returns the function that detaches it.
     record_path
         Default file of the Record toggle.
     """
 
     def __init__(self, server: viser.ViserServer, runner: Runner,
+                 attach: Callable[[Any], Callable[[], None]],
                  record_path: Path | None = None) -> None:
+        self._attach = attach
         self.server = server
         self.runner = runner
         gui = server.gui
@@ -117,7 +121,7 @@ class Panel:
                                                 "appear here", _LEVEL_COLORS["INFO"]))
         self._log: deque[Event] = deque(maxlen=8)
         self._recorder: Any = None
-        self._record_unsubs: tuple[Callable[[], None], ...] = ()
+        self._detach: Callable[[], None] | None = None
         self._record_lock = threading.Lock()
         self._last_toast: dict[str, float] = {}
         self._wire()
@@ -215,20 +219,29 @@ class Panel:
                                   client)
                 self.record.value = False
                 return False
-            self._recorder = rec
-            self._record_unsubs = (self.runner.subscribe(rec.log),
-                                   self.runner.subscribe_notices(rec.log_event))
-            self.record.value = True
-            self.record_file.value = str(path)
-            self.show_message("info", f"recording to {path}", client)
+            self.adopt_recording(rec, path, client)
             return True
+
+    def adopt_recording(self, rec: Any, path: Path,
+                        client: viser.ClientHandle | None = None) -> None:
+        """Make the running file recorder ``rec`` (writing ``path``) the Record toggle's."""
+        self._recorder = rec
+        self._detach = self._attach(rec)
+        self.record.value = True
+        self.record_file.value = str(path)
+        self.show_message("info", f"recording to {path}", client)
+
+    @property
+    def recorder(self) -> Any:
+        """The Record toggle's recorder, or None."""
+        return self._recorder
 
     def stop_recording(self) -> None:
         with self._record_lock:
             rec, self._recorder = self._recorder, None
-            for unsubscribe in self._record_unsubs:
-                unsubscribe()
-            self._record_unsubs = ()
+            if self._detach is not None:
+                self._detach()
+                self._detach = None
             if rec is not None:
                 rec.close()
                 self.show_message("info", f"recording saved to {self.record_file.value}", None)

@@ -17,8 +17,10 @@ thread-local ``set_time`` state is involved and any thread may flush.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 from operator import attrgetter
 
 import numpy as np
@@ -28,6 +30,7 @@ from rerun.chunk import Chunk
 
 from ..records import Event, StepRecord
 from .layout import (
+    DERIVED,
     EVENTS,
     FIELDS,
     PLAN,
@@ -69,8 +72,15 @@ class SampleBuffer:
         return out
 
 
-def _column(records: Sequence[StepRecord], name: str) -> np.ndarray:
-    return np.fromiter(map(attrgetter(name), records), dtype=np.float64, count=len(records))
+#: Columns of the source matrix built at flush: record fields, W, W*, derived values.
+SOURCE: tuple[str, ...] = (*FIELDS, *(f"W{i}" for i in range(6)),
+                           *(f"Wtrue{i}" for i in range(6)), *DERIVED)
+_SOURCE_INDEX = {name: i for i, name in enumerate(SOURCE)}
+_ENTITY_COLUMNS = [np.array([_SOURCE_INDEX[n] for n in s.names]) for s in SERIES]
+_GET_FIELDS = attrgetter(*FIELDS)
+_STEP, _T, _P_MAX = (FIELDS.index(k) for k in ("step", "t", "p_max"))
+_INDEX_FIELDS = [pa.field(TIMELINE_STEP, pa.int64()),
+                 pa.field(TIMELINE_TIME, pa.duration("ns"))]
 
 
 def _matrix(records: Sequence[StepRecord], name: str) -> np.ndarray:
@@ -78,49 +88,46 @@ def _matrix(records: Sequence[StepRecord], name: str) -> np.ndarray:
     return np.concatenate(rows).reshape(len(records), -1).astype(np.float64, copy=False)
 
 
+def source_matrix(records: Sequence[StepRecord],
+                  thresholds: Mapping[str, float]) -> np.ndarray:
+    """``(n, len(SOURCE))`` float64: every value the scalar entities need, one row a sample."""
+    n = len(records)
+    fields = np.fromiter(chain.from_iterable(map(_GET_FIELDS, records)), dtype=np.float64,
+                         count=n * len(FIELDS)).reshape(n, len(FIELDS))
+    derived = np.column_stack((-fields[:, _P_MAX], np.full(n, thresholds["eps_tol"]),
+                               np.full(n, thresholds["eps_back"])))
+    return np.hstack((fields, _matrix(records, "W"), _matrix(records, "W_true"), derived))
+
+
+@functools.lru_cache(maxsize=32)
+def _offsets(n: int, k: int) -> pa.Array:
+    return pa.array(np.arange(0, n * k + 1, k, dtype=np.int32))
+
+
 def _list_column(block: np.ndarray) -> pa.ListArray:
     """An ``(n, k)`` float block as an Arrow ``list<double>`` column, one list per row."""
     n, k = block.shape
-    offsets = pa.array(np.arange(0, n * k + 1, k, dtype=np.int32))
-    return pa.ListArray.from_arrays(offsets, pa.array(np.ascontiguousarray(block).ravel()))
-
-
-def _field_columns(records: Sequence[StepRecord],
-                   thresholds: Mapping[str, float]) -> dict[str, np.ndarray]:
-    """Every series name of :data:`~.layout.SERIES` -> its values over ``records``."""
-    n = len(records)
-    cols = {name: _column(records, name) for name in FIELDS if name != "t"}
-    cols["-p_max"] = -cols["p_max"]
-    for key in ("eps_tol", "eps_back"):
-        cols[key] = np.full(n, thresholds[key])
-    for prefix, attr in (("W", "W"), ("Wtrue", "W_true")):
-        m = _matrix(records, attr)
-        cols.update({f"{prefix}{i}": m[:, i] for i in range(m.shape[1])})
-    return cols
-
-
-def _index_arrays(records: Sequence[StepRecord]) -> list[pa.Array]:
-    steps = np.fromiter(map(attrgetter("step"), records), dtype=np.int64, count=len(records))
-    return [pa.array(steps),
-            pa.array(_duration_ns(_column(records, "t")), type=pa.duration("ns"))]
-
-
-_INDEX_FIELDS = [pa.field(TIMELINE_STEP, pa.int64()),
-                 pa.field(TIMELINE_TIME, pa.duration("ns"))]
+    return pa.ListArray.from_arrays(_offsets(n, k),
+                                    pa.array(np.ascontiguousarray(block).ravel()))
 
 
 def _duration_ns(t: np.ndarray) -> np.ndarray:
     return np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
 
 
+def _index_arrays(steps: np.ndarray, times: np.ndarray) -> list[pa.Array]:
+    return [pa.array(np.asarray(steps).astype(np.int64)),
+            pa.array(_duration_ns(times), type=pa.duration("ns"))]
+
+
 def scalar_chunks(records: Sequence[StepRecord],
                   thresholds: Mapping[str, float]) -> list[Chunk]:
     """One chunk per entity of :data:`~.layout.SERIES` holding every sample of ``records``."""
-    cols = _field_columns(records, thresholds)
+    src = source_matrix(records, thresholds)
     fields = list(_INDEX_FIELDS)
-    arrays = _index_arrays(records)
-    for s in SERIES:
-        arr = _list_column(np.column_stack([cols[name] for name in s.names]))
+    arrays = _index_arrays(src[:, _STEP], src[:, _T])
+    for s, cols in zip(SERIES, _ENTITY_COLUMNS, strict=True):
+        arr = _list_column(src[:, cols])
         meta = {**_SCALAR_META, b"rerun:entity_path": s.path.encode()}
         fields.append(pa.field(f"{s.path}:{_SCALARS.component}", arr.type, metadata=meta))
         arrays.append(arr)
@@ -232,7 +239,7 @@ def plan_chunks(plans: Sequence[StepRecord]) -> list[Chunk]:
         return []
     plan_col, guide_col = _plan_columns(plans)
     fields = list(_INDEX_FIELDS)
-    arrays = _index_arrays(plans)
+    arrays = _index_arrays(np.array([r.step for r in plans]), np.array([r.t for r in plans]))
     for path, col in ((PLAN, plan_col), (PLAN_GUIDES, guide_col)):
         meta = {**_STRIPS_META, b"rerun:entity_path": path.encode()}
         fields.append(pa.field(f"{path}:{_LINES.component}", col.type, metadata=meta))

@@ -41,6 +41,7 @@ undoes it. In the viewer, scrub the timeline and the view shows the latest plan.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -162,8 +163,9 @@ GUIDE_COLORS: tuple[Color, ...] = (DARK, RED, RED)
 GUIDE_LABELS = ("r (deg)", "+p_max (deg/s)", "-p_max (deg/s)")
 
 
-def static_styling() -> list[tuple[str, Any]]:
-    """Every static (entity, archetype) pair: series styling and plan legends."""
+@functools.cache
+def static_styling() -> tuple[tuple[str, Any], ...]:
+    """Every static (entity, archetype) pair: series styling and plan legends (cached)."""
     items: list[tuple[str, Any]] = [(s.path, s.styling()) for s in SERIES]
     radius = rr.Radius.ui_points(1.5)
     items.append((PLAN, rr.LineStrips2D.from_fields(
@@ -171,7 +173,7 @@ def static_styling() -> list[tuple[str, Any]]:
     items.append((PLAN_GUIDES, rr.LineStrips2D.from_fields(
         colors=list(GUIDE_COLORS), labels=list(GUIDE_LABELS), radii=rr.Radius.ui_points(0.75),
         show_labels=False)))
-    return items
+    return tuple(items)
 
 
 def params_document(params: Mapping[str, Any]) -> rr.TextDocument:
