@@ -10,7 +10,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
+
+from .linalg import expm
 
 
 @dataclass(frozen=True, slots=True)

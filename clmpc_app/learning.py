@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
-from scipy.signal import savgol_coeffs
+
+from .linalg import savgol_derivative_coeffs, solve_lyapunov
 
 
 def error_dynamics(k: tuple[float, float]) -> np.ndarray:
@@ -22,7 +22,7 @@ def error_dynamics(k: tuple[float, float]) -> np.ndarray:
 def lyapunov_p(k: tuple[float, float], q: tuple[float, float]) -> np.ndarray:
     """P solving AᵀP + PA + Q = 0 (eq. 8) with A from :func:`error_dynamics`, Q = diag(q)."""
     a = error_dynamics(k)
-    return solve_continuous_lyapunov(a.T, -np.diag(q))
+    return solve_lyapunov(a, np.diag(q))
 
 
 class HistoryStack:
@@ -191,7 +191,7 @@ def savgol_derivative(half_width: int, dt: float, order: int = 3) -> np.ndarray:
     """
     window = 2 * half_width + 1
     order = min(order, window - 1)
-    return savgol_coeffs(window, order, deriv=1, delta=dt, use="dot")
+    return savgol_derivative_coeffs(half_width, order, dt)
 
 
 class FixedLagSmoother:

@@ -31,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 import osqp
 from scipy import sparse
-from scipy.linalg import expm
+
+from .linalg import expm
 
 _SOLVED = 1  # osqp.SolverStatus.OSQP_SOLVED
 _INF = 1e30  # OSQP_INFTY: osqp treats bounds beyond it as infinite

@@ -254,9 +254,9 @@ def test_trace_is_decimated_and_bounded() -> None:
     for k in range(20000):
         trace.push(record(k * 0.01, MODE_MPC if 5000 <= k < 5003 or k > 15000 else 0))
     data = trace.window()
-    assert len(data) <= 250 + 64
+    assert len(data) <= 250 + 64 + 1
     assert data[-1, 0] == pytest.approx(199.99) and data[0, 0] >= 199.99 - 20.0
-    spacing = np.diff(data[:, 0])
+    spacing = np.diff(data[:-1, 0])
     assert spacing.min() >= 0.0799 and spacing.max() <= 0.0801
 
 
@@ -349,6 +349,7 @@ def test_record_toggle_feeds_and_closes_a_recorder(fresh: Dashboard, tmp_path: P
     assert panel.start_recording(tmp_path / "s.rrd")
     rec = FakeRecorder.instances[-1]
     runner.step(3)
+    assert runner.wait_applied()
     runner.reset()
     runner.step(2)
     assert runner.wait_applied()

@@ -38,6 +38,8 @@ _SUB = "₀₁₂₃₄₅"
 class Trace:
     """A thread-safe, decimated sliding window of step records.
 
+    The newest record always ends the window, so the charts reach the current time.
+
     Parameters
     ----------
     window_s
@@ -54,6 +56,7 @@ class Trace:
         self._last_t = -math.inf
         self._last_mode = -1
         self._eps = (0.03, 0.5)
+        self._head: tuple[float, ...] | None = None
         self.version = 0
         self.latest: StepRecord | None = None
 
@@ -66,30 +69,34 @@ class Trace:
             self._rows.clear()
             self._last_t = -math.inf
             self._last_mode = -1
+            self._head = None
             self.latest = None
             self.version += 1
 
     def push(self, rec: StepRecord) -> None:
         """Runner subscriber: keep ``rec`` as the latest and, when due, as a row."""
         self.latest = rec
-        changed = rec.mode != self._last_mode
-        if rec.t - self._last_t < self.spacing - 1e-9 and not changed:
-            return
         resid = rec.residual if math.isfinite(rec.residual) else 0.0
         row = (rec.t, rec.phi, rec.phi_rm, rec.r, rec.p, rec.p_rm, rec.p_max, rec.delta,
                rec.delta_cmd, rec.delta_min, rec.delta_max, *rec.W.tolist(),
                *rec.W_true.tolist(), float(rec.mode == MODE_MPC), float(rec.rank),
                rec.sigma_min, resid, *self._eps)
+        keep = rec.t - self._last_t >= self.spacing - 1e-9 or rec.mode != self._last_mode
         with self._lock:
-            self._rows.append(row)
-            self._last_t = rec.t
-            self._last_mode = rec.mode
+            self._head = row
+            if keep:
+                self._rows.append(row)
+                self._last_t = rec.t
+                self._last_mode = rec.mode
             self.version += 1
 
     def window(self) -> np.ndarray:
         """Rows of the last ``window_s`` seconds, shape (n, len(FIELDS))."""
         with self._lock:
             rows = list(self._rows)
+            head = self._head
+        if head is not None and (not rows or head[0] > rows[-1][0]):
+            rows.append(head)
         if not rows:
             return np.zeros((0, len(FIELDS)))
         data = np.asarray(rows, dtype=np.float64)

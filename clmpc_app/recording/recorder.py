@@ -103,11 +103,12 @@ class Recorder:
         self._run_id = uuid.uuid4().hex
         self._run = 1
         self._file: _Sink | None = None
+        self._file_base: Path | None = None    # the path start_file was given
         self._live: _Sink | None = None        # receives the current run's data
         self._server: _Sink | None = None      # owns the gRPC server (kept until close)
         self._port: int | None = None
         self._external: set[Event] = set()
-        self._last: tuple[float, int] | None = None
+        self._last: StepRecord | None = None   # the last sample logged
         self._last_flush = time.perf_counter()
         self._closed = False
         self.connect_hint: str | None = None
@@ -208,6 +209,7 @@ class Recorder:
                 raise RecorderError(f"already recording to {self._file.target}")
             self._flush_locked()
             self._file = self._open_file(path)
+            self._file_base = path
         return path
 
     def stop_file(self) -> Path | None:
@@ -231,11 +233,12 @@ class Recorder:
         with self._lock:
             if self._closed:
                 return
-            self._buf.records.append(rec)
+            records = self._buf.records
+            records.append(rec)
             if rec.events:
                 self._queue_events(rec.events)
-            self._last = (rec.t, rec.step)
-            if (len(self._buf) >= self._batch_size
+            self._last = rec
+            if (len(records) >= self._batch_size
                     or time.perf_counter() - self._last_flush >= self._max_latency_s):
                 self._flush_locked()
 
@@ -293,7 +296,7 @@ class Recorder:
             if self._file is not None:
                 old, self._file = self._file, None
                 old.close()
-                base = Path(self.files[0])
+                base = self._file_base or Path(old.target)
                 self._file = self._open_file(
                     base.with_name(f"{base.stem}-run{self._run}{base.suffix}"))
 
@@ -365,10 +368,10 @@ class Recorder:
         with self._lock:
             if self._closed:
                 return
-            if reason and self._last is not None:
-                t, step = self._last
-                self._buf.events.append(Event(t, step, "info", f"recording stopped: {reason}",
-                                              "WARN"))
+            last = self._last
+            if reason and last is not None:
+                self._buf.events.append(Event(last.t, last.step, "info",
+                                              f"recording stopped: {reason}", "WARN"))
             try:
                 self._flush_locked()
             finally:

@@ -1,0 +1,282 @@
+"""End-to-end tests in the system Chromium (``/usr/bin/chromium``), driven by Playwright.
+
+Never downloads a browser. Skips when Chromium or Playwright is missing, except in CI
+(``CI=true``), where that is a failure. The dashboard runs in this process, so the tests can
+compare what the browser shows with the runner's state. The last test writes the README
+screenshot ``docs/dashboard.png``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import pytest
+
+from clmpc_app import presets
+from clmpc_app.dashboard import Dashboard
+from clmpc_app.records import MODE_MPC
+from clmpc_app.runner import SPEED_FASTEST, Runner
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run",
+                 "--disable-quic"]
+ROOT = Path(__file__).resolve().parents[1]
+SCREENSHOT = ROOT / "docs" / "dashboard.png"
+STATUS_RE = re.compile(r"^t = (\d+\.\d{2}) s · (adaptive|MPC)$")
+VIEWPORT = {"width": 1600, "height": 1000}
+
+
+def _unavailable(reason: str) -> None:
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"browser tests must run in CI: {reason}")
+    pytest.skip(reason)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def port_is_free(port: int) -> bool:
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+            s.listen()
+        except OSError:
+            return False
+    return True
+
+
+def wait_for(pred: Callable[[], Any], timeout: float = 10.0, every: float = 0.02) -> Any:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = pred()
+        if value or time.monotonic() > deadline:
+            return value
+        time.sleep(every)
+
+
+@pytest.fixture(scope="module")
+def served() -> Iterator[tuple[Runner, Dashboard]]:
+    if not CHROMIUM.exists():
+        _unavailable(f"{CHROMIUM} not found (Debian package 'chromium'; never downloaded)")
+    runner = Runner(presets.load("paper"), playing=True).start()
+    dash = Dashboard(runner, port=free_port())
+    yield runner, dash
+    runner.stop()
+    dash.stop()
+
+
+@pytest.fixture(scope="module")
+def browser(served: tuple[Runner, Dashboard]) -> Iterator[Any]:
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        _unavailable("playwright (python) is not installed")
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+class Viewer:
+    """One browser tab on the dashboard, recording every request it makes."""
+
+    def __init__(self, browser: Any, url: str) -> None:
+        self.context = browser.new_context(viewport=VIEWPORT)
+        self.page = self.context.new_page()
+        self.requests: list[str] = []
+        self.page.on("request", lambda req: self.requests.append(req.url))
+        self.page.on("websocket", lambda ws: self.requests.append(ws.url))
+        self.page.goto(url)
+        self.page.wait_for_function(
+            "() => !document.body.innerText.includes('Connecting...')", timeout=30_000)
+        self.status_locator.wait_for(timeout=30_000)
+
+    @property
+    def status_locator(self) -> Any:
+        return self.page.get_by_text(STATUS_RE)
+
+    def status(self) -> tuple[float, str]:
+        m = STATUS_RE.match(self.status_locator.inner_text().strip())
+        assert m, "status line missing"
+        return float(m.group(1)), m.group(2)
+
+    def button(self, name: str) -> Any:
+        return self.page.get_by_role("button", name=name, exact=True)
+
+    def ensure_paused(self) -> None:
+        if self.button("Pause").count():
+            self.button("Pause").click()
+        self.button("Play").wait_for(timeout=5_000)
+
+    def open_folder(self, name: str) -> None:
+        self.page.get_by_text(name, exact=True).first.click()
+
+    def slider(self, label: str) -> Any:
+        tag = self.page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$"))
+        uid = tag.first.get_attribute("for")
+        return self.page.locator(f'[id="{uid}"] [role="slider"]')
+
+    def close(self) -> None:
+        self.context.close()
+
+
+@pytest.fixture(scope="module")
+def viewer(browser: Any, served: tuple[Runner, Dashboard]) -> Iterator[Viewer]:
+    v = Viewer(browser, served[1].url)
+    yield v
+    v.close()
+
+
+def test_page_loads_without_leaving_loopback(viewer: Viewer,
+                                             served: tuple[Runner, Dashboard]) -> None:
+    port = served[1].port
+    t, mode = viewer.status()
+    assert mode in ("adaptive", "MPC") and t >= 0.0
+    for name in ("Pause", "Step", "Reset"):
+        assert viewer.button(name).count() == 1
+    assert viewer.page.get_by_text("Speed", exact=True).count() >= 1
+    assert viewer.page.get_by_text("Preset", exact=True).count() >= 1
+    assert viewer.requests
+    hosts = {urlsplit(u).hostname for u in viewer.requests if not u.startswith(("data:",
+                                                                               "blob:"))}
+    assert hosts == {"127.0.0.1"}, viewer.requests
+    assert {urlsplit(u).port for u in viewer.requests if u.startswith(("http", "ws"))} == {port}
+
+
+def test_status_time_advances_at_real_time_pace(viewer: Viewer,
+                                                served: tuple[Runner, Dashboard]) -> None:
+    runner = served[0]
+    runner.set_speed(1.0)
+    runner.play()
+    viewer.button("Pause").wait_for(timeout=5_000)
+    t0, w0 = viewer.status()[0], time.monotonic()
+    time.sleep(3.0)
+    t1, w1 = viewer.status()[0], time.monotonic()
+    rate = (t1 - t0) / (w1 - w0)
+    assert 0.75 < rate < 1.25, f"sim time advanced {rate:.2f}× real time in the browser"
+
+
+def test_pause_stops_time(viewer: Viewer, served: tuple[Runner, Dashboard]) -> None:
+    runner = served[0]
+    runner.play()
+    viewer.button("Pause").click()
+    viewer.button("Play").wait_for(timeout=5_000)
+    assert wait_for(lambda: not runner.snapshot().playing, 5.0)
+    time.sleep(0.3)
+    t_a = viewer.status()[0]
+    time.sleep(1.0)
+    assert viewer.status()[0] == t_a == round(runner.snapshot().t, 2)
+
+
+def test_step_advances_one_sample(viewer: Viewer, served: tuple[Runner, Dashboard]) -> None:
+    runner = served[0]
+    viewer.ensure_paused()
+    assert runner.wait_applied()
+    k0, t0 = runner.snapshot().step, viewer.status()[0]
+    viewer.button("Step").click()
+    assert wait_for(lambda: viewer.status()[0] == pytest.approx(t0 + 0.01), 5.0)
+    assert runner.snapshot().step == k0 + 1
+    viewer.button("Step Δt_MPC").click()
+    assert wait_for(lambda: viewer.status()[0] == pytest.approx(t0 + 0.06), 5.0)
+    assert runner.snapshot().step == k0 + 6
+
+
+def test_reset_restarts_and_keeps_play_state(viewer: Viewer,
+                                             served: tuple[Runner, Dashboard]) -> None:
+    runner = served[0]
+    viewer.ensure_paused()
+    viewer.button("Step").click()
+    assert wait_for(lambda: viewer.status()[0] > 0.0, 5.0)
+    viewer.button("Reset").click()
+    assert wait_for(lambda: viewer.status() == (0.0, "adaptive"), 5.0)
+    assert not runner.snapshot().playing and viewer.button("Play").count() == 1
+    viewer.button("Play").click()
+    viewer.button("Pause").wait_for(timeout=5_000)
+    assert wait_for(lambda: viewer.status()[0] > 1.0, 10.0)
+    viewer.button("Reset").click()
+    assert wait_for(lambda: viewer.status()[0] < 0.5, 5.0)
+    assert runner.snapshot().playing and viewer.button("Pause").count() == 1
+
+
+def test_slider_moved_in_the_browser_changes_the_simulation(
+        viewer: Viewer, served: tuple[Runner, Dashboard]) -> None:
+    runner = served[0]
+    runner.play()
+    before = runner.sim_params["adaptive.gamma_w"]
+    viewer.open_folder("Learning")
+    thumb = viewer.slider("Γ_W")
+    thumb.wait_for(timeout=5_000)
+    thumb.focus()
+    t_press = time.monotonic()
+    thumb.press("ArrowRight")
+    changed = wait_for(lambda: runner.sim_params["adaptive.gamma_w"] != before, 5.0,
+                       every=0.002)
+    latency = time.monotonic() - t_press
+    assert changed, "the slider change did not reach the simulation"
+    assert runner.sim_params["adaptive.gamma_w"] == pytest.approx(before + 0.1)
+    assert latency < 1.0, f"slider-to-simulation latency {latency * 1e3:.0f} ms"
+
+
+def test_second_browser_sees_the_same_simulation(browser: Any, viewer: Viewer,
+                                                 served: tuple[Runner, Dashboard]) -> None:
+    runner, dash = served
+    other = Viewer(browser, dash.url)
+    try:
+        (t1, _), (t2, _) = viewer.status(), other.status()
+        assert abs(t1 - t2) < 0.5
+        viewer.ensure_paused()
+        assert wait_for(lambda: other.button("Play").count() == 1, 5.0)
+        time.sleep(0.3)
+        expected = runner.snapshot().status_line
+        assert wait_for(lambda: other.status_locator.inner_text() == expected, 5.0)
+        assert viewer.status_locator.inner_text() == expected
+        other.open_folder("Learning")
+        gamma = runner.params["adaptive.gamma_w"]
+        assert other.slider("Γ_W").get_attribute("aria-valuenow") == f"{gamma:g}"
+    finally:
+        other.close()
+
+
+def test_switch_is_announced_and_screenshot(viewer: Viewer,
+                                            served: tuple[Runner, Dashboard]) -> None:
+    runner = served[0]
+    runner.load_preset("paper")
+    runner.set_speed(SPEED_FASTEST)
+    runner.play()
+    assert wait_for(lambda: runner.snapshot().mode == MODE_MPC, 30.0)
+    viewer.page.get_by_text("Switch to MPC").first.wait_for(timeout=10_000)
+    assert wait_for(lambda: runner.snapshot().t > 36.0, 30.0)
+    runner.set_speed(1.0)
+    assert wait_for(lambda: viewer.status()[1] == "MPC", 5.0)
+    assert "MPC" in viewer.page.locator("span", has_text="● MPC").first.inner_text()
+    warning = viewer.page.locator(".mantine-Notification-root",
+                                  has_text="Software WebGL rendering")
+    if warning.count():
+        warning.first.locator("button").first.click()
+    time.sleep(1.5)
+    SCREENSHOT.parent.mkdir(exist_ok=True)
+    viewer.page.screenshot(path=str(SCREENSHOT))
+    assert SCREENSHOT.stat().st_size > 50_000
+
+
+def test_server_stops_cleanly_and_frees_its_port(served: tuple[Runner, Dashboard]) -> None:
+    runner, dash = served
+    port = dash.port
+    runner.stop()
+    dash.stop()
+    assert not runner.alive
+    assert wait_for(lambda: port_is_free(port), 5.0)
