@@ -8,6 +8,7 @@ or enough logic to be tested alone.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -64,12 +65,12 @@ class HistoryStack:
         self.rank = 0
         self.sigma_min = 0.0
         self._basis = np.zeros((self.m, 0))     # orthonormal basis of the stored span
-        self._last: np.ndarray | None = None
+        self._last: tuple[float, ...] | None = None
         self._omega = np.zeros((self.m, self.m))  # Σ zn_j zn_jᵀ
         self.gram = np.zeros((self.m, self.m))    # Σ z_j z_jᵀ (raw), for eq. (10)
         self.zd = np.zeros(self.m)                # Σ z_j Δ̂_j
         self._lam2 = (0.0, 0.0)                   # two smallest eigenvalues of Ω
-        self._q2 = np.zeros((2, self.m))
+        self._q2_rows: tuple[tuple[float, ...], ...] = ((0.0,) * self.m, (0.0,) * self.m)
         self._zt_cols: list[tuple[float, float]] = []
         self._z00_min = 0.0
         self.version = getattr(self, "version", -1) + 1  # bumped on every change of the data
@@ -78,40 +79,55 @@ class HistoryStack:
     def full_rank(self) -> bool:
         return self.rank >= self.m
 
-    def offer(self, x: np.ndarray, dhat: float) -> bool:
-        """Consider one point φ(x) with its Δ̂; return True if it was stored."""
-        norm = math.sqrt(float(x @ x))
+    def offer(self, x: Sequence[float], dhat: float) -> bool:
+        """Consider one point φ(x) (6 floats) with its Δ̂; return True if it was stored.
+
+        Runs every sample, and nearly every point is rejected: the rejection paths (novelty
+        test, replacement screens) work on Python floats and build no arrays.
+        """
+        xs = tuple(map(float, x))
+        a0, a1, a2, a3, a4, a5 = xs
+        norm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3 + a4 * a4 + a5 * a5)
         if norm == 0.0 or not math.isfinite(norm) or not math.isfinite(dhat):
             return False
-        if self.rank >= self.m and self._last is not None:
-            d = x - self._last
-            if float(d @ d) < (self.novelty_tol * norm) ** 2:
+        full = self.rank >= self.m
+        if full and self._last is not None:
+            b0, b1, b2, b3, b4, b5 = self._last
+            d2 = ((a0 - b0) ** 2 + (a1 - b1) ** 2 + (a2 - b2) ** 2 + (a3 - b3) ** 2
+                  + (a4 - b4) ** 2 + (a5 - b5) ** 2)
+            if d2 < (self.novelty_tol * norm) ** 2:
                 return False
-        v = x / norm if self.normalize else x
-        if self.rank < self.m:
+        scale = 1.0 / norm if self.normalize else 1.0
+        if full and self.count >= self.capacity:
+            slots = self._screen(xs, scale)
+            if not slots:
+                return False
+            xa = np.array(xs)
+            return self._replace(xa, xa * scale, dhat, slots)
+        xa = np.array(xs)
+        v = xa * scale
+        if not full:
             vn = 1.0 if self.normalize else norm
             resid = v - self._basis @ (self._basis.T @ v)
             rn = math.sqrt(float(resid @ resid))
             if rn <= self.rank_tol * vn:
                 return False
             self._basis = np.column_stack((self._basis, resid / rn))
-            self._store(self.count, x, v, dhat)
+            self._store(self.count, xa, v, dhat)
             self.count += 1
             self.rank += 1
             self._update_sigma()
             return True
-        if self.count < self.capacity:
-            self._store(self.count, x, v, dhat)
-            self.count += 1
-            self._update_sigma()
-            return True
-        return self._replace(x, v, dhat)
+        self._store(self.count, xa, v, dhat)
+        self.count += 1
+        self._update_sigma()
+        return True
 
     def _store(self, slot: int, x: np.ndarray, v: np.ndarray, dhat: float) -> None:
         self.z[:, slot] = x
         self.zn[:, slot] = v
         self.dhat[slot] = dhat
-        self._last = x.copy()
+        self._last = tuple(x.tolist())
         n = max(self.count, slot + 1)
         z, zn = self.z[:, :n], self.zn[:, :n]
         self._omega = zn @ zn.T
@@ -126,24 +142,29 @@ class HistoryStack:
         lam, vec = np.linalg.eigh(self._omega)
         self.sigma_min = float(np.sqrt(max(lam[0], 0.0)))
         self._lam2 = (float(lam[0]), float(lam[1]))
-        self._q2 = vec[:, :2].T.copy()                   # two bottom eigenvectors of Ω
-        zt = self._q2 @ self.zn[:, : self.count]         # stored columns in that basis
+        q2 = vec[:, :2].T                                # two bottom eigenvectors of Ω
+        self._q2_rows = (tuple(q2[0].tolist()), tuple(q2[1].tolist()))
+        zt = q2 @ self.zn[:, : self.count]               # stored columns in that basis
         self._zt_cols = [(float(a), float(b)) for a, b in zt.T]
         self._z00_min = float(np.min(zt[0] ** 2))
 
-    def _replace(self, x: np.ndarray, v: np.ndarray, dhat: float) -> bool:
-        # Cheap exact screens before any eigen-decomposition. With Ω_i = Ω − z_i z_iᵀ + v vᵀ
-        # and u₁, u₂ the bottom eigenvectors of Ω, Cauchy interlacing gives
-        # λ_min(Ω_i) ≤ λ_min(C_i), C_i = [u₁ u₂]ᵀ Ω_i [u₁ u₂] (2 × 2), so slot i can raise
-        # λ_min(Ω) = λ₁ only if λ_min(C_i) > λ₁ (and, from C_i's corner, (u₁·v)² > (u₁·z_i)²).
-        v0, v1 = self._q2 @ v
-        v0, v1 = float(v0), float(v1)
+    def _screen(self, xs: tuple[float, ...], scale: float) -> list[int]:
+        """Slots whose replacement by the judged point v = scale·x can raise σ_min(Z).
+
+        Exact necessary conditions, no eigen-decomposition. With Ω_i = Ω − z_i z_iᵀ + v vᵀ and
+        u₁, u₂ the bottom eigenvectors of Ω, Cauchy interlacing gives λ_min(Ω_i) ≤ λ_min(C_i)
+        for C_i = [u₁ u₂]ᵀ Ω_i [u₁ u₂] (2 × 2), so slot i can only raise λ₁ = λ_min(Ω) if
+        C_i − λ₁I ≻ 0: α > 0, δ > 0 and αδ > β², with α, δ its diagonal and β its off-diagonal.
+        """
+        a0, a1, a2, a3, a4, a5 = xs
+        (c0, c1, c2, c3, c4, c5), (d0, d1, d2, d3, d4, d5) = self._q2_rows
+        v0 = scale * (a0 * c0 + a1 * c1 + a2 * c2 + a3 * c3 + a4 * c4 + a5 * c5)
+        v1 = scale * (a0 * d0 + a1 * d1 + a2 * d2 + a3 * d3 + a4 * d4 + a5 * d5)
         v00 = v0 * v0
         if v00 <= self._z00_min:
-            return False
-        gap = self._lam2[1] - self._lam2[0]
-        v11, v01 = gap + v1 * v1, v0 * v1
-        # C_i − λ₁I ≻ 0 ⇔ α > 0, δ > 0 and αδ > β² (α, δ the diagonal, β the off-diagonal).
+            return []
+        v11 = self._lam2[1] - self._lam2[0] + v1 * v1
+        v01 = v0 * v1
         slots = []
         for i, (z0, z1) in enumerate(self._zt_cols):
             alpha = v00 - z0 * z0
@@ -152,10 +173,12 @@ class HistoryStack:
                 beta = v01 - z0 * z1
                 if delta > 0.0 and alpha * delta > beta * beta:
                     slots.append(i)
-        if not slots:
-            return False
+        return slots
+
+    def _replace(self, x: np.ndarray, v: np.ndarray, dhat: float, slots: list[int]) -> bool:
+        """Store (x, Δ̂) in the best of ``slots`` if that raises σ_min(Z)."""
         zn = self.zn[:, slots]
-        omegas = (self._omega + np.outer(v, v))[None, :, :] - np.einsum("ik,jk->kij", zn, zn)
+        omegas = (self._omega + np.outer(v, v)) - zn.T[:, :, None] * zn.T[:, None, :]
         lam_min = np.linalg.eigvalsh(omegas)[:, 0]
         best = int(np.argmax(lam_min))
         candidate = float(np.sqrt(max(lam_min[best], 0.0)))

@@ -33,6 +33,18 @@ def basis(phi: float, p: float) -> np.ndarray:
     return np.array((1.0, phi, p, abs(phi) * p, abs(p) * p, phi * phi * phi))
 
 
+def basis_tuple(phi: float, p: float) -> tuple[float, float, float, float, float, float]:
+    """:func:`basis` as a tuple of floats (for per-sample scalar code)."""
+    return 1.0, phi, p, abs(phi) * p, abs(p) * p, phi * phi * phi
+
+
+def dot6(w: Sequence[float], b: Sequence[float]) -> float:
+    """wᵀb for two 6-sequences of floats."""
+    w0, w1, w2, w3, w4, w5 = w
+    b0, b1, b2, b3, b4, b5 = b
+    return w0 * b0 + w1 * b1 + w2 * b2 + w3 * b3 + w4 * b4 + w5 * b5
+
+
 def uncertainty(phi: float, p: float, w: Sequence[float]) -> float:
     """Modelling error Δ(x) = W*ᵀφ(x) of eq. (39), rad/s²."""
     return (w[0] + w[1] * phi + w[2] * p + w[3] * abs(phi) * p + w[4] * abs(p) * p

@@ -31,7 +31,7 @@ from .command import Chirp, ReferenceModel, command_signal
 from .learning import FixedLagSmoother, HistoryStack, lyapunov_p
 from .mpc import IncrementalMPC, MPCSettings
 from .params import SPEC_BY_KEY, ParamError, Params
-from .plant import N_BASIS, basis, rk4_step, uncertainty
+from .plant import N_BASIS, basis_tuple, dot6, rk4_step, uncertainty
 from .records import (
     MODE_ADAPTIVE,
     MODE_MPC,
@@ -270,6 +270,7 @@ class Simulation:
             phi_m, p_m = phi, p
         r = self._r[k]
         w = self.w
+        wl = w.tolist()
 
         # --- derivative estimate, residual, history stack (sample j = k − lag)
         hp, hq = self._hist_phi, self._hist_p
@@ -283,16 +284,16 @@ class Simulation:
             dhat = self.smoother.push(p_m - self._integral)
         if dhat is not None:
             phj, pj = hp[0], hq[0]
-            bj = basis(phj, pj)
-            resid = float(w @ bj) - dhat
+            bj = basis_tuple(phj, pj)
+            resid = dot6(wl, bj) - dhat
             self.supervisor.push(resid, math.hypot(phj * DEG, pj * DEG))
             if self.controller in _USES_STACK:
                 self.stack.offer(bj, dhat)
 
         # --- supervisor
         decision = self.supervisor.decide(t, self.stack.full_rank)
-        bx = basis(phi_m, p_m)
-        nu_ad = float(w @ bx)
+        bx = basis_tuple(phi_m, p_m)
+        nu_ad = dot6(wl, bx)
         ref = self.ref
         kk = lv.k
         delta_adapt = ref.accel(r) + kk[0] * (ref.phi - phi_m) + kk[1] * (ref.p - p_m) - nu_ad
@@ -395,14 +396,14 @@ class Simulation:
         self._nu_avail = min(max(self._nu_avail, lo), hi)
         return self._mpc_delta(nu_fb, nu_ad, self._nu_avail), prediction, qp_us
 
-    def _learn(self, w: np.ndarray, bx: np.ndarray, e_phi: float, e_p: float) -> None:
+    def _learn(self, w: np.ndarray, bx: tuple[float, ...], e_phi: float, e_p: float) -> None:
         """One explicit-Euler step of eq. (9)+(10) (adaptive) or eq. (18) (MPC)."""
         mat, off = self._learning_map()
         w_next = mat @ w + off
         if self.mode != MODE_MPC:
             lv = self._live
             e_pb = e_phi * lv.pb[0] + e_p * lv.pb[1]
-            w_next -= (self.dt * lv.gamma_w * e_pb) * bx
+            w_next -= (self.dt * lv.gamma_w * e_pb) * np.array(bx)
         self.w = w_next
 
     def _learning_map(self) -> tuple[np.ndarray, np.ndarray]:

@@ -96,6 +96,13 @@ class Scene:
     def __init__(self, server: viser.ViserServer) -> None:
         scene = server.scene
         scene.set_up_direction("+z")
+        # No HDRI: its prefiltering stalls software-rendered browsers for seconds.
+        scene.configure_environment_map(None)
+        scene.configure_default_lights(enabled=True, cast_shadow=True)
+        scene.add_light_hemisphere("/light/sky", sky_color=(235, 240, 255),
+                                   ground_color=(120, 110, 100), intensity=1.5,
+                                   position=(0.0, 0.0, 10.0))
+        scene.add_light_directional("/light/key", intensity=1.5, position=(-6.0, -3.0, 8.0))
         server.initial_camera.position = (-4.4, -1.3, 1.5)
         server.initial_camera.look_at = (0.4, 0.0, 0.1)
         scene.add_grid("/ground", width=8.0, height=8.0, position=(0.0, 0.0, -1.3),

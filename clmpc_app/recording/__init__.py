@@ -15,11 +15,14 @@ API
     address and listens on 0.0.0.0, so it is not used. ``rec.connect_hint`` is the command to
     print: ``rerun --connect rerun+http://127.0.0.1:PORT/proxy``; ``rec.url``, ``rec.port``.
     Raises :class:`RecorderError` if the port is taken (rerun itself would only log it).
+``Recorder(params)``
+    A recorder with no sink yet (samples are dropped until ``start_file``).
 ``rec.log(record)``
-    Every sample, from the thread that steps the simulation. Buffers the sample (about 1 µs)
+    Every sample, from the thread that steps the simulation. Appends the record to a buffer
     and sends a batch every ``batch_size`` samples (1000) or ``max_latency_s`` of wall time
     (0.5 s for files, 0.1 s for the live stream), whichever comes first. Record events
-    (``record.events``) and MPC plans (``record.prediction``) go with the batch.
+    (``record.events``) and MPC plans (``record.prediction``) go with the batch. Records
+    must not be mutated after they are logged.
 ``rec.log_event(event)``
     An event from outside the stream (dashboard parameter change, preset load), any thread,
     sent at once at ``event.t`` / ``event.step``. An event both passed here and attached to a
@@ -47,8 +50,16 @@ is used and the recorder is safe to call from any thread (one internal lock). Ea
 owns its ``rr.RecordingStream`` s (application id ``"clmpc"``); the global recording is never
 touched.
 
-A headless batch path (writing a finished ``RunResult``) is deliberately absent: the trace
-does not keep the MPC plans, and the streaming path already costs about 2-3 µs per sample.
+Cost (``bench/bench_recording.py``, paper run): about 5 µs per sample for the batches plus
+about 20 ms to open (blueprint, static styling) and close (flush, footer) a file. A headless
+batch path (writing a finished ``RunResult``) is deliberately absent: the trace does not keep
+the MPC plans, an interrupted run has no ``RunResult``, and it would only save the
+per-sample field extraction (about 2 µs).
+
+Interruption: everything sent is on disk in order, so a file cut short (even by SIGKILL) is
+readable up to its last batch (``load_recording`` reads files without footer); ``clmpc run``
+turns SIGINT / SIGTERM into a stop at the next sample and closes the file properly, with a
+"recording stopped: interrupted by SIGTERM" event.
 """
 
 from .layout import APPLICATION_ID, SERIES, TIMELINE_STEP, TIMELINE_TIME, blueprint

@@ -16,7 +16,14 @@ import numpy as np
 import pyarrow as pa
 from rerun.chunk import RrdReader
 
-from .layout import PLAN_X_PER_S, PLAN_Y_SIGN, TIMELINE_STEP, TIMELINE_TIME
+from .layout import (
+    PLAN,
+    PLAN_SERIES,
+    PLAN_X_PER_S,
+    PLAN_Y_SIGN,
+    TIMELINE_STEP,
+    TIMELINE_TIME,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,8 +97,8 @@ class LoadedRecording:
                                        level, text))
         return out
 
-    def plans(self, entity: str = "/mpc/prediction",
-              names: tuple[str, ...] = ("phi", "p", "nu_avail")) -> list[LoggedPlan]:
+    def plans(self, entity: str = PLAN,
+              names: tuple[str, ...] = PLAN_SERIES) -> list[LoggedPlan]:
         """The MPC plans (``rr.LineStrips2D``) with the y sign and x scale undone."""
         out = []
         for r in self._sorted(entity):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import socket
 import threading
 import time
@@ -55,8 +56,10 @@ def _check_port_free(port: int) -> None:
         try:
             s.bind((LOOPBACK, port))
         except OSError as exc:
-            raise RecorderError(f"rerun port {port} on {LOOPBACK} is in use ({exc.strerror}); "
-                                "pick another with --rerun-port") from None
+            in_use = exc.errno == errno.EADDRINUSE
+            why = "is in use" if in_use else f"is not usable ({exc.strerror})"
+            raise RecorderError(f"rerun port {port} on {LOOPBACK} {why}; pick another with "
+                                "--rerun-port") from None
 
 
 def _wait_listening(port: int, timeout_s: float = 3.0) -> None:
@@ -158,7 +161,11 @@ class Recorder:
         stream = self._new_stream()
         stream.set_sinks(rr.GrpcServerSink(bind_ip=LOOPBACK, port=port),
                          default_blueprint=self._blueprint())
-        _wait_listening(port)
+        try:
+            _wait_listening(port)
+        except RecorderError:
+            stream.disconnect()
+            raise
         self._init_stream(stream)
         self._port = port
         self._server = self._live = _Sink("grpc", stream, self.url or "")
