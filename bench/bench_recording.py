@@ -2,8 +2,9 @@
 
 Runs, in one process, the simulation alone and the simulation with a :class:`Recorder`
 (file, and optionally the live gRPC stream with no viewer attached), a few times each, and
-prints a table: wall time of the loop, time spent in the recorder (``log`` + ``close``,
-measured directly), the overhead ratio recorder / simulation, µs per sample and file size.
+prints a table: wall time of the loop, time spent in the recorder (opening, ``log`` calls
+and ``close``, measured directly; "fix" is opening + closing), the overhead ratio recorder /
+simulation, µs per sample of the ``log`` calls and the file size.
 
 Usage::
 
@@ -35,9 +36,10 @@ class Sample:
 
     loop_s: float          # wall time of run() (simulation + on_record calls)
     sim_s: float           # the simulation's own wall_s
-    rec_s: float           # time inside the recorder (log calls + close)
+    rec_s: float           # time inside the recorder (open + log calls + close)
     samples: int
     size: int = 0
+    fixed_s: float = 0.0   # of which opening and closing the recorder
 
 
 def _timed(fn: Callable[[StepRecord], None], acc: list[float]) -> Callable[[StepRecord], None]:
@@ -62,15 +64,16 @@ def run_recorded(params: Params, make: Callable[[], Recorder], path: Path | None
     acc = [0.0]
     t0 = time.perf_counter()
     recorder = make()
-    acc[0] += time.perf_counter() - t0
+    opened = time.perf_counter() - t0
     t1 = time.perf_counter()
     result = run(params, on_record=_timed(recorder.log, acc))
     loop = time.perf_counter() - t1
     t2 = time.perf_counter()
     recorder.close()
-    acc[0] += time.perf_counter() - t2
+    closed = time.perf_counter() - t2
     size = path.stat().st_size if path is not None else 0
-    return Sample(loop, result.wall_s, acc[0], len(result.trace), size)
+    return Sample(loop, result.wall_s, acc[0] + opened + closed, len(result.trace), size,
+                  opened + closed)
 
 
 def _row(name: str, runs: list[Sample]) -> str:
@@ -79,10 +82,11 @@ def _row(name: str, runs: list[Sample]) -> str:
     rec = statistics.median(s.rec_s for s in runs)
     n = runs[0].samples
     size = runs[0].size
+    fixed = statistics.median(s.fixed_s for s in runs)
     ratio = rec / sim if sim > 0 else float("nan")
     size_txt = f"{size / 2**20:8.2f}" if size else "       –"
-    return (f"| {name:<24} | {loop:7.3f} | {sim:7.3f} | {rec:7.3f} | {ratio:6.1%} | "
-            f"{rec / n * 1e6:6.2f} | {size_txt} |")
+    return (f"| {name:<24} | {loop:7.3f} | {sim:7.3f} | {rec:7.3f} | {fixed * 1e3:6.1f} | "
+            f"{ratio:6.1%} | {(rec - fixed) / n * 1e6:6.2f} | {size_txt} |")
 
 
 def main() -> None:
@@ -106,8 +110,10 @@ def main() -> None:
 
     n = plain[0].samples
     print(f"preset {args.preset}: {n} samples, median of {args.repeats} runs, one process")
-    print("| run                      | loop s  | sim s   | rec s   | rec/sim| µs/smp | file MiB |")
-    print("|--------------------------|---------|---------|---------|--------|--------|----------|")
+    print("| run                      | loop s  | sim s   | rec s   | fix ms | rec/sim| µs/smp |"
+          " file MiB |")
+    print("|--------------------------|---------|---------|---------|--------|--------|--------|"
+          "----------|")
     print(_row("simulation alone", plain))
     print(_row("+ Recorder.to_file", rec_file))
     if rec_live:

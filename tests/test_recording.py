@@ -6,6 +6,7 @@ reader (``rerun.chunk.RrdReader``, wrapped by :func:`clmpc_app.recording.load_re
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import socket
@@ -20,9 +21,15 @@ import pytest
 
 from clmpc_app import presets
 from clmpc_app.cli import main
-from clmpc_app.records import COLUMNS
-from clmpc_app.recording import LOOPBACK, Recorder, RecorderError, load_recording
+from clmpc_app.recording import (
+    LOOPBACK,
+    Recorder,
+    RecorderError,
+    load_blueprint_views,
+    load_recording,
+)
 from clmpc_app.recording.layout import COLUMN_ENTITY, SERIES
+from clmpc_app.records import COLUMNS, Prediction, StepRecord
 from clmpc_app.simulation import Simulation
 
 #: The entities of DESIGN.md section 3 (contract) with their series count.
@@ -84,6 +91,17 @@ def test_constraint_lines_and_blueprint(paper_rec) -> None:
     np.testing.assert_array_equal(thresholds.values[0], [0.03, 0.5])
     assert paper_rec.blueprints == 1, "the default blueprint travels with the recording"
     assert "TextDocument:text" in paper_rec.static["/params"]
+
+
+def test_default_blueprint_lays_out_every_contract_entity(paper_run) -> None:
+    views = load_blueprint_views(paper_run[0])
+    plotted = {path for v in views if v.kind == "TimeSeries" for path in v.contents}
+    assert set(CONTRACT) <= plotted
+    assert {"/roll/rate_limits", "/control/delta_limits", "/switch/thresholds"} <= plotted
+    weights = next(v for v in views if "/weights/W" in v.contents)
+    assert "/weights/W_true" in weights.contents, "W* shown with W"
+    assert any(v.kind == "TextLog" and v.origin == "/events" for v in views)
+    assert any(v.kind == "2D" and v.origin == "/mpc/prediction" for v in views)
 
 
 def test_switch_event_at_the_switch_time(paper_run, paper_rec) -> None:
@@ -164,6 +182,30 @@ def test_param_change_through_the_dashboard_runner(tmp_path: Path) -> None:
     np.testing.assert_array_equal(loaded.scalars("/roll/angle").step, np.arange(100))
 
 
+def test_plans_of_different_horizons_in_one_batch(tmp_path: Path) -> None:
+    params = _short(0.1)
+    base = Simulation(params).step()
+
+    def planned(step: int, n: int) -> StepRecord:
+        t = step * 0.01
+        plan = Prediction(t + 0.05 * np.arange(1, n + 1), np.arange(n, dtype=float),
+                          -np.arange(n, dtype=float), np.full(min(n, 3), 2.0))
+        return dataclasses.replace(base, step=step, t=t, events=(), prediction=plan)
+
+    with Recorder.to_file(tmp_path / "plans.rrd", params) as rec:
+        for record in (planned(0, 5), planned(1, 5), planned(2, 8)):
+            rec.log(record)
+    plans = load_recording(tmp_path / "plans.rrd").plans()
+    assert [p.step for p in plans] == [0, 1, 2]
+    assert [len(p.t_ahead) for p in plans] == [6, 6, 9]
+    last = plans[2]
+    np.testing.assert_allclose(last.t_ahead, 0.05 * np.arange(9), atol=1e-6)
+    np.testing.assert_allclose(last.values["phi"][1:], np.arange(8), atol=1e-5)
+    np.testing.assert_allclose(last.values["p"][1:], -np.arange(8), atol=1e-5)
+    np.testing.assert_allclose(last.values["nu_avail"], 2.0)   # held after N_c
+    assert len(last.values["nu_avail"]) == 8
+
+
 def _listening(port: int) -> list[str]:
     conns = psutil.Process(os.getpid()).net_connections(kind="inet")
     return [c.laddr.ip for c in conns if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
@@ -230,7 +272,8 @@ def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 30.0) ->
     pytest.fail("no recording data appeared")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [pytest.param(signal.SIGTERM, id="SIGTERM"),
+                                 pytest.param(signal.SIGINT, id="SIGINT")])
 def test_interrupted_recording_is_readable(tmp_path: Path, sig: signal.Signals) -> None:
     path = tmp_path / "cut.rrd"
     proc = subprocess.Popen(

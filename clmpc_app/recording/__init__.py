@@ -19,7 +19,7 @@ API
     A recorder with no sink yet (samples are dropped until ``start_file``).
 ``rec.log(record)``
     Every sample, from the thread that steps the simulation. Appends the record to a buffer
-    and sends a batch every ``batch_size`` samples (1000) or ``max_latency_s`` of wall time
+    and sends a batch every ``batch_size`` samples (2000) or ``max_latency_s`` of wall time
     (0.5 s for files, 0.1 s for the live stream), whichever comes first. Record events
     (``record.events``) and MPC plans (``record.prediction``) go with the batch. Records
     must not be mutated after they are logged.
@@ -63,10 +63,18 @@ turns SIGINT / SIGTERM into a stop at the next sample and closes the file proper
 """
 
 from .layout import APPLICATION_ID, SERIES, TIMELINE_STEP, TIMELINE_TIME, blueprint
-from .reader import LoadedRecording, LoggedEvent, ScalarSeries, load_recording
+from .reader import (
+    BlueprintView,
+    LoadedRecording,
+    LoggedEvent,
+    ScalarSeries,
+    load_blueprint_views,
+    load_recording,
+)
 from .recorder import LOOPBACK, Recorder, RecorderError
 
 __all__ = [
-    "APPLICATION_ID", "LOOPBACK", "SERIES", "TIMELINE_STEP", "TIMELINE_TIME", "LoadedRecording",
-    "LoggedEvent", "Recorder", "RecorderError", "ScalarSeries", "blueprint", "load_recording",
+    "APPLICATION_ID", "LOOPBACK", "SERIES", "TIMELINE_STEP", "TIMELINE_TIME", "BlueprintView",
+    "LoadedRecording", "LoggedEvent", "Recorder", "RecorderError", "ScalarSeries", "blueprint",
+    "load_blueprint_views", "load_recording",
 ]

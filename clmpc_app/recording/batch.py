@@ -28,7 +28,7 @@ import pyarrow as pa
 import rerun as rr
 from rerun.chunk import Chunk
 
-from ..records import Event, StepRecord
+from ..records import Event, Prediction, StepRecord
 from .layout import (
     DERIVED,
     EVENTS,
@@ -179,6 +179,12 @@ def _strips_column(points: np.ndarray, strip_lengths: np.ndarray,
     return pa.ListArray.from_arrays(pa.array(row_offsets), inner)
 
 
+def _prediction(rec: StepRecord) -> Prediction:
+    if rec.prediction is None:
+        raise ValueError(f"record {rec.step} has no MPC plan")
+    return rec.prediction
+
+
 def _plan_group(plans: Sequence[StepRecord]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Plans of equal horizon: strip points (φ, p, ν_avail per solve), lengths, guide points.
 
@@ -186,7 +192,8 @@ def _plan_group(plans: Sequence[StepRecord]) -> tuple[np.ndarray, np.ndarray, np
     measured at the solve; the ν_avail strip has move i at the i-th plan point and holds the
     last move after the control horizon; the guides are r, +p_max, -p_max over the horizon.
     """
-    t = np.array([r.prediction.t for r in plans], dtype=np.float64)
+    preds = [_prediction(r) for r in plans]
+    t = np.array([pr.t for pr in preds], dtype=np.float64)
     m, n = t.shape
     t0 = np.array([r.t for r in plans])
     x = np.concatenate((np.zeros((m, 1)), t - t0[:, None]), axis=1) * PLAN_X_PER_S
@@ -195,10 +202,9 @@ def _plan_group(plans: Sequence[StepRecord]) -> tuple[np.ndarray, np.ndarray, np
         y = np.concatenate((start[:, None], np.array(values, dtype=np.float64)), axis=1)
         return np.stack((x, y * PLAN_Y_SIGN), axis=-1)
 
-    phi = with_start(np.array([r.phi_meas for r in plans]),
-                     [r.prediction.phi for r in plans])
-    p = with_start(np.array([r.p_meas for r in plans]), [r.prediction.p for r in plans])
-    nu = np.array([r.prediction.nu_avail for r in plans], dtype=np.float64).reshape(m, -1)
+    phi = with_start(np.array([r.phi_meas for r in plans]), [pr.phi for pr in preds])
+    p = with_start(np.array([r.p_meas for r in plans]), [pr.p for pr in preds])
+    nu = np.array([pr.nu_avail for pr in preds], dtype=np.float64).reshape(m, -1)
     if nu.shape[1] == 0:
         nu = np.zeros((m, 1))
     nu = np.concatenate((nu, np.repeat(nu[:, -1:], max(0, n - nu.shape[1]), axis=1)),
@@ -218,7 +224,8 @@ def _plan_columns(plans: Sequence[StepRecord]) -> tuple[pa.ListArray, pa.ListArr
     points, lengths, guides = [], [], []
     start = 0
     for k in range(1, len(plans) + 1):
-        if k == len(plans) or len(plans[k].prediction.t) != len(plans[start].prediction.t):
+        if k == len(plans) or (len(_prediction(plans[k]).t)
+                               != len(_prediction(plans[start]).t)):
             pts, lens, gds = _plan_group(plans[start:k])
             points.append(pts)
             lengths.append(lens)

@@ -127,6 +127,50 @@ def _rows(batch: pa.RecordBatch) -> list[dict[str, Any]]:
     return [{n: cols[n][i] for n in names} for i in range(batch.num_rows)]
 
 
+@dataclass(frozen=True, slots=True)
+class BlueprintView:
+    """One view of a recording's blueprint."""
+
+    name: str
+    kind: str
+    origin: str
+    contents: tuple[str, ...]
+
+
+def _latest(batch: pa.RecordBatch, column: str, many: bool = False) -> Any:
+    """The last row's value of ``column`` (a list if ``many``, else its single item)."""
+    if column not in batch.schema.names:
+        return None
+    value = batch.column(column).to_pylist()[-1]
+    if many or not isinstance(value, list):
+        return value
+    return value[0] if value else None
+
+
+def load_blueprint_views(path: str | Path) -> list[BlueprintView]:
+    """The views of the (first) blueprint stored in ``path``: name, class, origin, contents."""
+    reader = RrdReader(Path(path))
+    stores = reader.blueprints()
+    if not stores:
+        return []
+    views: dict[str, dict[str, Any]] = defaultdict(dict)
+    for chunk in reader.stream(store=stores[0]):
+        entity = chunk.entity_path
+        if not entity.startswith("/view/"):
+            continue
+        batch = chunk.to_record_batch()
+        view = views[entity.split("/")[2]]
+        for key, column in (("name", "ViewBlueprint:display_name"),
+                            ("kind", "ViewBlueprint:class_identifier"),
+                            ("origin", "ViewBlueprint:space_origin"),
+                            ("contents", "ViewContents:query")):
+            value = _latest(batch, column, many=key == "contents")
+            if value is not None:
+                view[key] = value
+    return [BlueprintView(v.get("name", ""), v.get("kind", ""), v.get("origin", "/"),
+                          tuple(v.get("contents") or ())) for v in views.values()]
+
+
 def load_recording(path: str | Path) -> LoadedRecording:
     """Read the (first) recording of ``path``, also if the file has no footer.
 

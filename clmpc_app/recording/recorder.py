@@ -92,7 +92,7 @@ class Recorder:
         Log the run's opening event (preset load at step 0, "recording starts" later).
     """
 
-    def __init__(self, params: Mapping[str, Any], *, batch_size: int = 1000,
+    def __init__(self, params: Mapping[str, Any], *, batch_size: int = 2000,
                  max_latency_s: float = 0.5, announce: bool = True) -> None:
         if batch_size < 1:
             raise ValueError("batch_size must be >= 1")
