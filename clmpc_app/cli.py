@@ -197,15 +197,21 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     with stop:
         try:
-            result = run(params, on_record=on_record, progress=_progress_bar(args.quiet))
+            result = run(params, on_record=on_record, progress=_progress_bar(args.quiet),
+                         stop_on_interrupt=True)
         finally:
             if recorder is not None:
                 recorder.close(stop.reason)
-    m = metrics.compute(result)
-    if metrics_path is not None:
-        export.write_text_atomic(metrics_path, json.dumps(m, indent=2) + "\n")
-    if export_path is not None:
-        export.write_columns(export_path, result.columns, complete=not result.diverged)
+        m = metrics.compute(result)
+        complete = not (result.diverged or result.interrupted)
+        if metrics_path is not None:
+            export.write_text_atomic(metrics_path, json.dumps(m, indent=2) + "\n")
+        if export_path is not None:
+            export.write_columns(export_path, result.columns, complete=complete)
+    if result.interrupted:
+        print(f"\ninterrupted at t = {m['duration_s']:.2f} s ({stop.reason or 'Ctrl-C'}); "
+              "outputs written and marked incomplete", file=sys.stderr)
+        return 130
     if not args.quiet:
         print(summary(m))
     return 0

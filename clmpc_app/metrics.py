@@ -49,6 +49,7 @@ def compute(result: RunResult) -> dict[str, Any]:
         "duration_s": float(t[-1]) if n else 0.0,
         "steps": n,
         "diverged": bool(result.diverged),
+        "interrupted": bool(result.interrupted),
         "t_full_rank": float(t[full[0]]) if full.size else None,
         "switch_times": switch_times,
         "switch_back_times": back_times,

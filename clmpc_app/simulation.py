@@ -454,6 +454,7 @@ class RunResult:
     qp_solves: int
     qp_failures: int
     qp_us: list[float] = field(default_factory=list)
+    interrupted: bool = False
 
     @property
     def columns(self) -> dict[str, np.ndarray]:
@@ -461,7 +462,8 @@ class RunResult:
 
 
 def run(params: Params, on_record: Callable[[StepRecord], None] | None = None,
-        progress: Callable[[int, int], None] | None = None) -> RunResult:
+        progress: Callable[[int, int], None] | None = None,
+        stop_on_interrupt: bool = False) -> RunResult:
     """Run ``params`` to the end (or to divergence).
 
     Parameters
@@ -472,21 +474,30 @@ def run(params: Params, on_record: Callable[[StepRecord], None] | None = None,
         Called with every record, e.g. a recorder.
     progress
         Called as ``progress(k, n_samples)`` about every 1 % of the run.
+    stop_on_interrupt
+        If True, a KeyboardInterrupt (Ctrl-C, or SIGTERM turned into one) ends the run
+        early with ``interrupted = True`` instead of propagating.
     """
     sim = Simulation(params)
     trace = Trace()
     qp_us: list[float] = []
     every = max(1, sim.n_samples // 100)
-    while not sim.done:
-        rec = sim.step()
-        trace.append(rec)
-        if rec.qp_us > 0.0:
-            qp_us.append(rec.qp_us)
-        if on_record is not None:
-            on_record(rec)
-        if progress is not None and rec.step % every == 0:
-            progress(rec.step + 1, sim.n_samples)
-    if progress is not None:
+    interrupted = False
+    try:
+        while not sim.done:
+            rec = sim.step()
+            trace.append(rec)
+            if rec.qp_us > 0.0:
+                qp_us.append(rec.qp_us)
+            if on_record is not None:
+                on_record(rec)
+            if progress is not None and rec.step % every == 0:
+                progress(rec.step + 1, sim.n_samples)
+    except KeyboardInterrupt:
+        if not stop_on_interrupt:
+            raise
+        interrupted = True
+    if progress is not None and not interrupted:
         progress(sim.n_samples if not sim.diverged else sim.k, sim.n_samples)
     return RunResult(sim.params, trace, sim.diverged, sim.wall_s, sim.qp_solves,
-                     sim.qp_failures, qp_us)
+                     sim.qp_failures, qp_us, interrupted)

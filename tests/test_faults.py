@@ -48,3 +48,23 @@ def test_non_finite_true_weights_are_refused_before_they_reach_the_plant():
             assert "plant.W[0]" in str(exc)
         else:
             raise AssertionError("non-finite W accepted")
+
+
+def test_sigterm_during_a_run_writes_outputs_marked_incomplete(tmp_path):
+    import signal
+    import time
+
+    m, e = tmp_path / "m.json", tmp_path / "e.npz"
+    proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "run", "paper", "--duration",
+                             "3000", "--metrics", str(m), "--export", str(e), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGTERM)
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "marked incomplete" in err and "Traceback" not in err
+    metrics = json.loads(m.read_text())
+    assert metrics["interrupted"] is True and 0 < metrics["duration_s"] < 3000
+    data = np.load(e)
+    assert int(data["complete"]) == 0
+    assert len(data["t"]) == metrics["steps"] > 10
