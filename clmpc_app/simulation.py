@@ -110,6 +110,7 @@ class Simulation:
         x0 = v["sim.x0"]
         self.phi, self.p = x0[0] * RAD, x0[1] * RAD
         self.w = np.array(v["adaptive.w0"], dtype=float)  # replaced, never mutated, each step
+        self._wl = self.w.tolist()
         self.mode = MODE_ADAPTIVE
         self._changes = list(v["plant.changes"])
         self._pending: list[Event] = []
@@ -125,6 +126,7 @@ class Simulation:
                           v["command.t_start"], v["command.t_end"])
         segments = [(a, b, c * RAD) for a, b, c in v["command.segments"]]
         self._r = command_signal(times, segments, chirp).tolist()
+        self._times = [round(k * dt, 9) for k in range(self.n_samples)]
 
         self.ref = ReferenceModel(v["reference_model.wn"], v["reference_model.zeta"], dt)
         self.ref.reset(self.phi, self.p)
@@ -153,6 +155,7 @@ class Simulation:
         self._nu_avail = 0.0
         self._mpc_phase = 0
         self._learns = self.controller != "baseline"
+        self._records = self.controller in _USES_STACK
         self._map_key: tuple[int, int, int] | None = None
         self._map = (np.eye(N_BASIS), np.zeros(N_BASIS))
         self._bump = 0.0          # decaying offset added to δ after a switch, rad/s²
@@ -251,7 +254,7 @@ class Simulation:
             raise SimulationError("the simulation has finished; reset it to run again")
         t0 = time.perf_counter()
         k, dt, lv = self.k, self.dt, self._live
-        t = round(k * dt, 9)
+        t = self._times[k]
         events = self._pending
         self._pending = []
         while self._changes and self._changes[0][0] <= t + 1e-9:
@@ -270,7 +273,7 @@ class Simulation:
             phi_m, p_m = phi, p
         r = self._r[k]
         w = self.w
-        wl = w.tolist()
+        wl = self._wl
 
         # --- derivative estimate, residual, history stack (sample j = k − lag)
         hp, hq = self._hist_phi, self._hist_p
@@ -287,11 +290,11 @@ class Simulation:
             bj = basis_tuple(phj, pj)
             resid = dot6(wl, bj) - dhat
             self.supervisor.push(resid, math.hypot(phj * DEG, pj * DEG))
-            if self.controller in _USES_STACK:
+            if self._records:
                 self.stack.offer(bj, dhat)
 
         # --- supervisor
-        decision = self.supervisor.decide(t, self.stack.full_rank)
+        decision = self.supervisor.decide(t, self.stack.rank >= N_BASIS)
         bx = basis_tuple(phi_m, p_m)
         nu_ad = dot6(wl, bx)
         ref = self.ref
@@ -339,7 +342,7 @@ class Simulation:
             r * DEG, delta * DEG, delta_cmd * DEG, nu_ad * DEG, w, lv.w_true_arr, self.mode,
             stack.rank, stack.sigma_min,
             self.supervisor.rms, qp_us, lv.d_min * DEG, lv.d_max * DEG, lv.p_max * DEG,
-            stack.count, tuple(events), prediction,
+            stack.count, tuple(events) if events else (), prediction,
         )
 
         if self._learns:
@@ -354,7 +357,7 @@ class Simulation:
         if self.k >= self.n_samples:
             self.done = True
         if not (abs(self.phi) <= self._phi_limit and abs(self.p) <= self._p_limit  # NaN fails
-                and math.isfinite(float(self.w @ self.w))):
+                and math.isfinite(sum(self._wl))):
             self.diverged = True
             self.done = True
             rec.events = rec.events + (Event(
@@ -405,6 +408,7 @@ class Simulation:
             e_pb = e_phi * lv.pb[0] + e_p * lv.pb[1]
             w_next -= (self.dt * lv.gamma_w * e_pb) * np.array(bx)
         self.w = w_next
+        self._wl = w_next.tolist()
 
     def _learning_map(self) -> tuple[np.ndarray, np.ndarray]:
         """W(k+1) = M W(k) + c (− the eq. 9 term in adaptive mode), cached until the stack,
