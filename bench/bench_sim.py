@@ -91,7 +91,8 @@ def main() -> None:
         if not name.startswith("  "):
             shown += sec
         print(f"{name:34}{sec:10.4f}{sec / wall:10.1%}")
-    print(f"{'rest of the step (control, record)':34}{wall - shown:10.4f}{(wall - shown) / wall:10.1%}")
+    rest = wall - shown
+    print(f"{'rest of the step (control, record)':34}{rest:10.4f}{rest / wall:10.1%}")
     print(f"{'MPC build + OSQP setup (once)':34}{build:10.4f}")
     print("recording: see bench/bench_recording.py")
 

@@ -170,7 +170,7 @@ class Runner:
     """
 
     def __init__(self, params: Params, *, playing: bool = False, speed: float = 1.0,
-                 max_lag: float = 0.25, clock: Callable[[], float] = time.monotonic) -> None:
+                 max_lag: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
         self._clock = clock
         self._max_lag = max_lag
         self._lock = threading.RLock()
@@ -183,7 +183,7 @@ class Runner:
         self._live_sources: list[str] = []
         self._notes: list[tuple[str, str, str]] = []
         self._reset_requested = False
-        self._reset_reason = ""
+        self._reset_reason = ("", "info")
         self._dirty = False
         self._submitted = 0
         self._applied = 0
@@ -371,8 +371,7 @@ class Runner:
             self._base = params
             self._live.clear()
             self._live_sources.clear()
-            self._notes.append((f"preset '{params['name']}' loaded", "preset_load", "INFO"))
-            self._request_reset(f"preset '{params['name']}'")
+            self._request_reset(f"preset '{params['name']}' loaded", "preset_load")
             self._touch()
             subs = tuple(self._params_subs)
         self._notify_params(subs, params, "preset")
@@ -479,9 +478,9 @@ class Runner:
         self._anchor_t = self._sim.t
         self._meter.clear()
 
-    def _request_reset(self, reason: str) -> None:
+    def _request_reset(self, reason: str, kind: str = "info") -> None:
         self._reset_requested = True
-        self._reset_reason = reason
+        self._reset_reason = (reason, kind)
         self._budget = 0
 
     def _measured_speed(self) -> float:
@@ -593,7 +592,7 @@ class Runner:
 
     def _rebuild(self) -> None:
         self._reset_requested = False
-        reason = self._reset_reason
+        reason, kind = self._reset_reason
         try:
             sim = Simulation(self._params)
         except Exception as exc:
@@ -610,7 +609,7 @@ class Runner:
         text = f"{reason}: restarted at t = 0"
         if applied:
             text += " with " + ", ".join(applied)
-        sim.note(text)
+        sim.note(text, kind)
         for fn in tuple(self._reset_subs):
             try:
                 fn(self._params, self._generation)

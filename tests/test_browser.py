@@ -33,7 +33,8 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
 ROOT = Path(__file__).resolve().parents[1]
 SCREENSHOT = ROOT / "docs" / "dashboard.png"
 STATUS_RE = re.compile(r"^t = (\d+\.\d{2}) s · (adaptive|MPC)$")
-VIEWPORT = {"width": 1600, "height": 1000}
+VIEWPORT = {"width": 1280, "height": 800}
+SCREENSHOT_VIEWPORT = {"width": 1600, "height": 1000}
 
 
 def _unavailable(reason: str) -> None:
@@ -92,18 +93,34 @@ def browser(served: tuple[Runner, Dashboard]) -> Iterator[Any]:
 
 
 class Viewer:
-    """One browser tab on the dashboard, recording every request it makes."""
+    """One browser tab on the dashboard, recording every request it makes.
+
+    Requests are recorded by the page (``request``, ``websocket`` events) and by a route on
+    the whole context, which also sees requests from workers and aborts any that would leave
+    127.0.0.1.
+    """
 
     def __init__(self, browser: Any, url: str) -> None:
         self.context = browser.new_context(viewport=VIEWPORT)
-        self.page = self.context.new_page()
         self.requests: list[str] = []
+        self.blocked: list[str] = []
+        self.context.route("**/*", self._route)
+        self.page = self.context.new_page()
         self.page.on("request", lambda req: self.requests.append(req.url))
         self.page.on("websocket", lambda ws: self.requests.append(ws.url))
         self.page.goto(url)
         self.page.wait_for_function(
             "() => !document.body.innerText.includes('Connecting...')", timeout=30_000)
         self.status_locator.wait_for(timeout=30_000)
+
+    def _route(self, route: Any) -> None:
+        url = route.request.url
+        self.requests.append(url)
+        if urlsplit(url).hostname == "127.0.0.1" or url.startswith(("data:", "blob:")):
+            route.continue_()
+        else:
+            self.blocked.append(url)
+            route.abort()
 
     @property
     def status_locator(self) -> Any:
@@ -150,7 +167,7 @@ def test_page_loads_without_leaving_loopback(viewer: Viewer,
         assert viewer.button(name).count() == 1
     assert viewer.page.get_by_text("Speed", exact=True).count() >= 1
     assert viewer.page.get_by_text("Preset", exact=True).count() >= 1
-    assert viewer.requests
+    assert viewer.requests and not viewer.blocked, viewer.blocked
     hosts = {urlsplit(u).hostname for u in viewer.requests if not u.startswith(("data:",
                                                                                "blob:"))}
     assert hosts == {"127.0.0.1"}, viewer.requests
@@ -259,7 +276,7 @@ def test_switch_is_announced_and_screenshot(viewer: Viewer,
     runner.play()
     assert wait_for(lambda: runner.snapshot().mode == MODE_MPC, 30.0)
     viewer.page.get_by_text("Switch to MPC").first.wait_for(timeout=10_000)
-    assert wait_for(lambda: runner.snapshot().t > 36.0, 30.0)
+    assert wait_for(lambda: runner.snapshot().t > 37.5, 30.0)
     runner.set_speed(1.0)
     assert wait_for(lambda: viewer.status()[1] == "MPC", 5.0)
     assert "MPC" in viewer.page.locator("span", has_text="● MPC").first.inner_text()
@@ -267,7 +284,8 @@ def test_switch_is_announced_and_screenshot(viewer: Viewer,
                                   has_text="Software WebGL rendering")
     if warning.count():
         warning.first.locator("button").first.click()
-    time.sleep(1.5)
+    viewer.page.set_viewport_size(SCREENSHOT_VIEWPORT)
+    time.sleep(2.0)
     SCREENSHOT.parent.mkdir(exist_ok=True)
     viewer.page.screenshot(path=str(SCREENSHOT))
     assert SCREENSHOT.stat().st_size > 50_000

@@ -15,6 +15,7 @@ import types
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -260,6 +261,16 @@ def test_trace_is_decimated_and_bounded() -> None:
     assert spacing.min() >= 0.0799 and spacing.max() <= 0.0801
 
 
+def test_cleared_trace_shows_the_initial_state_never_nothing() -> None:
+    trace = Trace()
+    params = presets.load("paper").replace({"sim.x0": (10.0, -5.0)})
+    trace.clear(params)
+    (row,) = trace.window()
+    assert row[0] == 0.0 and row[1] == 10.0 and row[4] == -5.0
+    trace.push(record(0.0, phi=10.0))
+    assert len(trace.window()) == 1
+
+
 def test_mode_changes_are_kept_between_decimated_rows() -> None:
     trace = Trace(window_s=20.0, points=250)
     for k in range(1000):
@@ -313,7 +324,7 @@ def test_scene_sends_only_moved_angles(fresh: Dashboard) -> None:
 
 # ---------------------------------------------------------------- recording wiring
 class FakeRecorder:
-    instances: list[FakeRecorder] = []
+    instances: ClassVar[list[FakeRecorder]] = []
 
     def __init__(self, path: Path, params: Params) -> None:
         self.path, self.params = path, params
@@ -406,3 +417,24 @@ def test_clmpc_serve_stops_on_signal_and_frees_its_port(sig: signal.Signals) -> 
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_record_toggle_with_the_rerun_recorder(fresh: Dashboard, tmp_path: Path) -> None:
+    recording = pytest.importorskip("clmpc_app.recording")
+    runner, panel = fresh.runner, fresh.panel
+    path = tmp_path / "session.rrd"
+    assert panel.start_recording(path)
+    runner.step(50)
+    assert runner.wait_applied()
+    runner.reset()
+    runner.step(20)
+    assert runner.wait_applied()
+    panel.stop_recording()
+    assert runner.error is None
+    files = sorted(tmp_path.glob("session*.rrd"))
+    assert [f.name for f in files] == ["session-run2.rrd", "session.rrd"]
+    assert "/roll/angle" in recording.load_recording(path).entities
+    assert panel.start_recording(path)
+    panel.stop_recording()
+    assert (tmp_path / "session-2.rrd").is_file() and panel.record_file.value.endswith(
+        "session-2.rrd")

@@ -309,10 +309,16 @@ def test_load_preset_rebuilds_and_unknown_is_refused(make_runner) -> None:
     assert wait_for(lambda: runner.snapshot().t > 0.3)
     seen: list[tuple[str, str]] = []
     runner.subscribe_params(lambda p, s: seen.append((p["name"], s)))
+    records: list[StepRecord] = []
+    runner.subscribe(records.append)
     runner.load_preset("paper")
     assert runner.wait_applied()
     assert runner.snapshot().t < 0.3 and runner.sim_params["adaptive.gamma_w"] == 6.0
     assert seen == [("paper", "preset")]
+    assert wait_for(lambda: any(r.step == 0 for r in records))
+    first = next(r for r in records if r.step == 0)
+    assert [e.kind for e in first.events] == ["preset_load"]
+    assert "preset 'paper' loaded: restarted at t = 0" in first.events[0].text
     with pytest.raises(ParamError):
         runner.load_preset("no-such-preset")
 

@@ -32,7 +32,7 @@ from .plots import Charts, Trace
 from .scene import Scene
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
-TITLE = "clmpc · concurrent learning adaptive MPC on wing rock"
+TITLE = "clmpc · CL-MPC on wing rock"
 
 
 class Dashboard:
@@ -66,12 +66,22 @@ class Dashboard:
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
         self.server = server = viser.ViserServer(host=host, port=port, label=TITLE,
                                                  verbose=False)
+        try:
+            self._build(runner, recorder, record_path, window_s, points)
+        except BaseException:
+            server.stop()
+            raise
+
+    def _build(self, runner: Runner, recorder: Any, record_path: Path | None,
+               window_s: float, points: int) -> None:
+        server = self.server
         gui = server.gui
         gui.configure_theme(show_share_button=False, show_logo=False, control_width="large",
                             brand_color=(28, 126, 214))
         gui.main_panel.dock_right()
         self.trace = Trace(window_s, points)
         self.trace.set_thresholds(runner.params)
+        self.trace.clear(runner.params)
         self._events: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self._recorders: list[Any] = []
         self.panel = Panel(server, runner, self.attach_recorder, record_path)
@@ -137,7 +147,7 @@ class Dashboard:
 
     def _on_reset(self, params: Params, generation: int) -> None:
         self.trace.set_thresholds(params)
-        self.trace.clear()
+        self.trace.clear(params)
 
     def _on_params(self, params: Params, source: str) -> None:
         self.trace.set_thresholds(params)

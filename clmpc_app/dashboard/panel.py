@@ -40,6 +40,7 @@ def status_text(snap: Snapshot) -> str:
 
 
 def mode_badge(mode: int) -> str:
+    """HTML of the colored mode indicator."""
     color = _MODE_COLORS.get(mode, "#495057")
     name = html.escape(MODE_NAMES.get(mode, str(mode)))
     return (f'<div style="padding:2px 0 4px 0"><span style="background:{color};color:white;'
@@ -47,6 +48,7 @@ def mode_badge(mode: int) -> str:
 
 
 def info_text(snap: Snapshot) -> str:
+    """Play state, speed and the values waiting for Reset."""
     state = "playing" if snap.playing else ("finished" if snap.finished else "paused")
     line = f"{state} at {speed_label(snap.speed)}"
     if snap.playing:
@@ -54,6 +56,15 @@ def info_text(snap: Snapshot) -> str:
     if snap.pending:
         line += " · on Reset: " + ", ".join(snap.pending)
     return line
+
+
+def unused_path(path: Path) -> Path:
+    """``path``, or the first of ``stem-2.rrd``, ``stem-3.rrd``, … that does not exist."""
+    candidate, n = path, 1
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
+    return candidate
 
 
 def _colored(text: str, color: str) -> str:
@@ -201,7 +212,10 @@ class Panel:
 
     # ------------------------------------------------------------------ recording
     def start_recording(self, path: Path, client: viser.ClientHandle | None = None) -> bool:
-        """Record every following step to ``path`` (rerun .rrd); False if impossible."""
+        """Record every following step to ``path`` (rerun .rrd); False if impossible.
+
+        An existing file is never overwritten: a numbered sibling is used instead.
+        """
         with self._record_lock:
             if self._recorder is not None:
                 return True
@@ -210,6 +224,7 @@ class Panel:
                                   "an existing folder", client)
                 self.record.value = False
                 return False
+            path = unused_path(path)
             try:
                 from ..recording import Recorder
 

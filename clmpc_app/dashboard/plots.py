@@ -64,14 +64,22 @@ class Trace:
         """Keep ε_tol and ε_back for the rows to come."""
         self._eps = (params["switch.eps_tol"], params["switch.eps_back"])
 
-    def clear(self) -> None:
+    def clear(self, params: Params | None = None) -> None:
+        """Forget every row; with ``params``, show the initial state at t = 0 until the first
+        record arrives (the charts never get empty data, which uPlot cannot recover from)."""
         with self._lock:
             self._rows.clear()
             self._last_t = -math.inf
             self._last_mode = -1
-            self._head = None
+            self._head = None if params is None else self._initial_row(params)
             self.latest = None
             self.version += 1
+
+    def _initial_row(self, v: Params) -> tuple[float, ...]:
+        phi0, p0 = v["sim.x0"]
+        return (0.0, phi0, phi0, 0.0, p0, p0, v["limits.p_max"], 0.0, 0.0,
+                v["limits.delta_min"], v["limits.delta_max"], *v["adaptive.w0"], *v["plant.W"],
+                0.0, 0.0, 0.0, 0.0, *self._eps)
 
     def push(self, rec: StepRecord) -> None:
         """Runner subscriber: keep ``rec`` as the latest and, when due, as a row."""
@@ -98,8 +106,9 @@ class Trace:
         if head is not None and (not rows or head[0] > rows[-1][0]):
             rows.append(head)
         if not rows:
-            return np.zeros((0, len(FIELDS)))
+            return np.zeros((0, len(FIELDS)))  # only before the first reset or record
         data = np.asarray(rows, dtype=np.float64)
+        data = np.nan_to_num(data, nan=0.0, posinf=1e9, neginf=-1e9)  # a diverged run
         return data[data[:, 0] >= data[-1, 0] - self.window_s]
 
 
@@ -208,6 +217,8 @@ class Charts:
         if not (fast or slow):
             return False
         data = self.trace.window()
+        if not len(data):
+            return False
         charts = (self.fast if fast else ()) + (self.slow if slow else ())
         if fast:
             self._fast_version = version

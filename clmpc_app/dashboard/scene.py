@@ -98,21 +98,21 @@ class Scene:
         scene.set_up_direction("+z")
         # No HDRI: its prefiltering stalls software-rendered browsers for seconds.
         scene.configure_environment_map(None)
-        scene.configure_default_lights(enabled=True, cast_shadow=True)
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
         scene.add_light_hemisphere("/light/sky", sky_color=(235, 240, 255),
                                    ground_color=(120, 110, 100), intensity=1.5,
                                    position=(0.0, 0.0, 10.0))
         scene.add_light_directional("/light/key", intensity=1.5, position=(-6.0, -3.0, 8.0))
         server.initial_camera.position = (-4.4, -1.3, 1.5)
         server.initial_camera.look_at = (0.4, 0.0, 0.1)
-        scene.add_grid("/ground", width=8.0, height=8.0, position=(0.0, 0.0, -1.3),
-                       cell_size=0.5, section_size=2.0)
+        self._add_ground(scene)
         parts = load_obj(static_path(MESH_FILE))
         self.aircraft = scene.add_frame("/aircraft", show_axes=False)
         self.ghost = scene.add_frame("/ghost", show_axes=False)
         for name, (v, f) in parts.items():
             scene.add_mesh_simple(f"/aircraft/{name}", v, f, color=_COLORS.get(name, (150,) * 3),
-                                  side="double", flat_shading=name in ("wings", "canards", "fin"))
+                                  side="double", flat_shading=name in ("wings", "canards", "fin"),
+                                  cast_shadow=False, receive_shadow=False)
             scene.add_mesh_simple(f"/ghost/{name}", v * 1.001, f, color=_GHOST, opacity=0.28,
                                   side="double", cast_shadow=False, receive_shadow=False)
         self._add_dial(scene)
@@ -124,6 +124,16 @@ class Scene:
         self.label = scene.add_label("/command/label", "r = 0°", position=(_DIAL_X, -r - 0.1, 0.0),
                                      anchor="center-left")
         self._last = [math.inf, math.inf, math.inf]
+
+    @staticmethod
+    def _add_ground(scene: viser.SceneApi) -> None:
+        """A sparse line grid below the aircraft as a horizon reference (cheap to draw)."""
+        z, half = -1.3, 4.0
+        ticks = np.arange(-half, half + 1e-9, 1.0)
+        segs = [[[x, -half, z], [x, half, z]] for x in ticks]
+        segs += [[[-half, y, z], [half, y, z]] for y in ticks]
+        scene.add_line_segments("/ground", np.asarray(segs, np.float32), (200, 200, 205),
+                                thickness=0.01)
 
     @staticmethod
     def _add_dial(scene: viser.SceneApi) -> None:
@@ -149,7 +159,7 @@ class Scene:
         """
         for i, (handle, value) in enumerate(((self.aircraft, phi), (self.ghost, phi_rm),
                                              (self.command, r))):
-            if abs(value - self._last[i]) > 0.05:
+            if math.isfinite(value) and abs(value - self._last[i]) > 0.05:
                 handle.wxyz = roll_wxyz(value)
                 self._last[i] = value
                 if handle is self.command:

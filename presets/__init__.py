@@ -1,0 +1,1 @@
+"""Built-in presets, shipped as the package data ``clmpc_app.presets`` (TOML files)."""

@@ -1,0 +1,1 @@
+"""Assets served by the dashboard (the aircraft mesh); loaded with importlib.resources."""
