@@ -26,7 +26,7 @@ NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 
 def _builtin_root() -> Path:
     try:
-        root = resources.files("clmpc_app.presets")
+        root = resources.files("clmpc_app.builtin_presets")
         path = Path(str(root))
         if path.is_dir() and any(path.glob("*.toml")):
             return path

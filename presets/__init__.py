@@ -1,1 +1,1 @@
-"""Built-in presets, shipped as the package data ``clmpc_app.presets`` (TOML files)."""
+"""Built-in presets (TOML), installed as the package data ``clmpc_app.builtin_presets``."""

@@ -1,0 +1,27 @@
+"""A non-editable install ships the presets and static assets inside the package."""
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.slow
+def test_wheel_contains_presets_static_and_every_subpackage(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps",
+                           "--no-build-isolation", "-q", "-w", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    wheel = next(tmp_path.glob("clmpc-*.whl"))
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for preset in (ROOT / "presets").glob("*.toml"):
+        assert f"clmpc_app/builtin_presets/{preset.name}" in names
+    assert "clmpc_app/static/fighter.obj" in names
+    for pkg in (ROOT / "clmpc_app").rglob("__init__.py"):
+        rel = pkg.relative_to(ROOT).as_posix()
+        assert rel in names, rel
+    assert "clmpc_app/presets.py" in names and "clmpc_app/cli.py" in names
