@@ -8,6 +8,8 @@ or enough logic to be tested alone.
 from __future__ import annotations
 
 import math
+import operator
+from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
@@ -235,19 +237,17 @@ class FixedLagSmoother:
         self.half_width = half_width
         self.lag = half_width
         self.coeffs = savgol_derivative(half_width, dt)
-        self._size = 2 * half_width + 1
-        self._buf = np.zeros(2 * self._size)   # each sample written twice: windows are views
-        self._i = 0
+        self._weights = self.coeffs.tolist()
+        self._window: deque[float] = deque([0.0] * (2 * half_width + 1),
+                                           maxlen=2 * half_width + 1)
         self._n = 0
 
     def push(self, y: float) -> float | None:
         """Add the newest y; return ẏ at the sample ``lag`` steps back, once defined."""
-        size, i = self._size, self._i
-        buf = self._buf
-        buf[i] = y
-        buf[i + size] = y
-        self._i = i = (i + 1) % size
+        window = self._window
+        window.append(y)
         self._n += 1
-        if self._n < size:
+        if self._n < window.maxlen:  # type: ignore[operator]
             return None
-        return float(self.coeffs @ buf[i:i + size])
+        # 21 products: a Python sum beats a numpy call at this size.
+        return sum(map(operator.mul, self._weights, window))

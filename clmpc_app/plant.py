@@ -70,26 +70,24 @@ def rk4_step(phi: float, p: float, delta: float, w: Sequence[float], dt: float
              ) -> tuple[float, float]:
     """Advance the wing-rock plant by ``dt`` seconds with classic RK4, δ held over the step.
 
-    Equivalent to four evaluations of :func:`wing_rock`, written out on floats because this
-    runs every sample.
+    The four evaluations of ṗ = δ + Δ(x) are written out on floats (this runs every sample,
+    and a function call per evaluation would double its cost); :func:`wing_rock` is the same
+    right-hand side, and the tests check one against the other.
     """
     w0, w1, w2, w3, w4, w5 = w
     c = delta + w0
-
-    def accel(f: float, q: float) -> float:
-        return c + w1 * f + w2 * q + w3 * abs(f) * q + w4 * abs(q) * q + w5 * f * f * f
-
     h = 0.5 * dt
-    k1b = accel(phi, p)
-    k2a = p + h * k1b
-    k2b = accel(phi + h * p, k2a)
-    k3a = p + h * k2b
-    k3b = accel(phi + h * k2a, k3a)
-    k4a = p + dt * k3b
-    k4b = accel(phi + dt * k3a, k4a)
+    f, q = phi, p
+    k1 = c + w1 * f + w2 * q + w3 * abs(f) * q + w4 * abs(q) * q + w5 * f * f * f
+    f, q2 = phi + h * p, p + h * k1
+    k2 = c + w1 * f + w2 * q2 + w3 * abs(f) * q2 + w4 * abs(q2) * q2 + w5 * f * f * f
+    f, q3 = phi + h * q2, p + h * k2
+    k3 = c + w1 * f + w2 * q3 + w3 * abs(f) * q3 + w4 * abs(q3) * q3 + w5 * f * f * f
+    f, q4 = phi + dt * q3, p + dt * k3
+    k4 = c + w1 * f + w2 * q4 + w3 * abs(f) * q4 + w4 * abs(q4) * q4 + w5 * f * f * f
     s = dt / 6.0
-    return (phi + s * (p + 2.0 * k2a + 2.0 * k3a + k4a),
-            p + s * (k1b + 2.0 * k2b + 2.0 * k3b + k4b))
+    return (phi + s * (p + 2.0 * q2 + 2.0 * q3 + q4),
+            p + s * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
 
 
 def rk4(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, dt: float) -> np.ndarray:

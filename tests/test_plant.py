@@ -70,3 +70,12 @@ def test_lyapunov_p_solves_the_equation(k):
     np.testing.assert_allclose(a.T @ p + p @ a + np.diag(q), 0.0, atol=1e-12)
     np.testing.assert_allclose(p, p.T, atol=1e-14)
     assert np.all(np.linalg.eigvalsh(p) > 0)
+
+
+def test_written_out_rk4_equals_generic_rk4_of_wing_rock():
+    rng = np.random.default_rng(4)
+    for phi, p, delta in rng.uniform(-1.5, 1.5, size=(30, 3)):
+        f = lambda x, d=delta: np.array(wing_rock(x[0], x[1], d, W))  # noqa: E731
+        np.testing.assert_allclose(rk4_step(phi, p, delta, W, 0.01), rk4(f, np.array([phi, p]),
+                                                                          0.01), rtol=1e-13,
+                                   atol=1e-15)
