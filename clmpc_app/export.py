@@ -8,32 +8,15 @@ interrupted) carries ``complete = 0`` (npz) or a ``# incomplete`` first line (cs
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import write_bytes_atomic, write_text_atomic
 from .records import COLUMNS
 
-
-def _atomic(path: Path, data: bytes) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    _atomic(path, text.encode("utf-8"))
+__all__ = ["write_columns", "write_text_atomic"]
 
 
 def write_columns(path: Path, columns: Mapping[str, np.ndarray], complete: bool = True) -> None:
@@ -52,4 +35,4 @@ def write_columns(path: Path, columns: Mapping[str, np.ndarray], complete: bool 
                    fmt="%.10g")
     else:
         raise ValueError(f"unsupported export suffix {path.suffix!r}")
-    _atomic(path, buf.getvalue())
+    write_bytes_atomic(path, buf.getvalue())

@@ -12,13 +12,13 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .atomic import write_text_atomic
 from .params import SECTIONS, SPEC_BY_KEY, SPECS, ParamError, Params, _suggest, check_inside_run
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
@@ -180,14 +180,5 @@ def save_user(params: Params, name: str) -> Path:
         raise ParamError(f"preset name {name!r} escapes the presets folder")
     text = to_toml(params.replace({"name": name}))
     from_toml(text, name)  # what we write must load back
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(target, text)
     return target
