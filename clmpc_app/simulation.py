@@ -45,6 +45,10 @@ from .supervisor import Supervisor, SwitchSettings
 DEG = 180.0 / math.pi
 RAD = math.pi / 180.0
 
+#: Weights beyond this magnitude mean the learning law itself diverged (explicit Euler is
+#: unstable once dt·Γ·λ_max(Σ z zᵀ)/p > 2, e.g. far outside the flight envelope).
+W_LIMIT = 1e6
+
 #: Controllers that learn on stored data (and so keep a history stack).
 _USES_STACK = ("clmpc", "clmrac")
 
@@ -356,15 +360,18 @@ class Simulation:
         self.k = k + 1
         if self.k >= self.n_samples:
             self.done = True
+        wl = self._wl
         if not (abs(self.phi) <= self._phi_limit and abs(self.p) <= self._p_limit  # NaN fails
-                and math.isfinite(sum(self._wl))):
+                and math.isfinite(sum(wl)) and max(map(abs, wl)) <= W_LIMIT):
             self.diverged = True
             self.done = True
+            what = (f"the weights left their bounds (|W| <= {W_LIMIT:g})"
+                    if abs(self.phi) <= self._phi_limit and abs(self.p) <= self._p_limit
+                    else f"the state left its bounds (|phi| <= {self._phi_limit * DEG:g} deg, "
+                         f"|p| <= {self._p_limit * DEG:g} deg/s)")
             rec.events = rec.events + (Event(
                 t + dt, k + 1, "divergence",
-                f"divergence: state left its bounds after t = {t:.2f} s (|phi| <= "
-                f"{self._phi_limit * DEG:g} deg, |p| <= {self._p_limit * DEG:g} deg/s); "
-                "run stopped", "ERROR"),)
+                f"divergence: {what} after t = {t:.2f} s; run stopped", "ERROR"),)
         self.wall_s += time.perf_counter() - t0
         return rec
 

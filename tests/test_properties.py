@@ -8,7 +8,7 @@ inside its limits in MPC mode, and replay identically from the same seed.
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from clmpc_app.params import Params
@@ -54,6 +54,13 @@ def build(d: dict) -> Params:
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example({"controller": "clmpc", "sim.duration": 6.0, "sim.x0": (0.0, 0.0), "sim.seed": 0,
+          "plant.W": (4.0, 0.0, 4.0, 1.0, -1.0, 0.0), "plant.noise": (0.0, 0.0),
+          "adaptive.gamma_w": 0.0, "adaptive.gamma_wb": 6.0, "adaptive.kappa": 0.01,
+          "adaptive.stack_size": 6, "adaptive.rank_tol": 0.5, "adaptive.w0": (0.0,) * 6,
+          "switch.eps_tol": 0.0, "switch.x_min": 5.0, "switch.dwell": 2.0,
+          "limits.p_max": 5.0, "limits.delta_max": 50.0, "mpc.horizon": 30, "mpc.q_phi": 1.0,
+          "mpc.r_du": 0.01, "command.segments": []})  # found by hypothesis: W blew up
 @given(params_strategy)
 def test_any_valid_run_finishes_cleanly(d):
     p = build(d)
@@ -67,6 +74,7 @@ def test_any_valid_run_finishes_cleanly(d):
         if name != "residual":
             assert np.all(np.isfinite(col)), name
     assert not np.any(np.isinf(c["residual"]))
+    assert np.all(np.abs(np.stack([c[f"W{i}"] for i in range(6)])) <= 1e6)
     mpc = c["mode"] == 1
     if mpc.any() and p["limits.saturate"]:
         assert np.all(c["delta"][mpc] <= p["limits.delta_max"] + 1e-9)
@@ -79,7 +87,8 @@ def test_identical_seeds_replay_identically(d):
     p = build(d).replace({"sim.duration": 2.0})
     a, b = run(p).columns, run(p).columns
     for name in a:
-        np.testing.assert_array_equal(a[name], b[name])
+        if name != "qp_us":  # wall-clock time of each solve, not a result
+            np.testing.assert_array_equal(a[name], b[name])
 
 
 def test_mpc_keeps_the_input_within_limits_under_stress():

@@ -86,7 +86,8 @@ def test_same_seed_same_records_and_different_seed_differs():
     p = presets.load("noisy").replace({"sim.duration": 8.0})
     a, b = run(p).columns, run(p).columns
     for key in a:
-        np.testing.assert_array_equal(a[key], b[key])
+        if key != "qp_us":  # wall-clock time of each solve
+            np.testing.assert_array_equal(a[key], b[key])
     c = run(p.replace({"sim.seed": 1})).columns
     assert not np.array_equal(a["phi_meas"], c["phi_meas"])
 

@@ -66,6 +66,7 @@ class Dashboard:
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
         self.server = server = viser.ViserServer(host=host, port=port, label=TITLE,
                                                  verbose=False)
+        refuse_share_requests(server)
         try:
             self._build(runner, recorder, record_path, window_s, points)
         except BaseException:
@@ -193,6 +194,22 @@ class Dashboard:
             except queue.Empty:
                 return
             self.panel.on_event(event)
+
+
+def refuse_share_requests(server: viser.ViserServer) -> None:
+    """Make ``server`` ignore share-URL requests from its clients.
+
+    Hiding the share button is not enough: viser answers a ``ShareUrlRequest`` message from
+    any websocket client by opening a public tunnel through share.viser.studio (it looks up
+    ``server.request_share_url`` when the message arrives). This replaces that method on the
+    instance, so a crafted message is refused and nothing leaves the machine.
+    """
+
+    def refuse(verbose: bool = True) -> None:
+        print("clmpc dashboard: refused a share-URL request (public tunnels are disabled)",
+              file=sys.stderr)
+
+    server.request_share_url = refuse  # type: ignore[method-assign]
 
 
 def exposure_warning(host: str) -> str | None:

@@ -10,6 +10,7 @@ import html
 import math
 import threading
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
@@ -32,6 +33,19 @@ _TOASTS = {
     "plant_change": ("Plant change", "grape"),
 }
 _LEVEL_COLORS = {"ERROR": "#c92a2a", "WARN": "#e67700", "INFO": "#495057"}
+
+
+def ignore_departed_client_warnings() -> None:
+    """Do not warn about notifications for a browser that has just left.
+
+    A browser can leave between ``get_clients()`` and ``add_notification()`` in
+    :meth:`Panel.notify_all`; viser then warns on stderr that the notification "will never be
+    delivered". The race is harmless (the handle is dropped at once, and the departed client's
+    buffer with it). Installed by every :class:`Panel` (idempotent), so also inside a
+    ``warnings.catch_warnings`` block such as each pytest test.
+    """
+    warnings.filterwarnings("ignore", category=UserWarning,
+                            message="Queued a NotificationShowMessage on a closed connection")
 
 
 def status_text(snap: Snapshot) -> str:
@@ -89,6 +103,7 @@ class Panel:
     def __init__(self, server: viser.ViserServer, runner: Runner,
                  attach: Callable[[Any], Callable[[], None]],
                  record_path: Path | None = None) -> None:
+        ignore_departed_client_warnings()
         self._attach = attach
         self.server = server
         self.runner = runner
