@@ -365,9 +365,9 @@ class Simulation:
                 and math.isfinite(sum(wl)) and max(map(abs, wl)) <= W_LIMIT):
             self.diverged = True
             self.done = True
-            what = (f"the weights left their bounds (|W| <= {W_LIMIT:g})"
+            what = (f"weights left their bounds (|W| <= {W_LIMIT:g})"
                     if abs(self.phi) <= self._phi_limit and abs(self.p) <= self._p_limit
-                    else f"the state left its bounds (|phi| <= {self._phi_limit * DEG:g} deg, "
+                    else f"state left its bounds (|phi| <= {self._phi_limit * DEG:g} deg, "
                          f"|p| <= {self._p_limit * DEG:g} deg/s)")
             rec.events = rec.events + (Event(
                 t + dt, k + 1, "divergence",

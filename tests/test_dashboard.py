@@ -7,7 +7,6 @@ import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ from typing import ClassVar
 import numpy as np
 import pytest
 import viser
+from helpers import free_port, port_is_free
 
 from clmpc_app import presets
 from clmpc_app.dashboard import Dashboard
@@ -36,22 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 STATUS_RE = re.compile(r"^t = \d+\.\d{2} s · (adaptive|MPC)$")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
-def port_is_free(port: int) -> bool:
-    """True if a server could listen on ``port`` now (as a restarted server would)."""
-    with socket.socket() as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(("127.0.0.1", port))
-            s.listen()
-        except OSError:
-            return False
-    return True
 
 
 @pytest.fixture(scope="module")

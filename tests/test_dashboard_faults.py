@@ -13,7 +13,6 @@ and plain websocket clients speaking viser's protocol (``bench/bench_load.py``'s
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import shutil
@@ -30,6 +29,7 @@ from typing import Any
 
 import psutil
 import pytest
+from helpers import bench_module
 
 from clmpc_app import presets
 from clmpc_app.dashboard import Dashboard
@@ -43,19 +43,9 @@ ROOT = Path(__file__).resolve().parents[1]
 LOOPBACK_IPS = {"127.0.0.1", "::1", "::ffff:127.0.0.1"}
 
 
-def _bench() -> Any:
-    """``bench/bench_load.py`` as the module ``bench_load`` (the benchmarks are no package)."""
-    if "bench_load" in sys.modules:
-        return sys.modules["bench_load"]
-    spec = importlib.util.spec_from_file_location("bench_load", ROOT / "bench" / "bench_load.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["bench_load"] = module
-    spec.loader.exec_module(module)
-    return module
 
 
-WireClient = _bench().WireClient
+WireClient = bench_module("bench_load").WireClient
 
 
 def free_port() -> int:

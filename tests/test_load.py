@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import sys
 from pathlib import Path
-from typing import Any
 
 import pytest
+from helpers import bench_module
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -21,16 +20,6 @@ CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = pytest.mark.slow
 
 
-def _bench() -> Any:
-    """``bench/bench_load.py`` as the module ``bench_load`` (the benchmarks are no package)."""
-    if "bench_load" in sys.modules:
-        return sys.modules["bench_load"]
-    spec = importlib.util.spec_from_file_location("bench_load", ROOT / "bench" / "bench_load.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["bench_load"] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def _browsers() -> int:
@@ -42,7 +31,7 @@ def _browsers() -> int:
 
 
 def test_ten_clients_churning_while_playing_at_real_time() -> None:
-    bench = _bench()
+    bench = bench_module("bench_load")
     browsers = _browsers()
     r = bench.run_load(seconds=10.0, clients=10, browsers=browsers, warmup=3.0)
     report = bench.table(r)
