@@ -146,6 +146,8 @@ class IncrementalMPC:
         self._q[nc] = s.slack_linear
         self._rhs_phi = 2.0 * s.q_phi * self.phi_phi.T     # q_ΔU = −rhs_phi · (R − free_φ)
 
+        self._sq = self._q.copy()
+        self._sl, self._su = self._l.copy(), self._u.copy()
         if coordinates == "input":
             diff = np.eye(nc) - np.eye(nc, k=-1)           # D = M2⁻¹
             self._psi_phi = self.phi_phi @ diff            # X_φ = F_φ x + Ψ_φ U
@@ -154,12 +156,13 @@ class IncrementalMPC:
             self._rhs_u = 2.0 * s.q_phi * self._psi_phi.T
             self._r_e1 = 2.0 * s.r_du * diff[0]            # 2 r_Δu Dᵀe₁
             self._map = self._affine_map()
+            nz, nrow = nc + 1, nc + 2 * np_ + 1
+            self._buf = np.zeros(nz + 2 * nrow)
+            self._views = (self._buf[:nz], self._buf[nz:nz + nrow], self._buf[nz + nrow:])
         elif coordinates == "increment":
             h, a = self.hessian, self.constraints
         else:
             raise ValueError(f"unknown coordinates {coordinates!r}")
-        self._sq = self._q.copy()
-        self._sl, self._su = self._l.copy(), self._u.copy()
         q_setup = np.zeros(nc + 1)  # OSQP's cost scaling looks at q at setup: keep ρ_lin out
         self.solver = osqp.OSQP()
         self.solver.setup(
@@ -212,34 +215,43 @@ class IncrementalMPC:
         lo[nc + np_:nc + 2 * np_] = -p_bound - free_p
         return q, lo, hi
 
-    def _affine_map(self) -> np.ndarray:
-        """[q_U, finite l, finite u] of the solver's QP = M @ (x₀, x₁, r, ν, lo, hi, p̄)."""
+    def _affine_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M, c) with [q; l; u] of the solver's QP = M @ (x₀, x₁, r, ν, lo, hi, p̄) + c.
+
+        Rows that never change (the slack's cost and bound, the one-sided rate rows' ±∞,
+        written as OSQP's ±1e30) are zero in M and held in c, so one product and one addition
+        give all three vectors.
+        """
         nc, np_ = self.nc, self.np
-        m = np.zeros((3 * nc + 2 * np_, 7))
-        m[:nc, :2] = self._rhs_u @ self.f_phi       # q_U = −rhs_u (r − F_φ x) − 2 r_Δu D ᵀe₁ ν
+        nz, nrow = nc + 1, nc + 2 * np_ + 1
+        m = np.zeros((nz + 2 * nrow, 7))
+        c = np.concatenate((self._sq, self._sl, self._su))
+        m[:nc, :2] = self._rhs_u @ self.f_phi       # q_U = −rhs_u (r − F_φ x) − 2 r_Δu Dᵀe₁ ν
         m[:nc, 2] = -self._rhs_u.sum(axis=1)
         m[:nc, 3] = -self._r_e1
-        m[nc:2 * nc, 4] = 1.0                       # l: U ≥ lo
-        m[2 * nc:2 * nc + np_, :2] = -self.f_p      # l: p_i + s ≥ −p̄ − F_p x
-        m[2 * nc:2 * nc + np_, 6] = -1.0
-        m[2 * nc + np_:3 * nc + np_, 5] = 1.0       # u: U ≤ hi
-        m[3 * nc + np_:, :2] = -self.f_p            # u: p_i − s ≤ p̄ − F_p x
-        m[3 * nc + np_:, 6] = 1.0
-        return m
+        lo, hi = nz, nz + nrow
+        m[lo:lo + nc, 4] = 1.0                      # l: U ≥ lo
+        m[lo + nc + np_:lo + nc + 2 * np_, :2] = -self.f_p  # l: p_i + s ≥ −p̄ − F_p x
+        m[lo + nc + np_:lo + nc + 2 * np_, 6] = -1.0
+        m[hi:hi + nc, 5] = 1.0                      # u: U ≤ hi
+        m[hi + nc:hi + nc + np_, :2] = -self.f_p    # u: p_i − s ≤ p̄ − F_p x
+        m[hi + nc:hi + nc + np_, 6] = 1.0
+        varying = np.zeros(len(c), dtype=bool)
+        varying[:nc] = True
+        varying[lo:lo + nc] = varying[lo + nc + np_:lo + nc + 2 * np_] = True
+        varying[hi:hi + nc + np_] = True
+        c[varying] = 0.0
+        return m, c
 
     def _solver_vectors(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float,
                         nu_hi: float, p_bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.coordinates == "increment":
             return self.qp_vectors(x, nu_prev, r, nu_lo, nu_hi, p_bound)
-        nc, np_ = self.nc, self.np
-        v = self._map @ np.array((x[0], x[1], r, nu_prev, nu_lo, nu_hi, p_bound))
-        q, lo, hi = self._sq, self._sl, self._su
-        q[:nc] = v[:nc]
-        lo[:nc] = v[nc:2 * nc]
-        lo[nc + np_:nc + 2 * np_] = v[2 * nc:2 * nc + np_]
-        hi[:nc] = v[2 * nc + np_:3 * nc + np_]
-        hi[nc:nc + np_] = v[3 * nc + np_:]
-        return q, lo, hi
+        m, c = self._map
+        buf = self._buf
+        np.matmul(m, (float(x[0]), float(x[1]), r, nu_prev, nu_lo, nu_hi, p_bound), out=buf)
+        buf += c
+        return self._views
 
     def solve(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float, nu_hi: float,
               p_bound: float) -> MPCSolution:
