@@ -87,7 +87,7 @@ class HistoryStack:
         Runs every sample, and nearly every point is rejected: the rejection paths (novelty
         test, replacement screens) work on Python floats and build no arrays.
         """
-        xs = tuple(map(float, x))
+        xs = x if type(x) is tuple else tuple(map(float, x))
         a0, a1, a2, a3, a4, a5 = xs
         norm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3 + a4 * a4 + a5 * a5)
         if norm == 0.0 or not math.isfinite(norm) or not math.isfinite(dhat):

@@ -161,7 +161,7 @@ class Simulation:
         self._learns = self.controller != "baseline"
         self._records = self.controller in _USES_STACK
         self._map_key: tuple[int, int, int] | None = None
-        self._map = (np.eye(N_BASIS), np.zeros(N_BASIS))
+        self._map = np.zeros((N_BASIS, 2 * N_BASIS + 1))
         self._bump = 0.0          # decaying offset added to δ after a switch, rad/s²
         self._last_qp_us = 0.0
         self.wall_s = 0.0
@@ -407,19 +407,24 @@ class Simulation:
         return self._mpc_delta(nu_fb, nu_ad, self._nu_avail), prediction, qp_us
 
     def _learn(self, w: np.ndarray, bx: tuple[float, ...], e_phi: float, e_p: float) -> None:
-        """One explicit-Euler step of eq. (9)+(10) (adaptive) or eq. (18) (MPC)."""
-        mat, off = self._learning_map()
-        w_next = mat @ w + off
+        """One explicit-Euler step of eq. (9)+(10) (adaptive) or eq. (18) (MPC).
+
+        W(k+1) = [M | c | −I] · (W, 1, g·φ(x)) with g = dt Γ_W eᵀPB in adaptive mode (0 in MPC
+        mode): one matrix product per sample.
+        """
+        lv = self._live
+        g = 0.0
         if self.mode != MODE_MPC:
-            lv = self._live
-            e_pb = e_phi * lv.pb[0] + e_p * lv.pb[1]
-            w_next -= (self.dt * lv.gamma_w * e_pb) * np.array(bx)
+            g = self.dt * lv.gamma_w * (e_phi * lv.pb[0] + e_p * lv.pb[1])
+        b0, b1, b2, b3, b4, b5 = bx
+        aug = (*self._wl, 1.0, g * b0, g * b1, g * b2, g * b3, g * b4, g * b5)
+        w_next = self._learning_map() @ aug
         self.w = w_next
         self._wl = w_next.tolist()
 
-    def _learning_map(self) -> tuple[np.ndarray, np.ndarray]:
-        """W(k+1) = M W(k) + c (− the eq. 9 term in adaptive mode), cached until the stack,
-        the mode or a live gain changes.
+    def _learning_map(self) -> np.ndarray:
+        """[M | c | −I] of :meth:`_learn`, cached until the stack, the mode or a live gain
+        changes.
 
         Adaptive mode (eq. 10 with σ-modification until full rank):
         M = I − dt Γ_Wb/p Σ z_j z_jᵀ − dt Γ_W κ I, c = dt Γ_Wb/p Σ z_j Δ̂_j.
@@ -429,15 +434,16 @@ class Simulation:
         key = (stack.version, self.mode, lv.version)
         if key != self._map_key:
             dt, p = self.dt, stack.count
-            mat = np.eye(N_BASIS)
-            off = np.zeros(N_BASIS)
+            mat = np.zeros((N_BASIS, 2 * N_BASIS + 1))
+            mat[:, :N_BASIS] = np.eye(N_BASIS)
+            mat[:, N_BASIS + 1:] = -np.eye(N_BASIS)
             gain = lv.gamma_mpc if self.mode == MODE_MPC else lv.gamma_wb
             if self.controller in _USES_STACK and p:
-                mat -= (dt * gain / p) * stack.gram
-                off = (dt * gain / p) * stack.zd
+                mat[:, :N_BASIS] -= (dt * gain / p) * stack.gram
+                mat[:, N_BASIS] = (dt * gain / p) * stack.zd
             if self.mode != MODE_MPC and not stack.full_rank:
-                mat -= (dt * lv.gamma_w * lv.kappa) * np.eye(N_BASIS)
-            self._map = (mat, off)
+                mat[:, :N_BASIS] -= (dt * lv.gamma_w * lv.kappa) * np.eye(N_BASIS)
+            self._map = mat
             self._map_key = key
         return self._map
 
