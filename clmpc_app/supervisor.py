@@ -66,12 +66,6 @@ class Supervisor:
         self._sum = 0.0
         self._low_count = 0
 
-    def reset_window(self) -> None:
-        self._res2 = [0.0] * self.n
-        self._low = [False] * self.n
-        self._i = self._filled = self._low_count = 0
-        self._sum = 0.0
-
     def push(self, residual: float, x_norm: float) -> None:
         """Add one residual (rad/s²) and the state norm of the same sample (deg)."""
         i = self._i
@@ -91,10 +85,6 @@ class Supervisor:
             i = 0
             self._sum = math.fsum(self._res2)
         self._i = i
-
-    def set_x_min(self, x_min: float) -> None:
-        """Change the excitation gate; the flags already in the window are re-judged lazily."""
-        self.settings.x_min = x_min
 
     @property
     def ready(self) -> bool:
