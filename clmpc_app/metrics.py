@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from .plant import N_BASIS
 from .simulation import RunResult
 
 
@@ -34,7 +35,7 @@ def compute(result: RunResult) -> dict[str, Any]:
     events = result.trace.events
     switch_times = [e.t for e in events if e.kind == "switch_to_mpc"]
     back_times = [e.t for e in events if e.kind == "switch_back"]
-    full = np.flatnonzero(c["rank"] >= 6)
+    full = np.flatnonzero(c["rank"] >= N_BASIS)
     err = c["phi"] - c["r"]
     mode = c["mode"]
     in_mpc = mode == 1

@@ -105,10 +105,10 @@ class StepRecord:
     sigma_min: float
     residual: float
     qp_us: float
-    delta_min: float = -600.0
-    delta_max: float = 600.0
-    p_max: float = 80.0
-    stack_points: int = 0
+    delta_min: float
+    delta_max: float
+    p_max: float
+    stack_points: int
     events: tuple[Event, ...] = ()
     prediction: Prediction | None = None
 

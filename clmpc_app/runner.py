@@ -283,8 +283,7 @@ class Runner:
     def step_mpc_interval(self) -> int:
         """Pause and advance one MPC interval (Δt_MPC / Δt samples); return that count."""
         with self._lock:
-            p = self._sim.params
-            n = max(1, int(round(p["mpc.dt"] / p["sim.dt"])))
+            n = self._sim.mpc_every
         self.step(n)
         return n
 

@@ -243,13 +243,14 @@ class Simulation:
         return ev
 
     @property
+    def mpc_every(self) -> int:
+        """Simulation steps per MPC interval (Δt_MPC / Δt)."""
+        return self._mpc_every
+
+    @property
     def t(self) -> float:
         """Time of the next sample, s."""
         return self.k * self.dt
-
-    @property
-    def w_true(self) -> np.ndarray:
-        return np.array(self._live.w_true)
 
     # ------------------------------------------------------------------ the loop
     def step(self) -> StepRecord:

@@ -64,7 +64,8 @@ def fresh(dash: Dashboard) -> Dashboard:
 def record(t: float, mode: int = MODE_ADAPTIVE, **kw: float) -> StepRecord:
     values = dict(phi=1.0, p=2.0, phi_meas=1.0, p_meas=2.0, phi_rm=0.5, p_rm=1.0, r=30.0,
                   delta=10.0, delta_cmd=12.0, nu_ad=0.0, W=np.zeros(6), W_true=np.ones(6),
-                  mode=mode, rank=6, sigma_min=0.2, residual=0.02, qp_us=0.0)
+                  mode=mode, rank=6, sigma_min=0.2, residual=0.02, qp_us=0.0,
+                  delta_min=-600.0, delta_max=600.0, p_max=80.0, stack_points=6)
     values.update(kw)
     return StepRecord(step=int(round(t / 0.01)), t=t, **values)  # type: ignore[arg-type]
 
