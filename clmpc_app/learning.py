@@ -71,9 +71,11 @@ class HistoryStack:
         self._omega = np.zeros((self.m, self.m))  # Σ zn_j zn_jᵀ
         self.gram = np.zeros((self.m, self.m))    # Σ z_j z_jᵀ (raw), for eq. (10)
         self.zd = np.zeros(self.m)                # Σ z_j Δ̂_j
-        self._lam2 = (0.0, 0.0)                   # two smallest eigenvalues of Ω
-        self._q2_rows: tuple[tuple[float, ...], ...] = ((0.0,) * self.m, (0.0,) * self.m)
-        self._zt_cols: list[tuple[float, float]] = []
+        # Ω = Q diag(λ) Qᵀ, λ ascending, and the stored columns in that basis (Qᵀ zn_j), as
+        # floats for the per-sample replacement tests.
+        self._lam: tuple[float, ...] = (0.0,) * self.m
+        self._q_rows: tuple[tuple[float, ...], ...] = ((0.0,) * self.m,) * self.m
+        self._zt_cols: list[tuple[float, ...]] = []
         self._z00_min = 0.0
         self.version = getattr(self, "version", -1) + 1  # bumped on every change of the data
 
@@ -143,38 +145,70 @@ class HistoryStack:
             return
         lam, vec = np.linalg.eigh(self._omega)
         self.sigma_min = float(np.sqrt(max(lam[0], 0.0)))
-        self._lam2 = (float(lam[0]), float(lam[1]))
-        q2 = vec[:, :2].T                                # two bottom eigenvectors of Ω
-        self._q2_rows = (tuple(q2[0].tolist()), tuple(q2[1].tolist()))
-        zt = q2 @ self.zn[:, : self.count]               # stored columns in that basis
-        self._zt_cols = [(float(a), float(b)) for a, b in zt.T]
-        self._z00_min = float(np.min(zt[0] ** 2))
+        self._lam = tuple(lam.tolist())
+        self._q_rows = tuple(map(tuple, vec.T.tolist()))
+        self._zt_cols = list(map(tuple, (vec.T @ self.zn[:, : self.count]).T.tolist()))
+        self._z00_min = min(c[0] * c[0] for c in self._zt_cols)
 
     def _screen(self, xs: tuple[float, ...], scale: float) -> list[int]:
-        """Slots whose replacement by the judged point v = scale·x can raise σ_min(Z).
+        """Slots whose replacement by the judged point v = scale·x raises σ_min(Z).
 
-        Exact necessary conditions, no eigen-decomposition. With Ω_i = Ω − z_i z_iᵀ + v vᵀ and
-        u₁, u₂ the bottom eigenvectors of Ω, Cauchy interlacing gives λ_min(Ω_i) ≤ λ_min(C_i)
-        for C_i = [u₁ u₂]ᵀ Ω_i [u₁ u₂] (2 × 2), so slot i can only raise λ₁ = λ_min(Ω) if
-        C_i − λ₁I ≻ 0: α > 0, δ > 0 and αδ > β², with α, δ its diagonal and β its off-diagonal.
+        With Ω = Σ zn_j zn_jᵀ = Q diag(λ) Qᵀ and Ω_i = Ω − z_i z_iᵀ + v vᵀ (z_i = zn_i), slot i
+        raises λ₁ = λ_min(Ω) exactly when Ω_i − λ₁I ≻ 0. Two tests on floats, no eigenvalue:
+
+        1. Necessary (Cauchy interlacing): the 2 × 2 compression of Ω_i − λ₁I onto the two
+           bottom eigenvectors, [[α, β], [β, δ]], must be positive definite: α > 0, δ > 0,
+           αδ > β². This rejects almost every point in a few products.
+        2. Exact, for the survivors: A = Ω + v vᵀ − λ₁I is positive definite (α > 0 gives
+           v̂₀ ≠ 0), and A − z_i z_iᵀ ≻ 0 ⇔ z_iᵀ A⁻¹ z_i < 1 (Schur complement). In the
+           eigenbasis A = diag(0, λ_k − λ₁) + v̂ v̂ᵀ, so A y = ẑ is solved in closed form:
+           s = v̂·y = ẑ₀/v̂₀, y_k = (ẑ_k − v̂_k s)/(λ_k − λ₁) for k ≥ 1,
+           y₀ = (s − Σ_k v̂_k y_k)/v̂₀.
+
+        A small margin keeps borderline slots; :meth:`_replace` decides them by eigenvalues.
         """
+        lam, q = self._lam, self._q_rows
         a0, a1, a2, a3, a4, a5 = xs
-        (c0, c1, c2, c3, c4, c5), (d0, d1, d2, d3, d4, d5) = self._q2_rows
+        c0, c1, c2, c3, c4, c5 = q[0]
         v0 = scale * (a0 * c0 + a1 * c1 + a2 * c2 + a3 * c3 + a4 * c4 + a5 * c5)
-        v1 = scale * (a0 * d0 + a1 * d1 + a2 * d2 + a3 * d3 + a4 * d4 + a5 * d5)
         v00 = v0 * v0
         if v00 <= self._z00_min:
             return []
-        v11 = self._lam2[1] - self._lam2[0] + v1 * v1
+        d0, d1, d2, d3, d4, d5 = q[1]
+        v1 = scale * (a0 * d0 + a1 * d1 + a2 * d2 + a3 * d3 + a4 * d4 + a5 * d5)
+        lam1 = lam[0]
+        v11 = lam[1] - lam1 + v1 * v1
         v01 = v0 * v1
-        slots = []
-        for i, (z0, z1) in enumerate(self._zt_cols):
+        zt = self._zt_cols
+        survivors = []
+        for i, z in enumerate(zt):
+            z0, z1 = z[0], z[1]
             alpha = v00 - z0 * z0
             if alpha > 0.0:
                 delta = v11 - z1 * z1
                 beta = v01 - z0 * z1
                 if delta > 0.0 and alpha * delta > beta * beta:
-                    slots.append(i)
+                    survivors.append(i)
+        if not survivors:
+            return []
+        gaps = [lk - lam1 for lk in lam[1:]]
+        if min(gaps) <= 1e-12 * max(lam[-1], 1e-300):
+            return survivors              # λ₁ (nearly) repeated: let the eigenvalues decide
+        vh = [v0, v1] + [scale * (a0 * r[0] + a1 * r[1] + a2 * r[2] + a3 * r[3] + a4 * r[4]
+                                  + a5 * r[5]) for r in q[2:]]
+        vrest = vh[1:]
+        slots = []
+        for i in survivors:
+            z = zt[i]
+            s = z[0] / v0
+            quad = 0.0   # Σ_k ẑ_k y_k, k ≥ 1
+            vy = 0.0     # Σ_k v̂_k y_k, k ≥ 1
+            for zk, vk, gk in zip(z[1:], vrest, gaps, strict=True):
+                yk = (zk - vk * s) / gk
+                quad += zk * yk
+                vy += vk * yk
+            if z[0] * (s - vy) / v0 + quad < 1.0 + 1e-9:
+                slots.append(i)
         return slots
 
     def _replace(self, x: np.ndarray, v: np.ndarray, dhat: float, slots: list[int]) -> bool:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,6 +95,8 @@ class MPCSolution:
         OSQP's status text.
     du
         ΔU, rad.
+    nu_plan
+        The planned ν_avail(k … k+N_c−1) = ν_avail(k−1) + cumsum(ΔU), rad.
     slack
         s, rad/s.
     iterations
@@ -105,6 +108,7 @@ class MPCSolution:
     ok: bool
     status: str
     du: np.ndarray
+    nu_plan: np.ndarray
     slack: float
     iterations: int
     solve_us: float
@@ -146,10 +150,12 @@ class IncrementalMPC:
         self._q[nc] = s.slack_linear
         self._rhs_phi = 2.0 * s.q_phi * self.phi_phi.T     # q_ΔU = −rhs_phi · (R − free_φ)
 
+        diff = np.eye(nc) - np.eye(nc, k=-1)               # D = M2⁻¹: ΔU = D U − e₁ ν(k−1)
+        self._plan_map = np.hstack((f, phi @ diff))         # X = [F | Φ D] (x, U)
+        self.t_ahead = s.dt * np.arange(1, np_ + 1)         # times of X after the solve, s
         self._sq = self._q.copy()
         self._sl, self._su = self._l.copy(), self._u.copy()
         if coordinates == "input":
-            diff = np.eye(nc) - np.eye(nc, k=-1)           # D = M2⁻¹
             self._psi_phi = self.phi_phi @ diff            # X_φ = F_φ x + Ψ_φ U
             self._psi_p = self.phi_p @ diff
             h, a = self._incremental_qp(self._psi_phi, self._psi_p, np.eye(nc), diff)
@@ -176,7 +182,7 @@ class IncrementalMPC:
         self._fast = getattr(self.solver, "_solver", None)
         self.solves = 0
         self.failures = 0
-        self.last_args: tuple[np.ndarray, float, float, float, float, float] | None = None
+        self.last_args: tuple[Sequence[float], float, float, float, float, float] | None = None
 
     def _incremental_qp(self, cost_rows: np.ndarray, rate_rows: np.ndarray,
                         input_rows: np.ndarray, penalty: np.ndarray | None = None
@@ -196,11 +202,11 @@ class IncrementalMPC:
         a[-1, nc] = 1.0                                  # s ≥ 0
         return h, a
 
-    def free_response(self, x: np.ndarray, nu_prev: float) -> np.ndarray:
+    def free_response(self, x: Sequence[float], nu_prev: float) -> np.ndarray:
         """Predicted states (N_p·n) with ΔU = 0."""
         return self.f @ x + self.g[:, 0] * nu_prev
 
-    def qp_vectors(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float, nu_hi: float,
+    def qp_vectors(self, x: Sequence[float], nu_prev: float, r: float, nu_lo: float, nu_hi: float,
                    p_bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q, l and u of the incremental QP ½zᵀPz + qᵀz s.t. l ≤ Az ≤ u, z = [ΔU, s]
         (arguments as :meth:`solve`); P is :attr:`hessian` and A is :attr:`constraints`."""
@@ -215,12 +221,12 @@ class IncrementalMPC:
         lo[nc + np_:nc + 2 * np_] = -p_bound - free_p
         return q, lo, hi
 
-    def _affine_map(self) -> tuple[np.ndarray, np.ndarray]:
-        """(M, c) with [q; l; u] of the solver's QP = M @ (x₀, x₁, r, ν, lo, hi, p̄) + c.
+    def _affine_map(self) -> np.ndarray:
+        """[M | c] with [q; l; u] of the solver's QP = M @ (x₀, x₁, r, ν, lo, hi, p̄) + c.
 
         Rows that never change (the slack's cost and bound, the one-sided rate rows' ±∞,
-        written as OSQP's ±1e30) are zero in M and held in c, so one product and one addition
-        give all three vectors.
+        written as OSQP's ±1e30) are zero in M and held in c, so one product with
+        (x₀, x₁, r, ν, lo, hi, p̄, 1) gives all three vectors.
         """
         nc, np_ = self.nc, self.np
         nz, nrow = nc + 1, nc + 2 * np_ + 1
@@ -241,19 +247,17 @@ class IncrementalMPC:
         varying[lo:lo + nc] = varying[lo + nc + np_:lo + nc + 2 * np_] = True
         varying[hi:hi + nc + np_] = True
         c[varying] = 0.0
-        return m, c
+        return np.column_stack((m, c))
 
-    def _solver_vectors(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float,
+    def _solver_vectors(self, x: Sequence[float], nu_prev: float, r: float, nu_lo: float,
                         nu_hi: float, p_bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.coordinates == "increment":
             return self.qp_vectors(x, nu_prev, r, nu_lo, nu_hi, p_bound)
-        m, c = self._map
-        buf = self._buf
-        np.matmul(m, (float(x[0]), float(x[1]), r, nu_prev, nu_lo, nu_hi, p_bound), out=buf)
-        buf += c
+        np.matmul(self._map, (float(x[0]), float(x[1]), r, nu_prev, nu_lo, nu_hi, p_bound, 1.0),
+                  out=self._buf)
         return self._views
 
-    def solve(self, x: np.ndarray, nu_prev: float, r: float, nu_lo: float, nu_hi: float,
+    def solve(self, x: Sequence[float], nu_prev: float, r: float, nu_lo: float, nu_hi: float,
               p_bound: float) -> MPCSolution:
         """Plan ΔU from state ``x`` (rad, rad/s) towards command ``r`` (rad).
 
@@ -290,17 +294,25 @@ class IncrementalMPC:
         ok = status_val == _SOLVED and z is not None and math.isfinite(float(z.sum()))
         if not ok:
             self.failures += 1
-            return MPCSolution(False, _status_text(status_val), np.zeros(nc), 0.0, iterations,
-                               us)
-        du = z[:nc].copy()
+            return MPCSolution(False, _status_text(status_val), np.zeros(nc),
+                               np.full(nc, nu_prev), 0.0, iterations, us)
         if self.coordinates == "input":
-            du[1:] -= z[:nc - 1]
+            nu_plan = z[:nc].copy()
+            du = nu_plan.copy()
+            du[1:] -= nu_plan[:-1]
             du[0] -= nu_prev
-        return MPCSolution(True, "solved", du, float(z[nc]), iterations, us)
+        else:
+            du = z[:nc].copy()
+            nu_plan = nu_prev + np.cumsum(du)
+        return MPCSolution(True, "solved", du, nu_plan, float(z[nc]), iterations, us)
 
-    def predict(self, x: np.ndarray, nu_prev: float, du: np.ndarray) -> np.ndarray:
+    def predict(self, x: Sequence[float], nu_prev: float, du: np.ndarray) -> np.ndarray:
         """Predicted states of (17), shape (N_p, 2), for a plan ``du``."""
         return (self.free_response(x, nu_prev) + self.phi @ du).reshape(self.np, 2)
+
+    def predict_plan(self, x: tuple[float, float], nu_plan: np.ndarray) -> np.ndarray:
+        """:meth:`predict` from the planned inputs U: X = F x + Φ D U, shape (N_p, 2)."""
+        return (self._plan_map @ np.concatenate((x, nu_plan))).reshape(self.np, 2)
 
 
 def _status_text(status_val: int) -> str:

@@ -82,8 +82,8 @@ class StepRecord:
     """State of the closed loop at one sample ``t = step · dt``.
 
     The input fields (``delta``, ``delta_cmd``, ``nu_ad``) are the ones applied over
-    ``[t, t + dt)``. Field names equal the export columns; ``W`` and ``W_true`` expand to
-    ``W0..W5`` and ``Wtrue0..Wtrue5``.
+    ``[t, t + dt)``. Field names equal the export columns; ``W`` and ``W_true`` (6 floats
+    each, native units) expand to ``W0..W5`` and ``Wtrue0..Wtrue5``.
     """
 
     step: int
@@ -98,8 +98,8 @@ class StepRecord:
     delta: float
     delta_cmd: float
     nu_ad: float
-    W: np.ndarray
-    W_true: np.ndarray
+    W: tuple[float, ...]
+    W_true: tuple[float, ...]
     mode: int
     rank: int
     sigma_min: float
@@ -116,8 +116,8 @@ class StepRecord:
         """Values in :data:`COLUMNS` order."""
         return (
             self.t, self.phi, self.p, self.phi_meas, self.p_meas, self.phi_rm, self.p_rm,
-            self.r, self.delta, self.delta_cmd, self.nu_ad, *self.W.tolist(),
-            *self.W_true.tolist(), float(self.mode), float(self.rank), self.sigma_min,
+            self.r, self.delta, self.delta_cmd, self.nu_ad, *self.W,
+            *self.W_true, float(self.mode), float(self.rank), self.sigma_min,
             self.residual, self.qp_us,
         )
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -62,7 +63,7 @@ class _Live:
     """Live-tunable values in internal units, refreshed by :meth:`Simulation.set_params`."""
 
     k: tuple[float, float] = (4.0, 2.0)
-    pb: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    pb: tuple[float, float] = (0.0, 0.0)
     gamma_w: float = 6.0
     gamma_wb: float = 6.0
     kappa: float = 0.01
@@ -76,7 +77,6 @@ class _Live:
     saturate: bool = True
     bump_decay: float = 0.0
     version: int = 0
-    w_true_arr: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
 
 class Simulation:
@@ -113,8 +113,7 @@ class Simulation:
         self._rng = np.random.default_rng(v["sim.seed"])
         x0 = v["sim.x0"]
         self.phi, self.p = x0[0] * RAD, x0[1] * RAD
-        self.w = np.array(v["adaptive.w0"], dtype=float)  # replaced, never mutated, each step
-        self._wl = self.w.tolist()
+        self.w: tuple[float, ...] = tuple(map(float, v["adaptive.w0"]))  # W, native units
         self.mode = MODE_ADAPTIVE
         self._changes = list(v["plant.changes"])
         self._pending: list[Event] = []
@@ -141,8 +140,9 @@ class Simulation:
         self.smoother = FixedLagSmoother(v["adaptive.smoother_half_width"], dt)
         lag = 0 if self._exact else self.smoother.lag
         self._lag = lag
-        self._hist_phi = [0.0] * (lag + 1)   # measured states of the last lag+1 samples
-        self._hist_p = [0.0] * (lag + 1)
+        # measured states of the last lag+1 samples; [0] is sample k − lag
+        self._hist_phi: deque[float] = deque([0.0] * (lag + 1), maxlen=lag + 1)
+        self._hist_p: deque[float] = deque([0.0] * (lag + 1), maxlen=lag + 1)
         self._integral = 0.0                 # ∫δ dt of the applied input, rad/s
 
         self.supervisor = Supervisor(int(round(v["switch.window"] / dt)), SwitchSettings(
@@ -161,7 +161,7 @@ class Simulation:
         self._learns = self.controller != "baseline"
         self._records = self.controller in _USES_STACK
         self._map_key: tuple[int, int, int] | None = None
-        self._map = np.zeros((N_BASIS, 2 * N_BASIS + 1))
+        self._map_rows: tuple[tuple[float, ...], ...] = ()
         self._bump = 0.0          # decaying offset added to δ after a switch, rad/s²
         self._last_qp_us = 0.0
         self.wall_s = 0.0
@@ -179,7 +179,8 @@ class Simulation:
     def _refresh_live(self, v: Mapping[str, Any]) -> None:
         lv = self._live
         lv.k = tuple(v["adaptive.K"])  # type: ignore[assignment]
-        lv.pb = lyapunov_p(lv.k, tuple(v["adaptive.Q"]))[:, 1].copy()  # P B with B = [0, 1]ᵀ
+        pb = lyapunov_p(lv.k, tuple(v["adaptive.Q"]))[:, 1]  # P B with B = [0, 1]ᵀ
+        lv.pb = (float(pb[0]), float(pb[1]))
         lv.gamma_w = v["adaptive.gamma_w"]
         lv.gamma_wb = v["adaptive.gamma_wb"]
         lv.kappa = v["adaptive.kappa"]
@@ -193,7 +194,6 @@ class Simulation:
         lv.saturate = v["limits.saturate"]
         tau = v["switch.bumpless_tau"]
         lv.bump_decay = math.exp(-self.dt / tau) if tau > 0 else 0.0
-        lv.w_true_arr = np.array(lv.w_true)
         lv.version += 1
 
     def set_params(self, updates: Mapping[str, Any], source: str = "user") -> list[Event]:
@@ -268,7 +268,6 @@ class Simulation:
                                 f"plant change: W* -> {_fmt(w_new)} (scheduled)"))
             self.params = self.params.replace({"plant.W": w_new})
             lv.w_true = tuple(w_new)
-            lv.w_true_arr = np.array(w_new)
 
         phi, p = self.phi, self.p
         if lv.noise[0] > 0.0 or lv.noise[1] > 0.0:
@@ -278,13 +277,10 @@ class Simulation:
             phi_m, p_m = phi, p
         r = self._r[k]
         w = self.w
-        wl = self._wl
 
         # --- derivative estimate, residual, history stack (sample j = k − lag)
         hp, hq = self._hist_phi, self._hist_p
-        hp.pop(0)
         hp.append(phi_m)
-        hq.pop(0)
         hq.append(p_m)
         if self._exact:
             dhat: float | None = uncertainty(phi, p, lv.w_true)
@@ -293,15 +289,15 @@ class Simulation:
         if dhat is not None:
             phj, pj = hp[0], hq[0]
             bj = basis_tuple(phj, pj)
-            resid = dot6(wl, bj) - dhat
-            self.supervisor.push(resid, math.hypot(phj * DEG, pj * DEG))
+            resid = dot6(w, bj) - dhat
+            self.supervisor.push(resid, DEG * math.hypot(phj, pj))
             if self._records:
                 self.stack.offer(bj, dhat)
 
         # --- supervisor
         decision = self.supervisor.decide(t, self.stack.rank >= N_BASIS)
         bx = basis_tuple(phi_m, p_m)
-        nu_ad = dot6(wl, bx)
+        nu_ad = dot6(w, bx)
         ref = self.ref
         kk = lv.k
         delta_adapt = ref.accel(r) + kk[0] * (ref.phi - phi_m) + kk[1] * (ref.p - p_m) - nu_ad
@@ -320,7 +316,7 @@ class Simulation:
         elif decision == "back":
             self.supervisor.commit(decision, t)
             self.mode = MODE_ADAPTIVE
-            delta_prev = self._mpc_delta(nu_fb, nu_ad, self._nu_avail)
+            delta_prev = nu_fb + self._kb * self._nu_avail - nu_ad  # eq. (12)
             text = (f"switch back to adaptive: residual RMS {self.supervisor.rms:.4f} > "
                     f"eps_back {self.supervisor.settings.eps_back:g} rad/s^2")
             ref.reset(phi_m, p_m)
@@ -344,14 +340,14 @@ class Simulation:
         stack = self.stack
         rec = StepRecord(
             k, t, phi * DEG, p * DEG, phi_m * DEG, p_m * DEG, ref.phi * DEG, ref.p * DEG,
-            r * DEG, delta * DEG, delta_cmd * DEG, nu_ad * DEG, w, lv.w_true_arr, self.mode,
+            r * DEG, delta * DEG, delta_cmd * DEG, nu_ad * DEG, w, lv.w_true, self.mode,
             stack.rank, stack.sigma_min,
             self.supervisor.rms, qp_us, lv.d_min * DEG, lv.d_max * DEG, lv.p_max * DEG,
             stack.count, tuple(events) if events else (), prediction,
         )
 
         if self._learns:
-            self._learn(w, bx, ref.phi - phi_m, ref.p - p_m)
+            self._learn(bx, ref.phi - phi_m, ref.p - p_m)
 
         # --- plant, reference model, input integral
         self.phi, self.p = rk4_step(phi, p, delta, lv.w_true, dt)
@@ -361,9 +357,9 @@ class Simulation:
         self.k = k + 1
         if self.k >= self.n_samples:
             self.done = True
-        wl = self._wl
+        w = self.w
         if not (abs(self.phi) <= self._phi_limit and abs(self.p) <= self._p_limit  # NaN fails
-                and math.isfinite(sum(wl)) and max(map(abs, wl)) <= W_LIMIT):
+                and dot6(w, w) <= W_LIMIT * W_LIMIT):
             self.diverged = True
             self.done = True
             what = (f"weights left their bounds (|W| <= {W_LIMIT:g})"
@@ -387,70 +383,65 @@ class Simulation:
         if self._mpc_phase == 0:
             mpc = self.mpc
             assert mpc is not None
-            x = np.array((phi_m, p_m))
-            nu_prev = self._nu_avail
-            sol = mpc.solve(x, nu_prev, r, lo, hi, lv.p_plan)
+            x = (phi_m, p_m)
+            sol = mpc.solve(x, self._nu_avail, r, lo, hi, lv.p_plan)
             qp_us = sol.solve_us
             self.qp_solves += 1
             if sol.ok:
-                self._nu_avail = nu_prev + float(sol.du[0])
-                pred = mpc.predict(x, nu_prev, sol.du)
-                tp = t + mpc.settings.dt * np.arange(1, mpc.np + 1)
-                prediction = Prediction(tp, pred[:, 0] * DEG, pred[:, 1] * DEG,
-                                        (nu_prev + np.cumsum(sol.du)) * DEG)
+                nu_plan = sol.nu_plan
+                self._nu_avail = float(nu_plan[0])
+                pred = mpc.predict_plan(x, nu_plan) * DEG
+                prediction = Prediction(t + mpc.t_ahead, pred[:, 0], pred[:, 1], nu_plan * DEG)
             else:
                 self.qp_failures += 1
                 events.append(Event(t, k, "qp_failure",
                                     f"QP failure ({sol.status}, {sol.iterations} iterations): "
                                     "holding the last feasible input", "WARN"))
         self._mpc_phase = (self._mpc_phase + 1) % self._mpc_every
-        self._nu_avail = min(max(self._nu_avail, lo), hi)
-        return self._mpc_delta(nu_fb, nu_ad, self._nu_avail), prediction, qp_us
+        self._nu_avail = nu_avail = min(max(self._nu_avail, lo), hi)
+        return nu_fb + kb * nu_avail - nu_ad, prediction, qp_us  # eq. (12), ν = δ
 
-    def _learn(self, w: np.ndarray, bx: tuple[float, ...], e_phi: float, e_p: float) -> None:
+    def _learn(self, bx: tuple[float, ...], e_phi: float, e_p: float) -> None:
         """One explicit-Euler step of eq. (9)+(10) (adaptive) or eq. (18) (MPC).
 
-        W(k+1) = [M | c | −I] · (W, 1, g·φ(x)) with g = dt Γ_W eᵀPB in adaptive mode (0 in MPC
-        mode): one matrix product per sample.
+        W(k+1) = M W(k) + c − g φ(x) with g = dt Γ_W eᵀPB in adaptive mode (0 in MPC mode);
+        M and c from :meth:`_learning_map`. Six rows of six products on floats: cheaper than
+        any numpy call at this size.
         """
         lv = self._live
-        g = 0.0
+        rows = self._map_rows
+        if self._map_key != (self.stack.version, self.mode, lv.version):
+            rows = self._learning_map()
+        w0, w1, w2, w3, w4, w5 = self.w
         if self.mode != MODE_MPC:
             g = self.dt * lv.gamma_w * (e_phi * lv.pb[0] + e_p * lv.pb[1])
-        b0, b1, b2, b3, b4, b5 = bx
-        aug = (*self._wl, 1.0, g * b0, g * b1, g * b2, g * b3, g * b4, g * b5)
-        w_next = self._learning_map() @ aug
-        self.w = w_next
-        self._wl = w_next.tolist()
+            self.w = tuple([m0 * w0 + m1 * w1 + m2 * w2 + m3 * w3 + m4 * w4 + m5 * w5 + c - g * b
+                            for (m0, m1, m2, m3, m4, m5, c), b in zip(rows, bx, strict=True)])
+        else:
+            self.w = tuple([m0 * w0 + m1 * w1 + m2 * w2 + m3 * w3 + m4 * w4 + m5 * w5 + c
+                            for m0, m1, m2, m3, m4, m5, c in rows])
 
-    def _learning_map(self) -> np.ndarray:
-        """[M | c | −I] of :meth:`_learn`, cached until the stack, the mode or a live gain
-        changes.
+    def _learning_map(self) -> tuple[tuple[float, ...], ...]:
+        """Rows (M_i0 … M_i5, c_i) of :meth:`_learn`, rebuilt when the stack, the mode or a
+        live gain changes.
 
         Adaptive mode (eq. 10 with σ-modification until full rank):
         M = I − dt Γ_Wb/p Σ z_j z_jᵀ − dt Γ_W κ I, c = dt Γ_Wb/p Σ z_j Δ̂_j.
         MPC mode (Lemma 1, eq. 18 with 1/p): M = I − dt Γ/p Σ z_j z_jᵀ, c = dt Γ/p Σ z_j Δ̂_j.
         """
         stack, lv = self.stack, self._live
-        key = (stack.version, self.mode, lv.version)
-        if key != self._map_key:
-            dt, p = self.dt, stack.count
-            mat = np.zeros((N_BASIS, 2 * N_BASIS + 1))
-            mat[:, :N_BASIS] = np.eye(N_BASIS)
-            mat[:, N_BASIS + 1:] = -np.eye(N_BASIS)
-            gain = lv.gamma_mpc if self.mode == MODE_MPC else lv.gamma_wb
-            if self.controller in _USES_STACK and p:
-                mat[:, :N_BASIS] -= (dt * gain / p) * stack.gram
-                mat[:, N_BASIS] = (dt * gain / p) * stack.zd
-            if self.mode != MODE_MPC and not stack.full_rank:
-                mat[:, :N_BASIS] -= (dt * lv.gamma_w * lv.kappa) * np.eye(N_BASIS)
-            self._map = mat
-            self._map_key = key
-        return self._map
-
-    def _mpc_delta(self, nu_fb: float, nu_ad: float, nu_avail: float) -> float:
-        """δ of eq. (12) with the inversion ν = δ."""
-        return nu_fb + self._kb * nu_avail - nu_ad
+        dt, p = self.dt, stack.count
+        mat = np.zeros((N_BASIS, N_BASIS + 1))
+        mat[:, :N_BASIS] = np.eye(N_BASIS)
+        gain = lv.gamma_mpc if self.mode == MODE_MPC else lv.gamma_wb
+        if self.controller in _USES_STACK and p:
+            mat[:, :N_BASIS] -= (dt * gain / p) * stack.gram
+            mat[:, N_BASIS] = (dt * gain / p) * stack.zd
+        if self.mode != MODE_MPC and not stack.full_rank:
+            mat[:, :N_BASIS] -= (dt * lv.gamma_w * lv.kappa) * np.eye(N_BASIS)
+        self._map_rows = rows = tuple(map(tuple, mat.tolist()))
+        self._map_key = (stack.version, self.mode, lv.version)
+        return rows
 
 
 def _fmt(value: Any) -> str:

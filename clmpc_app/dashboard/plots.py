@@ -86,8 +86,8 @@ class Trace:
         self.latest = rec
         resid = rec.residual if math.isfinite(rec.residual) else 0.0
         row = (rec.t, rec.phi, rec.phi_rm, rec.r, rec.p, rec.p_rm, rec.p_max, rec.delta,
-               rec.delta_cmd, rec.delta_min, rec.delta_max, *rec.W.tolist(),
-               *rec.W_true.tolist(), float(rec.mode == MODE_MPC), float(rec.rank),
+               rec.delta_cmd, rec.delta_min, rec.delta_max, *rec.W,
+               *rec.W_true, float(rec.mode == MODE_MPC), float(rec.rank),
                rec.sigma_min, resid, *self._eps)
         keep = rec.t - self._last_t >= self.spacing - 1e-9 or rec.mode != self._last_mode
         with self._lock:

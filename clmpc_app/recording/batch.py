@@ -84,8 +84,9 @@ _INDEX_FIELDS = [pa.field(TIMELINE_STEP, pa.int64()),
 
 
 def _matrix(records: Sequence[StepRecord], name: str) -> np.ndarray:
-    rows = [getattr(r, name) for r in records]
-    return np.concatenate(rows).reshape(len(records), -1).astype(np.float64, copy=False)
+    n = len(records)
+    values = chain.from_iterable(map(attrgetter(name), records))
+    return np.fromiter(values, dtype=np.float64, count=6 * n).reshape(n, 6)
 
 
 def source_matrix(records: Sequence[StepRecord],
