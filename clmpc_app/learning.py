@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import operator
+from bisect import bisect_left
 from collections import deque
 from collections.abc import Sequence
 
@@ -66,7 +67,7 @@ class HistoryStack:
         self.count = 0
         self.rank = 0
         self.sigma_min = 0.0
-        self._basis = np.zeros((self.m, 0))     # orthonormal basis of the stored span
+        self._basis: list[tuple[float, ...]] = []  # orthonormal basis of the stored span
         self._last: tuple[float, ...] | None = None
         self._omega = np.zeros((self.m, self.m))  # Σ zn_j zn_jᵀ
         self.gram = np.zeros((self.m, self.m))    # Σ z_j z_jᵀ (raw), for eq. (10)
@@ -76,7 +77,12 @@ class HistoryStack:
         self._lam: tuple[float, ...] = (0.0,) * self.m
         self._q_rows: tuple[tuple[float, ...], ...] = ((0.0,) * self.m,) * self.m
         self._zt_cols: list[tuple[float, ...]] = []
-        self._z00_min = 0.0
+        # (ẑ₀², ẑ₁², ẑ₀ẑ₁, slot) of every stored column, sorted by ẑ₀², and the ẑ₀² alone
+        self._screen_rows: list[tuple[float, float, float, int]] = []
+        self._z00: list[float] = []
+        # 1/(λ_k − λ₁) for k ≥ 1 (None if λ₁ is nearly repeated) and Σ_k ẑ_k²/(λ_k − λ₁)
+        self._inv_gaps: tuple[float, ...] | None = None
+        self._schur_a: list[float] = []
         self.version = getattr(self, "version", -1) + 1  # bumped on every change of the data
 
     @property
@@ -97,9 +103,10 @@ class HistoryStack:
         full = self.rank >= self.m
         if full and self._last is not None:
             b0, b1, b2, b3, b4, b5 = self._last
-            d2 = ((a0 - b0) ** 2 + (a1 - b1) ** 2 + (a2 - b2) ** 2 + (a3 - b3) ** 2
-                  + (a4 - b4) ** 2 + (a5 - b5) ** 2)
-            if d2 < (self.novelty_tol * norm) ** 2:
+            e0, e1, e2, e3, e4, e5 = a0 - b0, a1 - b1, a2 - b2, a3 - b3, a4 - b4, a5 - b5
+            d2 = e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3 + e4 * e4 + e5 * e5
+            tol = self.novelty_tol * norm
+            if d2 < tol * tol:
                 return False
         scale = 1.0 / norm if self.normalize else 1.0
         if full and self.count >= self.capacity:
@@ -108,21 +115,25 @@ class HistoryStack:
                 return False
             xa = np.array(xs)
             return self._replace(xa, xa * scale, dhat, slots)
-        xa = np.array(xs)
-        v = xa * scale
         if not full:
-            vn = 1.0 if self.normalize else norm
-            resid = v - self._basis @ (self._basis.T @ v)
-            rn = math.sqrt(float(resid @ resid))
-            if rn <= self.rank_tol * vn:
+            # Gram–Schmidt against the stored span: the part of v = scale·x outside it.
+            v = [scale * a for a in xs]
+            resid = v
+            for b in self._basis:
+                c = sum(map(operator.mul, b, v))
+                resid = [ri - c * bi for ri, bi in zip(resid, b, strict=True)]
+            rn = math.sqrt(sum(map(operator.mul, resid, resid)))
+            if rn <= self.rank_tol * (1.0 if self.normalize else norm):
                 return False
-            self._basis = np.column_stack((self._basis, resid / rn))
-            self._store(self.count, xa, v, dhat)
+            self._basis.append(tuple(ri / rn for ri in resid))
+            xa = np.array(xs)
+            self._store(self.count, xa, xa * scale, dhat)
             self.count += 1
             self.rank += 1
             self._update_sigma()
             return True
-        self._store(self.count, xa, v, dhat)
+        xa = np.array(xs)
+        self._store(self.count, xa, xa * scale, dhat)
         self.count += 1
         self._update_sigma()
         return True
@@ -148,7 +159,16 @@ class HistoryStack:
         self._lam = tuple(lam.tolist())
         self._q_rows = tuple(map(tuple, vec.T.tolist()))
         self._zt_cols = list(map(tuple, (vec.T @ self.zn[:, : self.count]).T.tolist()))
-        self._z00_min = min(c[0] * c[0] for c in self._zt_cols)
+        self._screen_rows = sorted((z[0] * z[0], z[1] * z[1], z[0] * z[1], i)
+                                   for i, z in enumerate(self._zt_cols))
+        self._z00 = [row[0] for row in self._screen_rows]
+        gaps = [lk - self._lam[0] for lk in self._lam[1:]]
+        if min(gaps) <= 1e-12 * max(self._lam[-1], 1e-300):
+            self._inv_gaps = None
+        else:
+            inv = self._inv_gaps = tuple(1.0 / g for g in gaps)
+            self._schur_a = [sum(zk * zk * ig for zk, ig in zip(z[1:], inv, strict=True))
+                             for z in self._zt_cols]
 
     def _screen(self, xs: tuple[float, ...], scale: float) -> list[int]:
         """Slots whose replacement by the judged point v = scale·x raises σ_min(Z).
@@ -158,12 +178,14 @@ class HistoryStack:
 
         1. Necessary (Cauchy interlacing): the 2 × 2 compression of Ω_i − λ₁I onto the two
            bottom eigenvectors, [[α, β], [β, δ]], must be positive definite: α > 0, δ > 0,
-           αδ > β². This rejects almost every point in a few products.
+           αδ > β². α = v̂₀² − ẑ₀² > 0 only for the slots below v̂₀² in the sorted ẑ₀²,
+           so a bisection leaves the few worth a look; most points stop here.
         2. Exact, for the survivors: A = Ω + v vᵀ − λ₁I is positive definite (α > 0 gives
            v̂₀ ≠ 0), and A − z_i z_iᵀ ≻ 0 ⇔ z_iᵀ A⁻¹ z_i < 1 (Schur complement). In the
-           eigenbasis A = diag(0, λ_k − λ₁) + v̂ v̂ᵀ, so A y = ẑ is solved in closed form:
-           s = v̂·y = ẑ₀/v̂₀, y_k = (ẑ_k − v̂_k s)/(λ_k − λ₁) for k ≥ 1,
-           y₀ = (s − Σ_k v̂_k y_k)/v̂₀.
+           eigenbasis A = diag(0, g_k) + v̂ v̂ᵀ with g_k = λ_k − λ₁, and solving A y = ẑ in
+           closed form (row 0 gives v̂·y = s = ẑ₀/v̂₀) leaves
+           zᵀA⁻¹z = a − 2 s b + s² (1 + c),  a = Σ_k ẑ_k²/g_k, b = Σ_k ẑ_k v̂_k/g_k,
+           c = Σ_k v̂_k²/g_k (k ≥ 1), with a kept per slot: five products a slot.
 
         A small margin keeps borderline slots; :meth:`_replace` decides them by eigenvalues.
         """
@@ -172,42 +194,39 @@ class HistoryStack:
         c0, c1, c2, c3, c4, c5 = q[0]
         v0 = scale * (a0 * c0 + a1 * c1 + a2 * c2 + a3 * c3 + a4 * c4 + a5 * c5)
         v00 = v0 * v0
-        if v00 <= self._z00_min:
+        n_alpha = bisect_left(self._z00, v00)   # slots with α > 0
+        if n_alpha == 0:
             return []
         d0, d1, d2, d3, d4, d5 = q[1]
         v1 = scale * (a0 * d0 + a1 * d1 + a2 * d2 + a3 * d3 + a4 * d4 + a5 * d5)
         lam1 = lam[0]
         v11 = lam[1] - lam1 + v1 * v1
         v01 = v0 * v1
-        zt = self._zt_cols
         survivors = []
-        for i, z in enumerate(zt):
-            z0, z1 = z[0], z[1]
-            alpha = v00 - z0 * z0
-            if alpha > 0.0:
-                delta = v11 - z1 * z1
-                beta = v01 - z0 * z1
-                if delta > 0.0 and alpha * delta > beta * beta:
+        for z00, z11, z01, i in self._screen_rows[:n_alpha]:
+            delta = v11 - z11
+            if delta > 0.0:
+                alpha = v00 - z00
+                beta = v01 - z01
+                if alpha * delta > beta * beta:
                     survivors.append(i)
         if not survivors:
             return []
-        gaps = [lk - lam1 for lk in lam[1:]]
-        if min(gaps) <= 1e-12 * max(lam[-1], 1e-300):
+        survivors.sort()
+        inv = self._inv_gaps
+        if inv is None:
             return survivors              # λ₁ (nearly) repeated: let the eigenvalues decide
-        vh = [v0, v1] + [scale * (a0 * r[0] + a1 * r[1] + a2 * r[2] + a3 * r[3] + a4 * r[4]
-                                  + a5 * r[5]) for r in q[2:]]
-        vrest = vh[1:]
+        vh = [v1] + [scale * (a0 * r[0] + a1 * r[1] + a2 * r[2] + a3 * r[3] + a4 * r[4]
+                              + a5 * r[5]) for r in q[2:]]
+        w1, w2, w3, w4, w5 = (vk * ig for vk, ig in zip(vh, inv, strict=True))  # v̂_k/g_k
+        c1 = 1.0 + vh[0] * w1 + vh[1] * w2 + vh[2] * w3 + vh[3] * w4 + vh[4] * w5
+        zt, schur_a = self._zt_cols, self._schur_a
         slots = []
         for i in survivors:
-            z = zt[i]
-            s = z[0] / v0
-            quad = 0.0   # Σ_k ẑ_k y_k, k ≥ 1
-            vy = 0.0     # Σ_k v̂_k y_k, k ≥ 1
-            for zk, vk, gk in zip(z[1:], vrest, gaps, strict=True):
-                yk = (zk - vk * s) / gk
-                quad += zk * yk
-                vy += vk * yk
-            if z[0] * (s - vy) / v0 + quad < 1.0 + 1e-9:
+            z0, z1, z2, z3, z4, z5 = zt[i]
+            s = z0 / v0
+            b = z1 * w1 + z2 * w2 + z3 * w3 + z4 * w4 + z5 * w5
+            if schur_a[i] - 2.0 * s * b + s * s * c1 < 1.0 + 1e-9:
                 slots.append(i)
         return slots
 

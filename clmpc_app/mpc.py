@@ -90,11 +90,12 @@ class MPCSolution:
     Attributes
     ----------
     ok
-        True if OSQP reported "solved"; otherwise ``du`` is zeros and must not be applied.
+        True if OSQP reported "solved"; otherwise the plan holds ν_avail(k−1) (ΔU = 0) and
+        must not be applied.
     status
         OSQP's status text.
-    du
-        ΔU, rad.
+    nu_prev
+        ν_avail(k−1) the plan starts from, rad.
     nu_plan
         The planned ν_avail(k … k+N_c−1) = ν_avail(k−1) + cumsum(ΔU), rad.
     slack
@@ -107,11 +108,16 @@ class MPCSolution:
 
     ok: bool
     status: str
-    du: np.ndarray
+    nu_prev: float
     nu_plan: np.ndarray
     slack: float
     iterations: int
     solve_us: float
+
+    @property
+    def du(self) -> np.ndarray:
+        """ΔU, rad: the first differences of the plan."""
+        return np.diff(self.nu_plan, prepend=self.nu_prev)
 
 
 class IncrementalMPC:
@@ -152,6 +158,7 @@ class IncrementalMPC:
 
         diff = np.eye(nc) - np.eye(nc, k=-1)               # D = M2⁻¹: ΔU = D U − e₁ ν(k−1)
         self._plan_map = np.hstack((f, phi @ diff))         # X = [F | Φ D] (x, U)
+        self._plan_map_scaled: tuple[float, np.ndarray] | None = None
         self.t_ahead = s.dt * np.arange(1, np_ + 1)         # times of X after the solve, s
         self._sq = self._q.copy()
         self._sl, self._su = self._l.copy(), self._u.copy()
@@ -291,28 +298,33 @@ class IncrementalMPC:
         status_val, iterations = info.status_val, int(info.iter)
         us = (time.perf_counter() - t0) * 1e6
         self.solves += 1
-        ok = status_val == _SOLVED and z is not None and math.isfinite(float(z.sum()))
-        if not ok:
+        # "solved" means finite residuals below tolerance, so z is finite; the applied
+        # input is checked anyway, cheaply.
+        if status_val != _SOLVED or z is None or not math.isfinite(z[0]):
             self.failures += 1
-            return MPCSolution(False, _status_text(status_val), np.zeros(nc),
-                               np.full(nc, nu_prev), 0.0, iterations, us)
-        if self.coordinates == "input":
-            nu_plan = z[:nc].copy()
-            du = nu_plan.copy()
-            du[1:] -= nu_plan[:-1]
-            du[0] -= nu_prev
-        else:
-            du = z[:nc].copy()
-            nu_plan = nu_prev + np.cumsum(du)
-        return MPCSolution(True, "solved", du, nu_plan, float(z[nc]), iterations, us)
+            return MPCSolution(False, _status_text(status_val), nu_prev, np.full(nc, nu_prev),
+                               0.0, iterations, us)
+        nu_plan = z[:nc].copy()
+        if self.coordinates == "increment":
+            nu_plan = nu_prev + np.cumsum(nu_plan)
+        return MPCSolution(True, "solved", nu_prev, nu_plan, float(z[nc]), iterations, us)
 
     def predict(self, x: Sequence[float], nu_prev: float, du: np.ndarray) -> np.ndarray:
         """Predicted states of (17), shape (N_p, 2), for a plan ``du``."""
         return (self.free_response(x, nu_prev) + self.phi @ du).reshape(self.np, 2)
 
-    def predict_plan(self, x: tuple[float, float], nu_plan: np.ndarray) -> np.ndarray:
-        """:meth:`predict` from the planned inputs U: X = F x + Φ D U, shape (N_p, 2)."""
-        return (self._plan_map @ np.concatenate((x, nu_plan))).reshape(self.np, 2)
+    def predict_plan(self, x: Sequence[float], nu_plan: np.ndarray, scale: float = 1.0
+                     ) -> np.ndarray:
+        """:meth:`predict` from the planned inputs U: X = F x + Φ D U, shape (N_p, 2),
+        times ``scale`` (e.g. rad → deg)."""
+        plan_map = self._plan_map if scale == 1.0 else self._scaled_plan_map(scale)
+        return (plan_map @ np.concatenate((x, nu_plan))).reshape(self.np, 2)
+
+    def _scaled_plan_map(self, scale: float) -> np.ndarray:
+        cached = self._plan_map_scaled
+        if cached is None or cached[0] != scale:
+            cached = self._plan_map_scaled = (scale, scale * self._plan_map)
+        return cached[1]
 
 
 def _status_text(status_val: int) -> str:

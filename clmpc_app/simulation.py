@@ -161,7 +161,7 @@ class Simulation:
         self._learns = self.controller != "baseline"
         self._records = self.controller in _USES_STACK
         self._map_key: tuple[int, int, int] | None = None
-        self._map_rows: tuple[tuple[float, ...], ...] = ()
+        self._map_rows: tuple[float, ...] = ()
         self._bump = 0.0          # decaying offset added to δ after a switch, rad/s²
         self._last_qp_us = 0.0
         self.wall_s = 0.0
@@ -390,7 +390,7 @@ class Simulation:
             if sol.ok:
                 nu_plan = sol.nu_plan
                 self._nu_avail = float(nu_plan[0])
-                pred = mpc.predict_plan(x, nu_plan) * DEG
+                pred = mpc.predict_plan(x, nu_plan, DEG)
                 prediction = Prediction(t + mpc.t_ahead, pred[:, 0], pred[:, 1], nu_plan * DEG)
             else:
                 self.qp_failures += 1
@@ -405,24 +405,35 @@ class Simulation:
         """One explicit-Euler step of eq. (9)+(10) (adaptive) or eq. (18) (MPC).
 
         W(k+1) = M W(k) + c − g φ(x) with g = dt Γ_W eᵀPB in adaptive mode (0 in MPC mode);
-        M and c from :meth:`_learning_map`. Six rows of six products on floats: cheaper than
-        any numpy call at this size.
+        [M | c] from :meth:`_learning_map`, flat. The six rows are written out on floats: at
+        6 × 7 this is several times cheaper than a numpy product or a loop.
         """
         lv = self._live
         rows = self._map_rows
         if self._map_key != (self.stack.version, self.mode, lv.version):
             rows = self._learning_map()
         w0, w1, w2, w3, w4, w5 = self.w
+        b0, b1, b2, b3, b4, b5 = bx
+        g = 0.0
         if self.mode != MODE_MPC:
             g = self.dt * lv.gamma_w * (e_phi * lv.pb[0] + e_p * lv.pb[1])
-            self.w = tuple([m0 * w0 + m1 * w1 + m2 * w2 + m3 * w3 + m4 * w4 + m5 * w5 + c - g * b
-                            for (m0, m1, m2, m3, m4, m5, c), b in zip(rows, bx, strict=True)])
-        else:
-            self.w = tuple([m0 * w0 + m1 * w1 + m2 * w2 + m3 * w3 + m4 * w4 + m5 * w5 + c
-                            for m0, m1, m2, m3, m4, m5, c in rows])
+        m = rows  # row i of [M | c] is m[7i : 7i+7]
+        self.w = (
+            m[0] * w0 + m[1] * w1 + m[2] * w2 + m[3] * w3 + m[4] * w4 + m[5] * w5 + m[6] - g * b0,
+            m[7] * w0 + m[8] * w1 + m[9] * w2 + m[10] * w3 + m[11] * w4 + m[12] * w5 + m[13]
+            - g * b1,
+            m[14] * w0 + m[15] * w1 + m[16] * w2 + m[17] * w3 + m[18] * w4 + m[19] * w5 + m[20]
+            - g * b2,
+            m[21] * w0 + m[22] * w1 + m[23] * w2 + m[24] * w3 + m[25] * w4 + m[26] * w5 + m[27]
+            - g * b3,
+            m[28] * w0 + m[29] * w1 + m[30] * w2 + m[31] * w3 + m[32] * w4 + m[33] * w5 + m[34]
+            - g * b4,
+            m[35] * w0 + m[36] * w1 + m[37] * w2 + m[38] * w3 + m[39] * w4 + m[40] * w5 + m[41]
+            - g * b5,
+        )
 
-    def _learning_map(self) -> tuple[tuple[float, ...], ...]:
-        """Rows (M_i0 … M_i5, c_i) of :meth:`_learn`, rebuilt when the stack, the mode or a
+    def _learning_map(self) -> tuple[float, ...]:
+        """[M | c] of :meth:`_learn` row by row (42 floats), rebuilt when the stack, the mode or a
         live gain changes.
 
         Adaptive mode (eq. 10 with σ-modification until full rank):
@@ -439,7 +450,7 @@ class Simulation:
             mat[:, N_BASIS] = (dt * gain / p) * stack.zd
         if self.mode != MODE_MPC and not stack.full_rank:
             mat[:, :N_BASIS] -= (dt * lv.gamma_w * lv.kappa) * np.eye(N_BASIS)
-        self._map_rows = rows = tuple(map(tuple, mat.tolist()))
+        self._map_rows = rows = tuple(mat.ravel().tolist())
         self._map_key = (stack.version, self.mode, lv.version)
         return rows
 
