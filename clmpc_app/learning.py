@@ -110,11 +110,11 @@ class HistoryStack:
                 return False
         scale = 1.0 / norm if self.normalize else 1.0
         if full and self.count >= self.capacity:
-            slots = self._screen(xs, scale)
+            slots, certain = self._screen(xs, scale)
             if not slots:
                 return False
             xa = np.array(xs)
-            return self._replace(xa, xa * scale, dhat, slots)
+            return self._replace(xa, xa * scale, dhat, slots, certain)
         if not full:
             # Gram–Schmidt against the stored span: the part of v = scale·x outside it.
             v = [scale * a for a in xs]
@@ -170,8 +170,9 @@ class HistoryStack:
             self._schur_a = [sum(zk * zk * ig for zk, ig in zip(z[1:], inv, strict=True))
                              for z in self._zt_cols]
 
-    def _screen(self, xs: tuple[float, ...], scale: float) -> list[int]:
-        """Slots whose replacement by the judged point v = scale·x raises σ_min(Z).
+    def _screen(self, xs: tuple[float, ...], scale: float) -> tuple[list[int], bool]:
+        """Slots whose replacement by the judged point v = scale·x raises σ_min(Z), and
+        whether the exact test decided them all by a clear margin.
 
         With Ω = Σ zn_j zn_jᵀ = Q diag(λ) Qᵀ and Ω_i = Ω − z_i z_iᵀ + v vᵀ (z_i = zn_i), slot i
         raises λ₁ = λ_min(Ω) exactly when Ω_i − λ₁I ≻ 0. Two tests on floats, no eigenvalue:
@@ -189,6 +190,7 @@ class HistoryStack:
 
         A small margin keeps borderline slots; :meth:`_replace` decides them by eigenvalues.
         """
+        none: tuple[list[int], bool] = ([], True)
         lam, q = self._lam, self._q_rows
         a0, a1, a2, a3, a4, a5 = xs
         c0, c1, c2, c3, c4, c5 = q[0]
@@ -196,7 +198,7 @@ class HistoryStack:
         v00 = v0 * v0
         n_alpha = bisect_left(self._z00, v00)   # slots with α > 0
         if n_alpha == 0:
-            return []
+            return none
         d0, d1, d2, d3, d4, d5 = q[1]
         v1 = scale * (a0 * d0 + a1 * d1 + a2 * d2 + a3 * d3 + a4 * d4 + a5 * d5)
         lam1 = lam[0]
@@ -211,27 +213,39 @@ class HistoryStack:
                 if alpha * delta > beta * beta:
                     survivors.append(i)
         if not survivors:
-            return []
+            return none
         survivors.sort()
         inv = self._inv_gaps
         if inv is None:
-            return survivors              # λ₁ (nearly) repeated: let the eigenvalues decide
+            return survivors, False       # λ₁ (nearly) repeated: let the eigenvalues decide
         vh = [v1] + [scale * (a0 * r[0] + a1 * r[1] + a2 * r[2] + a3 * r[3] + a4 * r[4]
                               + a5 * r[5]) for r in q[2:]]
         w1, w2, w3, w4, w5 = (vk * ig for vk, ig in zip(vh, inv, strict=True))  # v̂_k/g_k
         c1 = 1.0 + vh[0] * w1 + vh[1] * w2 + vh[2] * w3 + vh[3] * w4 + vh[4] * w5
         zt, schur_a = self._zt_cols, self._schur_a
         slots = []
+        certain = True
         for i in survivors:
             z0, z1, z2, z3, z4, z5 = zt[i]
             s = z0 / v0
             b = z1 * w1 + z2 * w2 + z3 * w3 + z4 * w4 + z5 * w5
-            if schur_a[i] - 2.0 * s * b + s * s * c1 < 1.0 + 1e-9:
+            value = schur_a[i] - 2.0 * s * b + s * s * c1      # z_iᵀ A⁻¹ z_i
+            if value < 1.0 + 1e-9:
                 slots.append(i)
-        return slots
+                certain = certain and value < 1.0 - 1e-6
+        return slots, certain
 
-    def _replace(self, x: np.ndarray, v: np.ndarray, dhat: float, slots: list[int]) -> bool:
-        """Store (x, Δ̂) in the best of ``slots`` if that raises σ_min(Z)."""
+    def _replace(self, x: np.ndarray, v: np.ndarray, dhat: float, slots: list[int],
+                 certain: bool) -> bool:
+        """Store (x, Δ̂) in the best of ``slots`` if that raises σ_min(Z).
+
+        ``certain``: every slot passed the exact test of :meth:`_screen` by a clear margin, so
+        a single slot is stored without computing its eigenvalues.
+        """
+        if len(slots) == 1 and certain:   # the only candidate, and clearly better
+            self._store(slots[0], x, v, dhat)
+            self._update_sigma()
+            return True
         zn = self.zn[:, slots]
         omegas = (self._omega + np.outer(v, v)) - zn.T[:, :, None] * zn.T[:, None, :]
         lam_min = np.linalg.eigvalsh(omegas)[:, 0]

@@ -8,6 +8,7 @@ the switch residual in rad/s².
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -55,9 +56,12 @@ class Event:
     level: str = "INFO"
 
 
-@dataclass(frozen=True, slots=True)
 class Prediction:
-    """The MPC's plan at one solve on the ideal system (17).
+    """The MPC's plan at one solve on the ideal system (17); read-only.
+
+    Built from its four arrays, or with :meth:`deferred` from a function that computes them on
+    first access: a run with no consumer of plans (headless, recording off) never pays for
+    them.
 
     Attributes
     ----------
@@ -71,10 +75,43 @@ class Prediction:
         Planned available pseudo-control, deg (the command-like input of (17)).
     """
 
-    t: np.ndarray
-    phi: np.ndarray
-    p: np.ndarray
-    nu_avail: np.ndarray
+    __slots__ = ("_arrays", "_compute")
+
+    def __init__(self, t: np.ndarray, phi: np.ndarray, p: np.ndarray,
+                 nu_avail: np.ndarray) -> None:
+        self._arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = (
+            t, phi, p, nu_avail)
+        self._compute: Callable[[], tuple[np.ndarray, ...]] | None = None
+
+    @classmethod
+    def deferred(cls, compute: Callable[[], tuple[np.ndarray, ...]]) -> Prediction:
+        """A plan whose (t, phi, p, nu_avail) ``compute()`` returns when first read."""
+        plan = cls.__new__(cls)
+        plan._arrays, plan._compute = None, compute
+        return plan
+
+    def _get(self) -> tuple[np.ndarray, ...]:
+        arrays = self._arrays
+        if arrays is None:
+            assert self._compute is not None
+            arrays = self._arrays = self._compute()  # type: ignore[assignment]
+        return arrays  # type: ignore[return-value]
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._get()[0]
+
+    @property
+    def phi(self) -> np.ndarray:
+        return self._get()[1]
+
+    @property
+    def p(self) -> np.ndarray:
+        return self._get()[2]
+
+    @property
+    def nu_avail(self) -> np.ndarray:
+        return self._get()[3]
 
 
 @dataclass(slots=True)

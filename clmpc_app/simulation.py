@@ -24,6 +24,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -388,10 +389,8 @@ class Simulation:
             qp_us = sol.solve_us
             self.qp_solves += 1
             if sol.ok:
-                nu_plan = sol.nu_plan
-                self._nu_avail = float(nu_plan[0])
-                pred = mpc.predict_plan(x, nu_plan, DEG)
-                prediction = Prediction(t + mpc.t_ahead, pred[:, 0], pred[:, 1], nu_plan * DEG)
+                self._nu_avail = float(sol.nu_plan[0])
+                prediction = Prediction.deferred(partial(_plan, mpc, t, x, sol.nu_plan))
             else:
                 self.qp_failures += 1
                 events.append(Event(t, k, "qp_failure",
@@ -453,6 +452,13 @@ class Simulation:
         self._map_rows = rows = tuple(mat.ravel().tolist())
         self._map_key = (stack.version, self.mode, lv.version)
         return rows
+
+
+def _plan(mpc: IncrementalMPC, t: float, x: tuple[float, float], nu_plan: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t, φ, p, ν_avail) of a plan in record units, for :meth:`Prediction.deferred`."""
+    pred = mpc.predict_plan(x, nu_plan, DEG)
+    return t + mpc.t_ahead, pred[:, 0], pred[:, 1], nu_plan * DEG
 
 
 def _fmt(value: Any) -> str:

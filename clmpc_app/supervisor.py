@@ -65,6 +65,8 @@ class Supervisor:
         self._filled = 0
         self._sum = 0.0
         self._low_count = 0
+        #: Window RMS residual, rad/s²; NaN until the window is full.
+        self.rms = math.nan
 
     def push(self, residual: float, x_norm: float) -> None:
         """Add one residual (rad/s²) and the state norm of the same sample (deg)."""
@@ -85,17 +87,12 @@ class Supervisor:
             i = 0
             self._sum = math.fsum(self._res2)
         self._i = i
+        if self._filled == self.n:
+            self.rms = math.sqrt(max(self._sum, 0.0) / self.n)
 
     @property
     def ready(self) -> bool:
         return self._filled == self.n
-
-    @property
-    def rms(self) -> float:
-        """Window RMS residual, rad/s²; NaN until the window is full."""
-        if not self.ready:
-            return math.nan
-        return math.sqrt(max(self._sum, 0.0) / self.n)
 
     @property
     def excited(self) -> bool:
@@ -107,7 +104,7 @@ class Supervisor:
         s = self.settings
         if self._filled < self.n or t - self.last_switch_t < s.dwell - 1e-9:
             return None
-        rms = math.sqrt(max(self._sum, 0.0) / self.n)
+        rms = self.rms
         if self.mode == MODE_ADAPTIVE:
             if s.enabled and full_rank and self._low_count == 0 and rms <= s.eps_tol:
                 return "to_mpc"

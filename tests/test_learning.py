@@ -84,6 +84,37 @@ def test_replacement_picks_the_best_slot():
     assert stack.sigma_min == pytest.approx(max(best, old), rel=1e-9)
 
 
+def improving_slots_by_eigenvalues(stack, x):
+    """Brute force: the slots whose replacement by x raises λ_min of the judged Gram matrix."""
+    v = x / np.linalg.norm(x)
+    zn = stack.zn[:, : stack.count]
+    omega = zn @ zn.T
+    lam1 = np.linalg.eigvalsh(omega)[0]
+    gains = [np.linalg.eigvalsh(omega + np.outer(v, v) - np.outer(z, z))[0] - lam1
+             for z in zn.T]
+    return gains
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_screen_finds_exactly_the_slots_that_raise_sigma_min(seed):
+    """The float screen (interlacing, then the closed-form Schur test) against eigenvalues."""
+    rng = np.random.default_rng(seed)
+    stack = HistoryStack(10, novelty_tol=0.0)
+    for x in random_points(300, seed=seed):
+        stack.offer(x, 0.0)
+    assert stack.full_rank and stack.count == 10
+    checked = 0
+    for _ in range(400):
+        x = basis(*rng.uniform(-1.5, 1.5, size=2))
+        gains = improving_slots_by_eigenvalues(stack, x)
+        clear = {i for i, g in enumerate(gains) if g > 1e-10}
+        unclear = {i for i, g in enumerate(gains) if abs(g) <= 1e-10}
+        slots, _ = stack._screen(tuple(x.tolist()), 1.0 / float(np.linalg.norm(x)))
+        assert clear <= set(slots) <= clear | unclear
+        checked += bool(clear)
+    assert checked > 5, "the draw should include improving points"
+
+
 def test_purge_empties_the_stack():
     stack = HistoryStack(10)
     for x in random_points(100):

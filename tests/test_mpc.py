@@ -81,6 +81,20 @@ def test_osqp_matches_an_independent_active_set_solver_and_keeps_input_bounds(mp
     assert worst < 1e-4
 
 
+def test_plan_prediction_and_increments_agree(mpc):
+    """ν_plan, ΔU and both prediction paths describe the same plan."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x, nu_prev, r, lo, hi = random_instance(rng)
+        sol = mpc.solve(x, nu_prev, r, lo, hi, 0.98 * P_MAX)
+        assert sol.ok
+        np.testing.assert_allclose(sol.nu_plan, nu_prev + np.cumsum(sol.du), atol=1e-12)
+        np.testing.assert_allclose(mpc.predict_plan(x, sol.nu_plan),
+                                   mpc.predict(x, nu_prev, sol.du), atol=1e-9)
+        np.testing.assert_allclose(mpc.predict_plan(x, sol.nu_plan, 57.0),
+                                   57.0 * mpc.predict(x, nu_prev, sol.du), atol=1e-7)
+
+
 def test_roll_rate_bound_holds_on_the_ideal_system(mpc):
     """Closed loop of (17) under the MPC: |p| stays within p_max for large commands."""
     ad, bd = discretize(A_M, B_M, 0.005)

@@ -136,3 +136,24 @@ def test_live_parameter_reaches_the_next_step():
     rec = sim.step()
     assert rec.delta_max == 100.0
     assert any(e.kind == "param_change" for e in rec.events)
+
+
+def test_plans_are_computed_on_demand_and_match_the_mpc():
+    """A record's deferred plan equals the MPC's prediction from the state it was solved at."""
+    sim = Simulation(presets.load("paper"))
+    plans = []
+    while not sim.done and len(plans) < 3:
+        rec = sim.step()
+        if rec.prediction is not None:
+            plans.append((rec, sim.mpc.last_args))
+    assert len(plans) == 3
+    deg = 180.0 / np.pi
+    for rec, (x, nu_prev, r, lo, hi, pb) in plans:
+        sol = sim.mpc.solve(x, nu_prev, r, lo, hi, pb)
+        expected = sim.mpc.predict(x, nu_prev, sol.du)
+        plan = rec.prediction
+        np.testing.assert_allclose(plan.phi, expected[:, 0] * deg, atol=1e-6)
+        np.testing.assert_allclose(plan.p, expected[:, 1] * deg, atol=1e-6)
+        np.testing.assert_allclose(plan.nu_avail, sol.nu_plan * deg, atol=1e-6)
+        assert plan.t[0] == pytest.approx(rec.t + sim.mpc.settings.dt)
+        assert plan.phi is plan.phi  # computed once, then kept
