@@ -5,6 +5,8 @@ Usage: ``python bench/bench_mpc.py``
 Accuracy: every QP of the paper run (the states the closed loop actually visited) is solved
 again by OSQP in a fresh workspace, as in the run, and exactly by daqp (a dense active-set
 solver); the error of the applied ΔU₀ is reported relative to the input range of that step.
+The exact solutions are computed first, so the timed loop runs OSQP alone, as the simulation
+does (interleaving daqp evicted OSQP's working set and added ~5 µs to every solve).
 Both solver coordinates of :class:`~clmpc_app.mpc.IncrementalMPC` are compared. Scaling: the
 median cost of one update + solve against N_p (N_c = 10) and N_c (N_p = 60) on the same
 states.
@@ -48,18 +50,16 @@ def accuracy(args: list[tuple]) -> None:
     print(f"accuracy on the {len(args)} QPs of the paper run (error of ΔU₀ / input range)")
     print(f"{'coordinates':12}{'fail':>6}{'max err':>11}{'p99 err':>11}{'<=1e-4':>9}"
           f"{'p50 us':>9}{'mean us':>9}{'p99 us':>9}{'iter p50':>9}{'iter p90':>9}")
+    reference = IncrementalMPC(a_m, b_m, MPCSettings())
+    exact_du0 = [float(exact(reference, a)[0]) for a in args]  # first: the timed loop is OSQP alone
     for coords in ("input", "increment"):
         mpc = IncrementalMPC(a_m, b_m, MPCSettings(), coordinates=coords)
-        errs, us, its, fails = [], [], [], 0
-        for a in args:
-            sol = mpc.solve(*a)
-            us.append(sol.solve_us)
-            its.append(sol.iterations)
-            if not sol.ok:
-                fails += 1
-                continue
-            z = exact(mpc, a)
-            errs.append(abs(sol.du[0] - z[0]) / (a[4] - a[3]))
+        sols = [mpc.solve(*a) for a in args]
+        us = [sol.solve_us for sol in sols]
+        its = [sol.iterations for sol in sols]
+        fails = sum(not sol.ok for sol in sols)
+        errs = [abs(float(sol.du[0]) - z0) / (a[4] - a[3])
+                for sol, z0, a in zip(sols, exact_du0, args, strict=True) if sol.ok]
         e = np.array(errs)
         print(f"{coords:12}{fails:6d}{e.max():11.2e}{np.percentile(e, 99):11.2e}"
               f"{np.mean(e <= 1e-4):9.2%}{np.median(us):9.1f}{np.mean(us):9.1f}"

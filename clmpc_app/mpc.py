@@ -169,6 +169,7 @@ class IncrementalMPC:
             self._rhs_u = 2.0 * s.q_phi * self._psi_phi.T
             self._r_e1 = 2.0 * s.r_du * diff[0]            # 2 r_Δu Dᵀe₁
             self._map = self._affine_map()
+            self._arg = np.ones(8)                         # (x₀, x₁, r, ν, lo, hi, p̄, 1)
             nz, nrow = nc + 1, nc + 2 * np_ + 1
             self._buf = np.zeros(nz + 2 * nrow)
             self._views = (self._buf[:nz], self._buf[nz:nz + nrow], self._buf[nz + nrow:])
@@ -260,8 +261,10 @@ class IncrementalMPC:
                         nu_hi: float, p_bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.coordinates == "increment":
             return self.qp_vectors(x, nu_prev, r, nu_lo, nu_hi, p_bound)
-        np.matmul(self._map, (float(x[0]), float(x[1]), r, nu_prev, nu_lo, nu_hi, p_bound, 1.0),
-                  out=self._buf)
+        arg = self._arg
+        arg[0], arg[1], arg[2], arg[3], arg[4], arg[5], arg[6] = (
+            x[0], x[1], r, nu_prev, nu_lo, nu_hi, p_bound)
+        np.dot(self._map, arg, out=self._buf)
         return self._views
 
     def solve(self, x: Sequence[float], nu_prev: float, r: float, nu_lo: float, nu_hi: float,

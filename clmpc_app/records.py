@@ -21,6 +21,8 @@ COLUMNS: tuple[str, ...] = (
     "mode", "rank", "sigma_min", "residual", "qp_us",
 )
 
+_EMPTY = np.zeros(0)
+
 MODE_ADAPTIVE = 0
 MODE_MPC = 1
 MODE_NAMES = {MODE_ADAPTIVE: "adaptive", MODE_MPC: "MPC"}
@@ -86,7 +88,7 @@ class Prediction:
     @classmethod
     def deferred(cls, compute: Callable[[], tuple[np.ndarray, ...]]) -> Prediction:
         """A plan whose (t, phi, p, nu_avail) ``compute()`` returns when first read."""
-        plan = cls.__new__(cls)
+        plan = cls(_EMPTY, _EMPTY, _EMPTY, _EMPTY)
         plan._arrays, plan._compute = None, compute
         return plan
 

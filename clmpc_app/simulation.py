@@ -38,6 +38,7 @@ from .records import (
     MODE_ADAPTIVE,
     MODE_MPC,
     Event,
+    EventKind,
     Prediction,
     StepRecord,
     Trace,
@@ -55,7 +56,7 @@ W_LIMIT = 1e6
 _USES_STACK = ("clmpc", "clmrac")
 
 
-class SimulationError(RuntimeError):
+class SimulationError(Exception):
     """The simulation cannot continue (already finished, or an internal fault)."""
 
 
@@ -215,7 +216,7 @@ class Simulation:
         for key in updates:
             old, val = self.params[key], new[key]
             if old != val:
-                kind = "plant_change" if key == "plant.W" else "param_change"
+                kind: EventKind = "plant_change" if key == "plant.W" else "param_change"
                 events.append(Event(t, self.k, kind, f"{key}: {_fmt(old)} -> {_fmt(val)}"
                                     f" ({source})"))
         self.params = new

@@ -1,0 +1,33 @@
+"""Optional compiled core; the project itself is described in pyproject.toml.
+
+``pip install .`` installs pure Python. ``CLMPC_COMPILE=mypyc pip install .`` compiles the
+per-sample modules (the same sources) to C extensions with mypyc; it needs a C compiler and
+makes the paper run about 1.3× faster (README, "Benchmarks"). Any other value of
+CLMPC_COMPILE is an error, so a typo cannot silently give the pure build.
+"""
+
+import os
+
+from setuptools import setup
+
+#: The modules that run every sample. mpc.py is numpy and OSQP calls, which mypyc would not
+#: speed up; the rest of the package (CLI, dashboard, recorder) is not on the hot path.
+COMPILED = [
+    "clmpc_app/plant.py",
+    "clmpc_app/command.py",
+    "clmpc_app/supervisor.py",
+    "clmpc_app/learning.py",
+    "clmpc_app/records.py",
+    "clmpc_app/simulation.py",
+]
+
+mode = os.environ.get("CLMPC_COMPILE", "").strip().lower()
+if mode not in ("", "mypyc"):
+    raise SystemExit(f"CLMPC_COMPILE={mode!r}: allowed are 'mypyc' or unset (pure Python)")
+ext_modules = []
+if mode == "mypyc" and not os.environ.get("CLMPC_LISTING_REQUIRES"):
+    from mypyc.build import mypycify
+
+    ext_modules = mypycify(COMPILED, opt_level="3", group_name="clmpc_app_core")
+
+setup(ext_modules=ext_modules)

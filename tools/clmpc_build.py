@@ -1,0 +1,36 @@
+"""In-tree PEP 517 backend: setuptools, plus mypy when the compiled core is asked for.
+
+``CLMPC_COMPILE=mypyc pip install .`` needs mypy (which ships mypyc) inside pip's isolated
+build environment; this wrapper adds it to the build requirements only then, so a plain
+``pip install .`` downloads nothing extra. Everything else is setuptools' own backend.
+"""
+
+from __future__ import annotations
+
+import os
+
+from setuptools import build_meta as _setuptools
+from setuptools.build_meta import *  # noqa: F403  (re-export the whole backend)
+
+MYPY = "mypy>=1.10"
+
+
+def _with_mypy(hook, config_settings) -> list[str]:
+    # setuptools runs setup.py to list its requirements, before mypy can be there: tell
+    # setup.py (CLMPC_LISTING_REQUIRES) to describe the build without compiling anything.
+    os.environ["CLMPC_LISTING_REQUIRES"] = "1"
+    try:
+        requires = hook(config_settings)
+    finally:
+        del os.environ["CLMPC_LISTING_REQUIRES"]
+    if os.environ.get("CLMPC_COMPILE", "").strip().lower() == "mypyc":
+        requires = [*requires, MYPY]
+    return requires
+
+
+def get_requires_for_build_wheel(config_settings=None):  # noqa: F811
+    return _with_mypy(_setuptools.get_requires_for_build_wheel, config_settings)
+
+
+def get_requires_for_build_editable(config_settings=None):  # noqa: F811
+    return _with_mypy(_setuptools.get_requires_for_build_editable, config_settings)
