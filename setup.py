@@ -28,6 +28,6 @@ ext_modules = []
 if mode == "mypyc" and not os.environ.get("CLMPC_LISTING_REQUIRES"):
     from mypyc.build import mypycify
 
-    ext_modules = mypycify(COMPILED, opt_level="3", group_name="clmpc_app_core")
+    ext_modules = mypycify(COMPILED, opt_level="3")
 
 setup(ext_modules=ext_modules)

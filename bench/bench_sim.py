@@ -1,30 +1,53 @@
 """Benchmark 1: the 60 s paper run — wall time, real-time factor, and where the time goes.
 
-Usage: ``python bench/bench_sim.py [--repeats N]``
+Usage: ``python bench/bench_sim.py [--repeats N] [--no-compiled]``
 
-The wall time is the simulation loop alone (``Simulation.step``, as in the metrics' ``wall_s``),
-best and median of N runs. The breakdown comes from a separate instrumented run in which
-each part is wrapped by a timer, so its total is a little above the clean run's.
+The wall time is the simulation loop alone (``Simulation.step``, as in the metrics' ``wall_s``;
+recording off), best and median of N runs, for the sources of this checkout (pure Python) and,
+unless ``--no-compiled`` or it cannot be built here, for the same sources compiled by mypyc
+(``CLMPC_COMPILE=mypyc``, built into a temporary directory first). Both are timed in fresh
+interpreters in the same invocation, so their ratio is meaningful on a noisy machine. The
+breakdown comes from a separate instrumented run of the pure build in which each part is
+wrapped by a timer, so its total is a little above the clean run's.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections import defaultdict
+from pathlib import Path
 
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT), str(ROOT / "tools")]  # this checkout's sources, not an install
+
+import compiled_core  # noqa: E402
+
+import clmpc_app.simulation as simulation  # noqa: E402
+from clmpc_app import presets  # noqa: E402
+from clmpc_app.simulation import Simulation  # noqa: E402
+
+TIMING = """
+import json, statistics, sys
 import clmpc_app.simulation as simulation
 from clmpc_app import presets
-from clmpc_app.simulation import Simulation
-
-
-def clean_run(params) -> float:
-    sim = Simulation(params)
+params = presets.load("paper")
+def clean_run():
+    sim = simulation.Simulation(params)
     while not sim.done:
         sim.step()
     return sim.wall_s
+clean_run()  # warm caches and imports
+walls = [clean_run() for _ in range(int(sys.argv[1]))]
+print(json.dumps({"module": simulation.__file__, "walls": walls}))
+"""
 
 
 def instrumented_run(params) -> tuple[dict[str, float], float, float]:
@@ -59,7 +82,7 @@ def instrumented_run(params) -> tuple[dict[str, float], float, float]:
             sol = solve(*args)
             qp_us += sol.solve_us
             return sol
-        mpc.solve = timed("MPC (vectors + OSQP + plan)", solve_timed)
+        mpc.solve = timed("MPC (vectors + OSQP)", solve_timed)
         while not sim.done:
             sim.step()
     finally:
@@ -68,23 +91,50 @@ def instrumented_run(params) -> tuple[dict[str, float], float, float]:
     return totals, sim.wall_s, build
 
 
+def timed_build(pythonpath: Path, repeats: int) -> list[float]:
+    """Clean-run wall times of the paper run in a fresh interpreter importing from there."""
+    env = {**os.environ, "PYTHONPATH": str(pythonpath)}
+    proc = subprocess.run([sys.executable, "-c", TIMING, str(repeats)], capture_output=True,
+                          text=True, env=env, cwd=tempfile.gettempdir(), check=True)
+    out = json.loads(proc.stdout)
+    compiled = out["module"].endswith((".so", ".pyd"))
+    if compiled != (pythonpath != ROOT):
+        raise RuntimeError(f"timed the wrong build: {out['module']}")
+    return out["walls"]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--no-compiled", action="store_true", help="time the pure build only")
     args = ap.parse_args()
     params = presets.load("paper")
-    clean_run(params)  # warm caches and imports
-    walls = [clean_run(params) for _ in range(args.repeats)]
-    best, med = min(walls), statistics.median(walls)
     duration = params["sim.duration"]
-    print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
-    print(f"paper run, {duration:g} s simulated, {round(duration / params['sim.dt']) + 1} samples")
-    print(f"{'':34}{'best':>10}{'median':>10}")
-    print(f"{'simulation wall time [s]':34}{best:10.3f}{med:10.3f}")
-    print(f"{'real-time factor':34}{duration / best:10.0f}{duration / med:10.0f}")
-    print(f"{'per sample [us]':34}{best / 6001 * 1e6:10.1f}{med / 6001 * 1e6:10.1f}")
+    samples = round(duration / params["sim.dt"]) + 1
+    builds = [("pure Python", ROOT)]
+    why = "--no-compiled" if args.no_compiled else compiled_core.unavailable()
+    with tempfile.TemporaryDirectory() as tmp:
+        if why is None:
+            builds.append(("mypyc-compiled", compiled_core.build(Path(tmp))))
+        # alternate the builds so that load on a shared machine hits both alike
+        walls: dict[str, list[float]] = {name: [] for name, _ in builds}
+        for _ in range(2):
+            for name, path in builds:
+                walls[name] += timed_build(path, max(1, args.repeats // 2 + 1))
+    print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}, "
+          f"{os.cpu_count()} CPUs")
+    print(f"paper run, {duration:g} s simulated, {samples} samples, recording off")
+    print(f"{'build':18}{'best [s]':>10}{'median [s]':>12}{'x real time':>13}"
+          f"{'us/sample':>11}{'vs pure':>9}")
+    pure_best = min(walls["pure Python"])
+    for name, _ in builds:
+        best, med = min(walls[name]), statistics.median(walls[name])
+        print(f"{name:18}{best:10.3f}{med:12.3f}{duration / best:13.0f}"
+              f"{best / samples * 1e6:11.1f}{pure_best / best:8.2f}x")
+    if why is not None:
+        print(f"mypyc-compiled build not timed: {why}")
     totals, wall, build = instrumented_run(params)
-    print(f"\nbreakdown (instrumented run, loop {wall:.3f} s):")
+    print(f"\nbreakdown of the pure build (instrumented run, loop {wall:.3f} s):")
     print(f"{'part':34}{'s':>10}{'share':>10}")
     shown = 0.0
     for name, sec in sorted(totals.items(), key=lambda kv: -kv[1]):

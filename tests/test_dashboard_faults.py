@@ -231,6 +231,7 @@ def test_failed_qps_are_counted_logged_recorded_and_the_run_continues(serve) -> 
     assert [e.step for e in logged] == [e.step for e in failures]
 
 
+@pytest.mark.patches_core
 def test_exception_in_the_simulation_thread_is_shown_recorded_and_reset_recovers(
         serve, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     step = Simulation.step

@@ -269,6 +269,7 @@ def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner) -> No
     assert runner.error is None
 
 
+@pytest.mark.patches_core
 def test_simulation_exception_pauses_without_killing_the_thread(make_runner) -> None:
     runner = make_runner()
 

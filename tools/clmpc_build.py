@@ -28,9 +28,9 @@ def _with_mypy(hook, config_settings) -> list[str]:
     return requires
 
 
-def get_requires_for_build_wheel(config_settings=None):  # noqa: F811
+def get_requires_for_build_wheel(config_settings=None):
     return _with_mypy(_setuptools.get_requires_for_build_wheel, config_settings)
 
 
-def get_requires_for_build_editable(config_settings=None):  # noqa: F811
+def get_requires_for_build_editable(config_settings=None):
     return _with_mypy(_setuptools.get_requires_for_build_editable, config_settings)
