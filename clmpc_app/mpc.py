@@ -316,12 +316,14 @@ class IncrementalMPC:
         """Predicted states of (17), shape (N_p, 2), for a plan ``du``."""
         return (self.free_response(x, nu_prev) + self.phi @ du).reshape(self.np, 2)
 
-    def predict_plan(self, x: Sequence[float], nu_plan: np.ndarray, scale: float = 1.0
-                     ) -> np.ndarray:
+    def predict_plan(self, x: Sequence[float] | np.ndarray, nu_plan: np.ndarray,
+                     scale: float = 1.0) -> np.ndarray:
         """:meth:`predict` from the planned inputs U: X = F x + Φ D U, shape (N_p, 2),
-        times ``scale`` (e.g. rad → deg)."""
+        times ``scale`` (e.g. rad → deg). Batched: x (m, 2) and U (m, N_c) give (m, N_p, 2).
+        """
         plan_map = self._plan_map if scale == 1.0 else self._scaled_plan_map(scale)
-        return (plan_map @ np.concatenate((x, nu_plan))).reshape(self.np, 2)
+        xu = np.concatenate((np.asarray(x, dtype=float), nu_plan), axis=-1)
+        return (xu @ plan_map.T).reshape(*xu.shape[:-1], self.np, 2)
 
     def _scaled_plan_map(self, scale: float) -> np.ndarray:
         cached = self._plan_map_scaled

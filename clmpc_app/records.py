@@ -8,9 +8,9 @@ the switch residual in rad/s².
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 
@@ -58,12 +58,22 @@ class Event:
     level: str = "INFO"
 
 
+class Planner(Protocol):
+    """Turns MPC solutions into plans, many at once (the simulation's MPC implements it)."""
+
+    def plans(self, t: np.ndarray, x: np.ndarray, nu_plan: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Plans of m solves at times ``t`` (m,), states ``x`` (m, 2) rad, planned inputs
+        ``nu_plan`` (m, N_c) rad: rows of (t, phi, p, nu_avail) in record units."""
+        ...
+
+
 class Prediction:
     """The MPC's plan at one solve on the ideal system (17); read-only.
 
-    Built from its four arrays, or with :meth:`deferred` from a function that computes them on
-    first access: a run with no consumer of plans (headless, recording off) never pays for
-    them.
+    Built from its four arrays, or with :meth:`deferred` from the solve's state and inputs,
+    computed when first read: a run with no consumer of plans (headless, recording off) never
+    pays for them, and :func:`materialize` computes a batch of them in one product.
 
     Attributes
     ----------
@@ -77,27 +87,28 @@ class Prediction:
         Planned available pseudo-control, deg (the command-like input of (17)).
     """
 
-    __slots__ = ("_arrays", "_compute")
+    __slots__ = ("_arrays", "_source")
 
     def __init__(self, t: np.ndarray, phi: np.ndarray, p: np.ndarray,
                  nu_avail: np.ndarray) -> None:
         self._arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = (
             t, phi, p, nu_avail)
-        self._compute: Callable[[], tuple[np.ndarray, ...]] | None = None
+        self._source: tuple[Planner, float, tuple[float, float], np.ndarray] | None = None
 
     @classmethod
-    def deferred(cls, compute: Callable[[], tuple[np.ndarray, ...]]) -> Prediction:
-        """A plan whose (t, phi, p, nu_avail) ``compute()`` returns when first read."""
+    def deferred(cls, planner: Planner, t: float, x: tuple[float, float],
+                 nu_plan: np.ndarray) -> Prediction:
+        """The plan ``planner`` makes of a solve at time ``t`` (s) from state ``x`` (rad,
+        rad/s) with planned inputs ``nu_plan`` (rad), computed when first read."""
         plan = cls(_EMPTY, _EMPTY, _EMPTY, _EMPTY)
-        plan._arrays, plan._compute = None, compute
+        plan._arrays, plan._source = None, (planner, t, x, nu_plan)
         return plan
 
-    def _get(self) -> tuple[np.ndarray, ...]:
-        arrays = self._arrays
-        if arrays is None:
-            assert self._compute is not None
-            arrays = self._arrays = self._compute()  # type: ignore[assignment]
-        return arrays  # type: ignore[return-value]
+    def _get(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        if self._arrays is None:
+            materialize([self])
+        assert self._arrays is not None
+        return self._arrays
 
     @property
     def t(self) -> np.ndarray:
@@ -114,6 +125,24 @@ class Prediction:
     @property
     def nu_avail(self) -> np.ndarray:
         return self._get()[3]
+
+
+def materialize(plans: Sequence[Prediction]) -> None:
+    """Compute every deferred plan among ``plans``: one batch per planner."""
+    groups: dict[int, list[Prediction]] = {}
+    for plan in plans:
+        if plan._arrays is None and plan._source is not None:
+            groups.setdefault(id(plan._source[0]), []).append(plan)
+    for group in groups.values():
+        sources = [plan._source for plan in group]
+        planner = sources[0][0]  # type: ignore[index]
+        t = np.array([s[1] for s in sources])  # type: ignore[index]
+        x = np.array([s[2] for s in sources])  # type: ignore[index]
+        nu = np.array([s[3] for s in sources])  # type: ignore[index]
+        tt, phi, p, nu_avail = planner.plans(t, x, nu)
+        for i, plan in enumerate(group):
+            plan._arrays = (tt[i], phi[i], p[i], nu_avail[i])
+            plan._source = None
 
 
 @dataclass(slots=True)
@@ -150,15 +179,19 @@ class StepRecord:
     stack_points: int
     events: tuple[Event, ...] = ()
     prediction: Prediction | None = None
+    _row: tuple[float, ...] | None = field(default=None, init=False, repr=False, compare=False)
 
     def row(self) -> tuple[float, ...]:
-        """Values in :data:`COLUMNS` order."""
-        return (
-            self.t, self.phi, self.p, self.phi_meas, self.p_meas, self.phi_rm, self.p_rm,
-            self.r, self.delta, self.delta_cmd, self.nu_ad, *self.W,
-            *self.W_true, float(self.mode), float(self.rank), self.sigma_min,
-            self.residual, self.qp_us,
-        )
+        """Values in :data:`COLUMNS` order (built once: the trace and the recorder share it)."""
+        row = self._row
+        if row is None:
+            row = self._row = (
+                self.t, self.phi, self.p, self.phi_meas, self.p_meas, self.phi_rm, self.p_rm,
+                self.r, self.delta, self.delta_cmd, self.nu_ad, *self.W,
+                *self.W_true, float(self.mode), float(self.rank), self.sigma_min,
+                self.residual, self.qp_us,
+            )
+        return row
 
 
 @dataclass(slots=True)

@@ -24,7 +24,6 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -158,6 +157,7 @@ class Simulation:
         self._kb = v["mpc.K_B"]
         self._mpc_every = int(round(v["mpc.dt"] / dt))
         self.mpc = self._build_mpc(v) if self.controller == "clmpc" else None
+        self._planner = _Planner(self.mpc) if self.mpc is not None else None
         self._nu_avail = 0.0
         self._mpc_phase = 0
         self._learns = self.controller != "baseline"
@@ -235,6 +235,7 @@ class Simulation:
         if self.mpc is not None and any(k.startswith("mpc.") and k != "mpc.gamma"
                                         and k != "mpc.p_margin" for k in updates):
             self.mpc = self._build_mpc(new)
+            self._planner = _Planner(self.mpc)
         self._pending.extend(events)
         return events
 
@@ -383,15 +384,15 @@ class Simulation:
         prediction = None
         qp_us = 0.0
         if self._mpc_phase == 0:
-            mpc = self.mpc
-            assert mpc is not None
+            mpc, planner = self.mpc, self._planner
+            assert mpc is not None and planner is not None
             x = (phi_m, p_m)
             sol = mpc.solve(x, self._nu_avail, r, lo, hi, lv.p_plan)
             qp_us = sol.solve_us
             self.qp_solves += 1
             if sol.ok:
                 self._nu_avail = float(sol.nu_plan[0])
-                prediction = Prediction.deferred(partial(_plan, mpc, t, x, sol.nu_plan))
+                prediction = Prediction.deferred(planner, t, x, sol.nu_plan)
             else:
                 self.qp_failures += 1
                 events.append(Event(t, k, "qp_failure",
@@ -455,11 +456,18 @@ class Simulation:
         return rows
 
 
-def _plan(mpc: IncrementalMPC, t: float, x: tuple[float, float], nu_plan: np.ndarray
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(t, φ, p, ν_avail) of a plan in record units, for :meth:`Prediction.deferred`."""
-    pred = mpc.predict_plan(x, nu_plan, DEG)
-    return t + mpc.t_ahead, pred[:, 0], pred[:, 1], nu_plan * DEG
+class _Planner:
+    """The :class:`~clmpc_app.records.Planner` of one :class:`IncrementalMPC`: its plans
+    in record units (deg)."""
+
+    def __init__(self, mpc: IncrementalMPC) -> None:
+        self.mpc = mpc
+
+    def plans(self, t: np.ndarray, x: np.ndarray, nu_plan: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        mpc = self.mpc
+        pred = mpc.predict_plan(x, nu_plan, DEG)
+        return t[:, None] + mpc.t_ahead, pred[..., 0], pred[..., 1], nu_plan * DEG
 
 
 def _fmt(value: Any) -> str:

@@ -28,7 +28,7 @@ import pyarrow as pa
 import rerun as rr
 from rerun.chunk import Chunk
 
-from ..records import Event, Prediction, StepRecord
+from ..records import COLUMNS, Event, Prediction, StepRecord, materialize
 from .layout import (
     DERIVED,
     EVENTS,
@@ -72,32 +72,32 @@ class SampleBuffer:
         return out
 
 
-#: Columns of the source matrix built at flush: record fields, W, W*, derived values.
-SOURCE: tuple[str, ...] = (*FIELDS, *(f"W{i}" for i in range(6)),
-                           *(f"Wtrue{i}" for i in range(6)), *DERIVED)
+#: Record fields the export row (:meth:`StepRecord.row`, which run() computes anyway for the
+#: trace) does not hold.
+_EXTRA: tuple[str, ...] = tuple(f for f in FIELDS if f not in COLUMNS)
+
+#: Columns of the source matrix built at flush: the export row (with W and W*), the other
+#: record fields, derived values.
+SOURCE: tuple[str, ...] = (*COLUMNS, *_EXTRA, *DERIVED)
 _SOURCE_INDEX = {name: i for i, name in enumerate(SOURCE)}
 _ENTITY_COLUMNS = [np.array([_SOURCE_INDEX[n] for n in s.names]) for s in SERIES]
-_GET_FIELDS = attrgetter(*FIELDS)
-_STEP, _T, _P_MAX = (FIELDS.index(k) for k in ("step", "t", "p_max"))
+_GET_EXTRA = attrgetter(*_EXTRA)
+_STEP, _T, _P_MAX = (_SOURCE_INDEX[k] for k in ("step", "t", "p_max"))
 _INDEX_FIELDS = [pa.field(TIMELINE_STEP, pa.int64()),
                  pa.field(TIMELINE_TIME, pa.duration("ns"))]
-
-
-def _matrix(records: Sequence[StepRecord], name: str) -> np.ndarray:
-    n = len(records)
-    values = chain.from_iterable(map(attrgetter(name), records))
-    return np.fromiter(values, dtype=np.float64, count=6 * n).reshape(n, 6)
 
 
 def source_matrix(records: Sequence[StepRecord],
                   thresholds: Mapping[str, float]) -> np.ndarray:
     """``(n, len(SOURCE))`` float64: every value the scalar entities need, one row a sample."""
     n = len(records)
-    fields = np.fromiter(chain.from_iterable(map(_GET_FIELDS, records)), dtype=np.float64,
-                         count=n * len(FIELDS)).reshape(n, len(FIELDS))
-    derived = np.column_stack((-fields[:, _P_MAX], np.full(n, thresholds["eps_tol"]),
+    rows = np.array([r.row() for r in records], dtype=np.float64).reshape(n, len(COLUMNS))
+    extra = np.fromiter(chain.from_iterable(map(_GET_EXTRA, records)), dtype=np.float64,
+                        count=n * len(_EXTRA)).reshape(n, len(_EXTRA))
+    derived = np.column_stack((-extra[:, _P_MAX - len(COLUMNS)],
+                               np.full(n, thresholds["eps_tol"]),
                                np.full(n, thresholds["eps_back"])))
-    return np.hstack((fields, _matrix(records, "W"), _matrix(records, "W_true"), derived))
+    return np.hstack((rows, extra, derived))
 
 
 @functools.lru_cache(maxsize=32)
@@ -222,6 +222,7 @@ def _plan_group(plans: Sequence[StepRecord]) -> tuple[np.ndarray, np.ndarray, np
 
 def _plan_columns(plans: Sequence[StepRecord]) -> tuple[pa.ListArray, pa.ListArray]:
     """The ``/mpc/prediction`` and guides columns of ``plans`` (grouped by horizon length)."""
+    materialize([_prediction(r) for r in plans])  # deferred plans: one product, not one each
     points, lengths, guides = [], [], []
     start = 0
     for k in range(1, len(plans) + 1):
