@@ -7,6 +7,8 @@ CLMPC_COMPILE is an error, so a typo cannot silently give the pure build.
 """
 
 import os
+import shutil
+from pathlib import Path
 
 from setuptools import setup
 
@@ -24,8 +26,13 @@ COMPILED = [
 mode = os.environ.get("CLMPC_COMPILE", "").strip().lower()
 if mode not in ("", "mypyc"):
     raise SystemExit(f"CLMPC_COMPILE={mode!r}: allowed are 'mypyc' or unset (pure Python)")
+# setuptools reuses build/lib between builds: a pure build after a compiled one would ship the
+# stale extensions (which import before the .py files). Start every build from empty.
+for stale in Path(__file__).resolve().parent.glob("build/lib*"):
+    shutil.rmtree(stale, ignore_errors=True)
+
 ext_modules = []
-if mode == "mypyc" and not os.environ.get("CLMPC_LISTING_REQUIRES"):
+if mode == "mypyc" and not os.environ.get("CLMPC_NO_COMPILE"):
     from mypyc.build import mypycify
 
     ext_modules = mypycify(COMPILED, opt_level="3")
