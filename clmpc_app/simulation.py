@@ -153,8 +153,8 @@ class Simulation:
         self._purge_on_back = v["switch.purge_on_back"]
 
         km = v["mpc.K_M"]
-        self._km = (km[0], km[1])
-        self._kb = v["mpc.K_B"]
+        self._km = (float(km[0]), float(km[1]))
+        self._kb = float(v["mpc.K_B"])
         self._mpc_every = int(round(v["mpc.dt"] / dt))
         self.mpc = self._build_mpc(v) if self.controller == "clmpc" else None
         self._planner = _Planner(self.mpc) if self.mpc is not None else None
@@ -180,14 +180,16 @@ class Simulation:
 
     def _refresh_live(self, v: Mapping[str, Any]) -> None:
         lv = self._live
-        lv.k = tuple(v["adaptive.K"])  # type: ignore[assignment]
+        k0, k1 = v["adaptive.K"]
+        lv.k = (float(k0), float(k1))
         pb = lyapunov_p(lv.k, tuple(v["adaptive.Q"]))[:, 1]  # P B with B = [0, 1]ᵀ
         lv.pb = (float(pb[0]), float(pb[1]))
         lv.gamma_w = v["adaptive.gamma_w"]
         lv.gamma_wb = v["adaptive.gamma_wb"]
         lv.kappa = v["adaptive.kappa"]
         lv.gamma_mpc = v["mpc.gamma"]
-        lv.w_true = tuple(v["plant.W"])
+        # Python floats throughout: one numpy scalar here would slow every later operation
+        lv.w_true = tuple(map(float, v["plant.W"]))
         lv.noise = (v["plant.noise"][0] * RAD, v["plant.noise"][1] * RAD)
         lv.p_max = v["limits.p_max"] * RAD
         lv.p_plan = lv.p_max * (1.0 - v["mpc.p_margin"])
@@ -270,7 +272,7 @@ class Simulation:
             events.append(Event(t, k, "plant_change",
                                 f"plant change: W* -> {_fmt(w_new)} (scheduled)"))
             self.params = self.params.replace({"plant.W": w_new})
-            lv.w_true = tuple(w_new)
+            lv.w_true = tuple(map(float, w_new))
 
         phi, p = self.phi, self.p
         if lv.noise[0] > 0.0 or lv.noise[1] > 0.0:

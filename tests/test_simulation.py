@@ -157,3 +157,20 @@ def test_plans_are_computed_on_demand_and_match_the_mpc():
         np.testing.assert_allclose(plan.nu_avail, sol.nu_plan * deg, atol=1e-6)
         assert plan.t[0] == pytest.approx(rec.t + sim.mpc.settings.dt)
         assert plan.phi is plan.phi  # computed once, then kept
+
+
+def test_the_loop_runs_on_python_floats():
+    """The per-sample arithmetic stays on Python floats, whatever the parameters arrive as and
+    although some gains come out of numpy (P B from the Lyapunov solve): a numpy scalar there
+    is several times slower per operation and spreads to every value computed from it."""
+    base = presets.load("paper")
+    params = base.replace({
+        "plant.W": tuple(np.float64(w) for w in base["plant.W"]),
+        "adaptive.K": tuple(np.float64(k) for k in base["adaptive.K"]),
+        "adaptive.gamma_w": np.float64(base["adaptive.gamma_w"]),
+    })
+    sim = Simulation(params)
+    for _ in range(300):
+        rec = sim.step()
+    values = [sim.phi, sim.p, *sim.w, rec.delta, rec.nu_ad, rec.phi_rm, *rec.W_true]
+    assert {type(v) for v in values} == {float}
