@@ -221,7 +221,7 @@ class HistoryStack:
         vh = [v1] + [scale * (a0 * r[0] + a1 * r[1] + a2 * r[2] + a3 * r[3] + a4 * r[4]
                               + a5 * r[5]) for r in q[2:]]
         w1, w2, w3, w4, w5 = (vk * ig for vk, ig in zip(vh, inv, strict=True))  # v̂_k/g_k
-        c1 = 1.0 + vh[0] * w1 + vh[1] * w2 + vh[2] * w3 + vh[3] * w4 + vh[4] * w5
+        c_plus_1 = 1.0 + vh[0] * w1 + vh[1] * w2 + vh[2] * w3 + vh[3] * w4 + vh[4] * w5
         zt, schur_a = self._zt_cols, self._schur_a
         slots = []
         certain = True
@@ -229,7 +229,7 @@ class HistoryStack:
             z0, z1, z2, z3, z4, z5 = zt[i]
             s = z0 / v0
             b = z1 * w1 + z2 * w2 + z3 * w3 + z4 * w4 + z5 * w5
-            value = schur_a[i] - 2.0 * s * b + s * s * c1      # z_iᵀ A⁻¹ z_i
+            value = schur_a[i] - 2.0 * s * b + s * s * c_plus_1   # z_iᵀ A⁻¹ z_i
             if value < 1.0 + 1e-9:
                 slots.append(i)
                 certain = certain and value < 1.0 - 1e-6
