@@ -140,7 +140,6 @@ class Simulation:
         self._exact = v["adaptive.derivative"] == "exact"
         self.smoother = FixedLagSmoother(v["adaptive.smoother_half_width"], dt)
         lag = 0 if self._exact else self.smoother.lag
-        self._lag = lag
         # measured states of the last lag+1 samples; [0] is sample k − lag
         self._hist_phi: deque[float] = deque([0.0] * (lag + 1), maxlen=lag + 1)
         self._hist_p: deque[float] = deque([0.0] * (lag + 1), maxlen=lag + 1)
@@ -165,7 +164,6 @@ class Simulation:
         self._map_key: tuple[int, int, int] | None = None
         self._map_rows: tuple[float, ...] = ()
         self._bump = 0.0          # decaying offset added to δ after a switch, rad/s²
-        self._last_qp_us = 0.0
         self.wall_s = 0.0
 
     # ------------------------------------------------------------------ configuration
