@@ -158,7 +158,6 @@ class IncrementalMPC:
 
         diff = np.eye(nc) - np.eye(nc, k=-1)               # D = M2⁻¹: ΔU = D U − e₁ ν(k−1)
         self._plan_map = np.hstack((f, phi @ diff))         # X = [F | Φ D] (x, U)
-        self._plan_map_scaled: tuple[float, np.ndarray] | None = None
         self.t_ahead = s.dt * np.arange(1, np_ + 1)         # times of X after the solve, s
         self._sq = self._q.copy()
         self._sl, self._su = self._l.copy(), self._u.copy()
@@ -321,15 +320,9 @@ class IncrementalMPC:
         """:meth:`predict` from the planned inputs U: X = F x + Φ D U, shape (N_p, 2),
         times ``scale`` (e.g. rad → deg). Batched: x (m, 2) and U (m, N_c) give (m, N_p, 2).
         """
-        plan_map = self._plan_map if scale == 1.0 else self._scaled_plan_map(scale)
         xu = np.concatenate((np.asarray(x, dtype=float), nu_plan), axis=-1)
-        return (xu @ plan_map.T).reshape(*xu.shape[:-1], self.np, 2)
-
-    def _scaled_plan_map(self, scale: float) -> np.ndarray:
-        cached = self._plan_map_scaled
-        if cached is None or cached[0] != scale:
-            cached = self._plan_map_scaled = (scale, scale * self._plan_map)
-        return cached[1]
+        states = (xu @ self._plan_map.T).reshape(*xu.shape[:-1], self.np, 2)
+        return states if scale == 1.0 else states * scale
 
 
 def _status_text(status_val: int) -> str:

@@ -155,8 +155,10 @@ class Simulation:
         self._km = (float(km[0]), float(km[1]))
         self._kb = float(v["mpc.K_B"])
         self._mpc_every = int(round(v["mpc.dt"] / dt))
-        self.mpc = self._build_mpc(v) if self.controller == "clmpc" else None
-        self._planner = _Planner(self.mpc) if self.mpc is not None else None
+        self.mpc: IncrementalMPC | None = None
+        self._planner: _Planner | None = None
+        if self.controller == "clmpc":
+            self._install_mpc(v)
         self._nu_avail = 0.0
         self._mpc_phase = 0
         self._learns = self.controller != "baseline"
@@ -167,14 +169,16 @@ class Simulation:
         self.wall_s = 0.0
 
     # ------------------------------------------------------------------ configuration
-    def _build_mpc(self, v: Mapping[str, Any]) -> IncrementalMPC:
+    def _install_mpc(self, v: Mapping[str, Any]) -> None:
+        """Build the MPC (one OSQP setup) and the planner that turns its solves into plans."""
         km, kb = self._km, self._kb
         a_m = np.array([[0.0, 1.0], [km[0], km[1]]])
         b_m = np.array([[0.0], [kb]])
-        return IncrementalMPC(a_m, b_m, MPCSettings(
+        self.mpc = IncrementalMPC(a_m, b_m, MPCSettings(
             v["mpc.dt"], v["mpc.horizon"], v["mpc.control_horizon"], v["mpc.q_phi"],
             v["mpc.r_du"], v["mpc.slack_quadratic"], v["mpc.slack_linear"], v["mpc.eps"],
             v["mpc.max_iter"]))
+        self._planner = _Planner(self.mpc)
 
     def _refresh_live(self, v: Mapping[str, Any]) -> None:
         lv = self._live
@@ -234,8 +238,7 @@ class Simulation:
         self._purge_on_back = new["switch.purge_on_back"]
         if self.mpc is not None and any(k.startswith("mpc.") and k != "mpc.gamma"
                                         and k != "mpc.p_margin" for k in updates):
-            self.mpc = self._build_mpc(new)
-            self._planner = _Planner(self.mpc)
+            self._install_mpc(new)
         self._pending.extend(events)
         return events
 
@@ -410,16 +413,14 @@ class Simulation:
         6 × 7 this is several times cheaper than a numpy product or a loop.
         """
         lv = self._live
-        rows = self._map_rows
-        if self._map_key != (self.stack.version, self.mode, lv.version):
-            rows = self._learning_map()
+        key = (self.stack.version, self.mode, lv.version)
+        m = self._map_rows if key == self._map_key else self._learning_map(key)
         w0, w1, w2, w3, w4, w5 = self.w
         b0, b1, b2, b3, b4, b5 = bx
         g = 0.0
         if self.mode != MODE_MPC:
             g = self.dt * lv.gamma_w * (e_phi * lv.pb[0] + e_p * lv.pb[1])
-        m = rows  # row i of [M | c] is m[7i : 7i+7]
-        self.w = (
+        self.w = (  # row i of [M | c] is m[7i : 7i+7]
             m[0] * w0 + m[1] * w1 + m[2] * w2 + m[3] * w3 + m[4] * w4 + m[5] * w5 + m[6] - g * b0,
             m[7] * w0 + m[8] * w1 + m[9] * w2 + m[10] * w3 + m[11] * w4 + m[12] * w5 + m[13]
             - g * b1,
@@ -433,9 +434,9 @@ class Simulation:
             - g * b5,
         )
 
-    def _learning_map(self) -> tuple[float, ...]:
-        """[M | c] of :meth:`_learn` row by row (42 floats), rebuilt when the stack, the mode or a
-        live gain changes.
+    def _learning_map(self, key: tuple[int, int, int]) -> tuple[float, ...]:
+        """[M | c] of :meth:`_learn` row by row (42 floats), rebuilt when ``key`` (the stack's,
+        the mode's and the live gains' versions) changes.
 
         Adaptive mode (eq. 10 with σ-modification until full rank):
         M = I − dt Γ_Wb/p Σ z_j z_jᵀ − dt Γ_W κ I, c = dt Γ_Wb/p Σ z_j Δ̂_j.
@@ -452,7 +453,7 @@ class Simulation:
         if self.mode != MODE_MPC and not stack.full_rank:
             mat[:, :N_BASIS] -= (dt * lv.gamma_w * lv.kappa) * np.eye(N_BASIS)
         self._map_rows = rows = tuple(mat.ravel().tolist())
-        self._map_key = (stack.version, self.mode, lv.version)
+        self._map_key = key
         return rows
 
 
