@@ -12,15 +12,19 @@ from pathlib import Path
 
 from setuptools import setup
 
-#: The modules that run every sample. mpc.py is numpy and OSQP calls, which mypyc would not
+#: The core modules that run every sample. mpc.py is numpy and OSQP calls, which mypyc would not
 #: speed up; the rest of the package (CLI, dashboard, recorder) is not on the hot path.
 COMPILED = [
-    "clmpc_app/plant.py",
-    "clmpc_app/command.py",
-    "clmpc_app/supervisor.py",
-    "clmpc_app/learning.py",
-    "clmpc_app/records.py",
-    "clmpc_app/simulation.py",
+    "clmpc_app/core/plant.py",
+    "clmpc_app/core/command.py",
+    "clmpc_app/core/reference_model.py",
+    "clmpc_app/core/supervisor.py",
+    "clmpc_app/core/history_stack.py",
+    "clmpc_app/core/estimator.py",
+    "clmpc_app/core/adaptive_law.py",
+    "clmpc_app/core/controller.py",
+    "clmpc_app/core/records.py",
+    "clmpc_app/core/closed_loop.py",
 ]
 
 mode = os.environ.get("CLMPC_COMPILE", "").strip().lower()

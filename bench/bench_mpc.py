@@ -7,7 +7,7 @@ again by OSQP in a fresh workspace, as in the run, and exactly by daqp (a dense 
 solver); the error of the applied ΔU₀ is reported relative to the input range of that step.
 The exact solutions are computed first, so the timed loop runs OSQP alone, as the simulation
 does (interleaving daqp evicted OSQP's working set and added ~5 µs to every solve).
-Both solver coordinates of :class:`~clmpc_app.mpc.IncrementalMPC` are compared. Scaling: the
+Both solver coordinates of :class:`~clmpc_app.core.mpc.IncrementalMPC` are compared. Scaling: the
 median cost of one update + solve against N_p (N_c = 10) and N_c (N_p = 60) on the same
 states.
 """
@@ -21,8 +21,8 @@ import daqp
 import numpy as np
 
 from clmpc_app import presets
-from clmpc_app.mpc import IncrementalMPC, MPCSettings
-from clmpc_app.simulation import Simulation
+from clmpc_app.core.closed_loop import Simulation
+from clmpc_app.core.mpc import IncrementalMPC, MPCSettings
 
 
 def paper_qps() -> list[tuple]:

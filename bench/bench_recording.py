@@ -22,10 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from clmpc_app import presets
-from clmpc_app.params import Params
+from clmpc_app.core.closed_loop import run
+from clmpc_app.core.params import Params
+from clmpc_app.core.records import StepRecord
 from clmpc_app.recording import Recorder
-from clmpc_app.records import StepRecord
-from clmpc_app.simulation import run
 
 TARGET = 0.15
 

@@ -30,13 +30,13 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tools")]  # this checkout's sources, not 
 
 import compiled_core  # noqa: E402
 
-import clmpc_app.simulation as simulation  # noqa: E402
+import clmpc_app.core.closed_loop as simulation  # noqa: E402
 from clmpc_app import presets  # noqa: E402
-from clmpc_app.simulation import Simulation  # noqa: E402
+from clmpc_app.core.closed_loop import Simulation  # noqa: E402
 
 TIMING = """
 import json, statistics, sys
-import clmpc_app.simulation as simulation
+import clmpc_app.core.closed_loop as simulation
 from clmpc_app import presets
 params = presets.load("paper")
 def clean_run():
@@ -65,12 +65,11 @@ def instrumented_run(params) -> tuple[dict[str, float], float, float]:
     t0 = time.perf_counter()
     sim = Simulation(params)
     build = time.perf_counter() - t0
-    original_rk4 = simulation.rk4_step
-    simulation.rk4_step = timed("plant (RK4)", original_rk4)
     try:
-        sim._learn = timed("learning law (eq. 9/10/18)", sim._learn)
+        sim.plant.advance = timed("plant (RK4)", sim.plant.advance)
+        sim.control.law.step = timed("adaptive law (eq. 9/10/18)", sim.control.law.step)
         sim.stack.offer = timed("history stack", sim.stack.offer)
-        sim.smoother.push = timed("derivative smoother", sim.smoother.push)
+        sim.estimator.push = timed("derivative estimator", sim.estimator.push)
         sim.supervisor.push = timed("supervisor", sim.supervisor.push)
         sim.supervisor.decide = timed("supervisor", sim.supervisor.decide)
         mpc = sim.mpc
@@ -86,7 +85,7 @@ def instrumented_run(params) -> tuple[dict[str, float], float, float]:
         while not sim.done:
             sim.step()
     finally:
-        simulation.rk4_step = original_rk4
+        pass
     totals["  of which OSQP update+solve"] = qp_us * 1e-6
     return totals, sim.wall_s, build
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 
 from clmpc_app import presets
-from clmpc_app.simulation import Simulation
+from clmpc_app.core.closed_loop import Simulation
 
 
 def run(size: int) -> tuple[float, float, int]:

@@ -1,14 +1,23 @@
 """clmpc: Concurrent Learning Adaptive Model Predictive Control on the wing-rock problem.
 
-The numerical core (:mod:`params`, :mod:`presets`, :mod:`plant`, :mod:`command`,
-:mod:`learning`, :mod:`mpc`, :mod:`supervisor`, :mod:`simulation`, :mod:`metrics`) imports
-neither viser nor rerun; the dashboard and the recorder consume its
-:class:`~clmpc_app.records.StepRecord` stream.
+:mod:`clmpc_app.core` is the numerical core (one module per block of the paper's Fig. 1); it
+imports nothing from the rest of the package. The application around it: :mod:`.presets`
+(TOML files), :mod:`.metrics`, :mod:`.export`, :mod:`.runner` (the background thread),
+:mod:`.recording` (rerun), :mod:`.dashboard` (viser) and :mod:`.cli`.
 """
 
-from .params import SPECS, ParamError, Params, ParamSpec
-from .records import COLUMNS, Event, StepRecord
-from .simulation import RunResult, Simulation, run
+from .core import (
+    COLUMNS,
+    SPECS,
+    Event,
+    ParamError,
+    Params,
+    ParamSpec,
+    RunResult,
+    Simulation,
+    StepRecord,
+    run,
+)
 
 __all__ = [
     "COLUMNS", "SPECS", "Event", "ParamError", "ParamSpec", "Params", "RunResult",

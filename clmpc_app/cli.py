@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from . import presets
-from .params import ParamError, Params, get_spec
+from .core.params import ParamError, Params, get_spec
 
 EXIT_USAGE = 2
 
@@ -176,7 +176,7 @@ class _StopOnSignal:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from . import export, metrics
-    from .simulation import run
+    from .core.closed_loop import run
 
     params = apply_overrides(_load(args.preset), args.set, args.duration)
     record = _check_output(args.record, "--record", (".rrd",))

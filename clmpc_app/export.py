@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_bytes_atomic, write_text_atomic
-from .records import COLUMNS
+from .core.records import COLUMNS
 
 __all__ = ["write_columns", "write_text_atomic"]
 

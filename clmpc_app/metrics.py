@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from .plant import N_BASIS
-from .simulation import RunResult
+from .core.closed_loop import RunResult
+from .core.plant import N_BASIS
 
 
 def _f(x: float | np.floating | None) -> float | None:

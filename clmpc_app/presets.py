@@ -1,4 +1,4 @@
-"""Presets: TOML files <-> :class:`~clmpc_app.params.Params`.
+"""Presets: TOML files <-> :class:`~clmpc_app.core.params.Params`.
 
 A preset is a TOML document with top-level keys (``name``, ``description``, ``controller``)
 and the sections of DESIGN.md section 3; every key is optional and defaults to the paper.
@@ -19,7 +19,15 @@ from pathlib import Path
 from typing import Any
 
 from .atomic import write_text_atomic
-from .params import SECTIONS, SPEC_BY_KEY, SPECS, ParamError, Params, _suggest, check_inside_run
+from .core.params import (
+    SECTIONS,
+    SPEC_BY_KEY,
+    SPECS,
+    ParamError,
+    Params,
+    _suggest,
+    check_inside_run,
+)
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 

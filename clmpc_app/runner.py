@@ -1,4 +1,4 @@
-"""A :class:`~clmpc_app.simulation.Simulation` in a background thread, for the dashboard.
+"""A :class:`~clmpc_app.core.closed_loop.Simulation` in a background thread, for the dashboard.
 
 The :class:`Runner` owns one simulation and advances it on its own thread, paced to real
 time × a speed factor (or as fast as possible). Every other thread talks to it through
@@ -10,9 +10,10 @@ thread-safe commands that take effect at the next step boundary:
 - parameters: :meth:`Runner.set_params` validates at once against the spec and either queues
   live-tunable values for the next step or keeps rebuild-only ones as *pending* until the next
   Reset; :meth:`Runner.load_preset`, :meth:`Runner.perturb_plant`;
-- consumers: :meth:`Runner.subscribe` (every :class:`~clmpc_app.records.StepRecord`, on the
+- consumers: :meth:`Runner.subscribe` (every :class:`~clmpc_app.core.records.StepRecord`, on the
   simulation thread, e.g. the rerun recorder), :meth:`Runner.subscribe_notices` (runner-level
-  :class:`~clmpc_app.records.Event` s that are not part of a record), :meth:`Runner.subscribe_reset`
+  :class:`~clmpc_app.core.records.Event` s that are not part of a record),
+  :meth:`Runner.subscribe_reset`
   and :meth:`Runner.subscribe_params`.
 
 Failure policy: an exception in the simulation thread (in the simulation or in a subscriber)
@@ -33,9 +34,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from . import presets
-from .params import SPEC_BY_KEY, ParamError, Params, get_spec
-from .records import MODE_NAMES, Event, StepRecord
-from .simulation import Simulation
+from .core.closed_loop import Simulation
+from .core.params import SPEC_BY_KEY, ParamError, Params, get_spec
+from .core.records import MODE_NAMES, Event, StepRecord
 
 SPEED_MIN = 0.1
 SPEED_MAX = 10.0

@@ -20,8 +20,8 @@ import pytest
 from helpers import free_port, port_is_free
 
 from clmpc_app import presets
+from clmpc_app.core.records import MODE_MPC
 from clmpc_app.dashboard import Dashboard
-from clmpc_app.records import MODE_MPC
 from clmpc_app.runner import SPEED_FASTEST, Runner
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]

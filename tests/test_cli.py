@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from clmpc_app.cli import main
-from clmpc_app.records import COLUMNS
+from clmpc_app.core.records import COLUMNS
 
 
 def clmpc(*args, cwd=None, timeout=120):

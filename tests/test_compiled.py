@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from clmpc_app import presets
-from clmpc_app.simulation import run
+from clmpc_app.core.closed_loop import run
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
@@ -31,9 +31,9 @@ CORE_TESTS = ["test_plant.py", "test_learning.py", "test_supervisor.py", "test_s
 
 PROBE = """
 import json, sys
-import clmpc_app.simulation as simulation
+import clmpc_app.core.closed_loop as simulation
 from clmpc_app import presets
-from clmpc_app.simulation import run
+from clmpc_app.core.closed_loop import run
 out = {"module": simulation.__file__, "runs": {}}
 for name in presets.builtin_names():
     result = run(presets.load(name))
@@ -73,7 +73,7 @@ def test_core_tests_pass_against_the_compiled_build(compiled_site: Path,
                                                     tmp_path: Path) -> None:
     # Run from outside the checkout so that the sources cannot shadow the compiled modules.
     tests = [str(ROOT / "tests" / t) for t in CORE_TESTS]
-    probe = ("import clmpc_app.simulation as s, sys; "
+    probe = ("import clmpc_app.core.closed_loop as s, sys; "
              "sys.exit(0 if s.__file__.endswith('.so') else 1)")
     env = compiled_env(compiled_site)
     assert subprocess.run([sys.executable, "-c", probe], env=env, cwd=tmp_path).returncode == 0

@@ -22,14 +22,14 @@ import viser
 from helpers import free_port, port_is_free
 
 from clmpc_app import presets
+from clmpc_app.core.params import GROUPS, SPEC_BY_KEY, SPECS, Params
+from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.app import exposure_warning
 from clmpc_app.dashboard.controls import ON_RESET, format_list, parse_list, uses_slider
 from clmpc_app.dashboard.panel import info_text, status_text
 from clmpc_app.dashboard.plots import Trace
 from clmpc_app.dashboard.scene import MESH_FILE, load_obj, roll_wxyz, static_path
-from clmpc_app.params import GROUPS, SPEC_BY_KEY, SPECS, Params
-from clmpc_app.records import MODE_ADAPTIVE, MODE_MPC, Event, StepRecord
 from clmpc_app.runner import Runner, Snapshot
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -174,7 +174,7 @@ def test_list_widgets_round_trip() -> None:
     for key in ("command.segments", "plant.changes"):
         spec = SPEC_BY_KEY[key]
         value = spec.default if key == "command.segments" else ((40.0, (1.0,) * 6),)
-        from clmpc_app.params import coerce
+        from clmpc_app.core.params import coerce
 
         assert coerce(key, parse_list(spec, format_list(spec, value))) == value
 

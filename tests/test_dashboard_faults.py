@@ -32,12 +32,12 @@ import pytest
 from helpers import bench_module
 
 from clmpc_app import presets
+from clmpc_app.core.closed_loop import Simulation
+from clmpc_app.core.params import Params
+from clmpc_app.core.records import MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard
-from clmpc_app.params import Params
 from clmpc_app.recording import Recorder, load_recording
-from clmpc_app.records import MODE_MPC, Event, StepRecord
 from clmpc_app.runner import SPEED_FASTEST, Runner
-from clmpc_app.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOPBACK_IPS = {"127.0.0.1", "::1", "::ffff:127.0.0.1"}

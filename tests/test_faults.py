@@ -7,8 +7,8 @@ import sys
 import numpy as np
 
 from clmpc_app import metrics, presets
-from clmpc_app.params import Params
-from clmpc_app.simulation import run
+from clmpc_app.core.closed_loop import run
+from clmpc_app.core.params import Params
 
 
 def test_failed_qps_fall_back_to_the_last_input_and_are_counted_and_logged():

@@ -2,9 +2,10 @@
 
 import numpy as np
 import pytest
+from oracles import basis, cl_gradient
 
-from clmpc_app.learning import FixedLagSmoother, HistoryStack, savgol_derivative
-from clmpc_app.plant import basis
+from clmpc_app.core.estimator import FixedLagSmoother, savgol_derivative
+from clmpc_app.core.history_stack import HistoryStack
 
 
 def random_points(n, seed=0):
@@ -123,21 +124,23 @@ def test_purge_empties_the_stack():
     stack.purge()
     assert (stack.count, stack.rank, stack.sigma_min) == (0, 0, 0.0)
     assert not stack.full_rank
-    np.testing.assert_array_equal(stack.cl_gradient(np.ones(6)), np.zeros(6))
+    np.testing.assert_array_equal(stack.gram, np.zeros((6, 6)))
+    np.testing.assert_array_equal(stack.zd, np.zeros(6))
     assert stack.offer(random_points(1)[0], 0.0) and stack.rank == 1
 
 
-def test_cl_gradient_is_eq_10():
+def test_running_sums_equal_the_stored_data():
+    """gram = Σ z_j z_jᵀ and zd = Σ z_j Δ̂_j (what eq. 10 reads) after stores and replacements."""
     stack = HistoryStack(10)
-    pts = random_points(100, seed=11)
     w_star = np.array([0.8, 6.2, 2.2, -0.6, 0.01, 0.02])
-    for x in pts:
+    for x in random_points(300, seed=11):
         stack.offer(x, float(w_star @ x))
-    w = np.zeros(6)
     z, d = stack.z[:, : stack.count], stack.dhat[: stack.count]
-    expected = sum(z[:, j] * (w @ z[:, j] - d[j]) for j in range(stack.count)) / stack.count
-    np.testing.assert_allclose(stack.cl_gradient(w), expected)
-    np.testing.assert_allclose(stack.cl_gradient(w_star), 0.0, atol=1e-12)
+    np.testing.assert_allclose(stack.gram, z @ z.T, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(stack.zd, z @ d, rtol=1e-12, atol=1e-12)
+    w = np.zeros(6)
+    np.testing.assert_allclose((stack.gram @ w - stack.zd) / stack.count, cl_gradient(z, d, w))
+    np.testing.assert_allclose(cl_gradient(z, d, w_star), 0.0, atol=1e-12)
 
 
 def test_rejects_capacity_below_basis_size():

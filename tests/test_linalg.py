@@ -6,7 +6,7 @@ from scipy.linalg import expm as scipy_expm
 from scipy.linalg import solve_continuous_lyapunov
 from scipy.signal import savgol_coeffs
 
-from clmpc_app.linalg import expm, savgol_derivative_coeffs, solve_lyapunov
+from clmpc_app.core.linalg import expm, savgol_derivative_coeffs, solve_lyapunov
 
 
 @pytest.mark.parametrize("seed", range(6))

@@ -3,8 +3,9 @@
 import daqp
 import numpy as np
 import pytest
+from oracles import mpc_predict
 
-from clmpc_app.mpc import IncrementalMPC, MPCSettings, discretize, prediction_matrices
+from clmpc_app.core.mpc import IncrementalMPC, MPCSettings, discretize, prediction_matrices
 
 A_M = np.array([[0.0, 1.0], [-4.0, -2.0]])
 B_M = np.array([[0.0], [4.0]])
@@ -90,9 +91,9 @@ def test_plan_prediction_and_increments_agree(mpc):
         assert sol.ok
         np.testing.assert_allclose(sol.nu_plan, nu_prev + np.cumsum(sol.du), atol=1e-12)
         np.testing.assert_allclose(mpc.predict_plan(x, sol.nu_plan),
-                                   mpc.predict(x, nu_prev, sol.du), atol=1e-9)
+                                   mpc_predict(mpc, x, nu_prev, sol.du), atol=1e-9)
         np.testing.assert_allclose(mpc.predict_plan(x, sol.nu_plan, 57.0),
-                                   57.0 * mpc.predict(x, nu_prev, sol.du), atol=1e-7)
+                                   57.0 * mpc_predict(mpc, x, nu_prev, sol.du), atol=1e-7)
 
 
 def test_roll_rate_bound_holds_on_the_ideal_system(mpc):

@@ -2,10 +2,11 @@
 
 import numpy as np
 import pytest
+from oracles import basis, rk4, wing_rock
 
-from clmpc_app.learning import error_dynamics, lyapunov_p
-from clmpc_app.params import PAPER_W
-from clmpc_app.plant import basis, rk4, rk4_step, uncertainty, wing_rock
+from clmpc_app.core.adaptive_law import error_dynamics, lyapunov_p
+from clmpc_app.core.params import PAPER_W
+from clmpc_app.core.plant import basis_tuple, rk4_step, uncertainty
 
 W = np.array(PAPER_W)
 
@@ -17,6 +18,7 @@ def test_basis_elements_and_uncertainty_agree():
         assert b.shape == (6,)
         np.testing.assert_allclose(b, [1.0, phi, p, abs(phi) * p, abs(p) * p, phi**3])
         assert uncertainty(phi, p, W) == pytest.approx(W @ b, rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(basis_tuple(phi, p), b, rtol=0, atol=0)
 
 
 def test_basis_derivatives_against_finite_differences():

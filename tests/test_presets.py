@@ -3,7 +3,7 @@
 import pytest
 
 from clmpc_app import presets
-from clmpc_app.params import SPECS, ParamError, Params, coerce
+from clmpc_app.core.params import SPECS, ParamError, Params, coerce
 
 
 def test_every_builtin_preset_loads_and_describes_itself():

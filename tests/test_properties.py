@@ -11,8 +11,8 @@ import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from clmpc_app.params import Params
-from clmpc_app.simulation import run
+from clmpc_app.core.closed_loop import run
+from clmpc_app.core.params import Params
 
 finite = {"allow_nan": False, "allow_infinity": False}
 

@@ -21,6 +21,8 @@ import pytest
 
 from clmpc_app import presets
 from clmpc_app.cli import main
+from clmpc_app.core.closed_loop import Simulation
+from clmpc_app.core.records import COLUMNS, Prediction, StepRecord
 from clmpc_app.recording import (
     LOOPBACK,
     Recorder,
@@ -29,8 +31,6 @@ from clmpc_app.recording import (
     load_recording,
 )
 from clmpc_app.recording.layout import COLUMN_ENTITY, SERIES
-from clmpc_app.records import COLUMNS, Prediction, StepRecord
-from clmpc_app.simulation import Simulation
 
 #: The entities of DESIGN.md section 3 (contract) with their series count.
 CONTRACT = {
@@ -298,7 +298,7 @@ def test_interrupted_recording_is_readable(tmp_path: Path, sig: signal.Signals) 
 
 
 def test_core_does_not_import_rerun() -> None:
-    code = ("import sys, clmpc_app.simulation, clmpc_app.runner, clmpc_app.metrics; "
+    code = ("import sys, clmpc_app.core.closed_loop, clmpc_app.runner, clmpc_app.metrics; "
             "sys.exit('rerun' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 

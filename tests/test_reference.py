@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from clmpc_app import metrics, presets
-from clmpc_app.simulation import run
+from clmpc_app.core.closed_loop import run
 
 REFERENCE = Path(__file__).parent / "data" / "paper_reference.json"
 

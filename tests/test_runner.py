@@ -9,8 +9,8 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from clmpc_app import presets
-from clmpc_app.params import ParamError, Params
-from clmpc_app.records import Event, StepRecord
+from clmpc_app.core.params import ParamError, Params
+from clmpc_app.core.records import Event, StepRecord
 from clmpc_app.runner import SPEED_FASTEST, Runner, check_speed, speed_label
 
 

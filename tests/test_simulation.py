@@ -2,10 +2,11 @@
 
 import numpy as np
 import pytest
+from oracles import mpc_predict
 
 from clmpc_app import metrics, presets
-from clmpc_app.params import ParamError, Params
-from clmpc_app.simulation import Simulation, SimulationError, run
+from clmpc_app.core.closed_loop import Simulation, SimulationError, run
+from clmpc_app.core.params import ParamError, Params
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +151,7 @@ def test_plans_are_computed_on_demand_and_match_the_mpc():
     deg = 180.0 / np.pi
     for rec, (x, nu_prev, r, lo, hi, pb) in plans:
         sol = sim.mpc.solve(x, nu_prev, r, lo, hi, pb)
-        expected = sim.mpc.predict(x, nu_prev, sol.du)
+        expected = mpc_predict(sim.mpc, x, nu_prev, sol.du)
         plan = rec.prediction
         np.testing.assert_allclose(plan.phi, expected[:, 0] * deg, atol=1e-6)
         np.testing.assert_allclose(plan.p, expected[:, 1] * deg, atol=1e-6)

@@ -1,7 +1,7 @@
 """The switch test (eq. 11) on scripted residual and state traces."""
 
-from clmpc_app.records import MODE_ADAPTIVE, MODE_MPC
-from clmpc_app.supervisor import Supervisor, SwitchSettings
+from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC
+from clmpc_app.core.supervisor import Supervisor, SwitchSettings
 
 DT = 0.01
 

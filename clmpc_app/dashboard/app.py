@@ -22,8 +22,8 @@ from typing import Any
 
 import viser
 
-from ..params import Params
-from ..records import Event, StepRecord
+from ..core.params import Params
+from ..core.records import Event, StepRecord
 from ..runner import Runner
 from . import recorder_link
 from .controls import Controls

@@ -1,6 +1,6 @@
-"""Parameter controls generated from :data:`clmpc_app.params.SPECS`.
+"""Parameter controls generated from :data:`clmpc_app.core.params.SPECS`.
 
-One folder per :data:`~clmpc_app.params.GROUPS` entry; inside it the live-tunable values
+One folder per :data:`~clmpc_app.core.params.GROUPS` entry; inside it the live-tunable values
 first, then those applied on Reset (labelled "(on Reset)"). The widget follows the spec:
 
 ========================  ====================================================
@@ -31,7 +31,7 @@ from typing import Any
 
 import viser
 
-from ..params import GROUPS, SPECS, ParamError, Params, ParamSpec
+from ..core.params import GROUPS, SPECS, ParamError, Params, ParamSpec
 from ..runner import Runner, UpdateResult
 
 #: A slider is used only when its range has at most this many steps.

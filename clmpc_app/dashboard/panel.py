@@ -19,8 +19,8 @@ from typing import Any
 import viser
 
 from .. import presets
-from ..params import ParamError
-from ..records import MODE_NAMES, Event
+from ..core.params import ParamError
+from ..core.records import MODE_NAMES, Event
 from ..runner import SPEED_FASTEST, Runner, Snapshot, speed_label
 
 SPEEDS: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, SPEED_FASTEST)

@@ -19,8 +19,8 @@ import numpy as np
 import viser
 import viser.uplot as up
 
-from ..params import Params
-from ..records import MODE_MPC, StepRecord
+from ..core.params import Params
+from ..core.records import MODE_MPC, StepRecord
 
 #: Row layout of :class:`Trace`.
 FIELDS: tuple[str, ...] = (

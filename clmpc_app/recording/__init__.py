@@ -1,7 +1,7 @@
 """rerun recordings of clmpc runs: files, a live gRPC stream, the default blueprint.
 
 Only this package imports rerun; it consumes the core's
-:class:`~clmpc_app.records.StepRecord` s. Contents of a recording (entities, series names,
+:class:`~clmpc_app.core.records.StepRecord` s. Contents of a recording (entities, series names,
 units, the MPC plan view): :mod:`clmpc_app.recording.layout`. Reading one back into numpy:
 :func:`load_recording`.
 

@@ -28,7 +28,7 @@ import pyarrow as pa
 import rerun as rr
 from rerun.chunk import Chunk
 
-from ..records import COLUMNS, Event, Prediction, StepRecord, materialize
+from ..core.records import COLUMNS, Event, Prediction, StepRecord, materialize
 from .layout import (
     DERIVED,
     EVENTS,

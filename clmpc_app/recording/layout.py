@@ -49,7 +49,7 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ..records import COLUMNS
+from ..core.records import COLUMNS
 
 TIMELINE_TIME = "sim_time"
 TIMELINE_STEP = "step"

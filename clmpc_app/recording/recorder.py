@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 import rerun as rr
 
-from ..records import Event, StepRecord
+from ..core.records import Event, StepRecord
 from .batch import SampleBuffer, send_batch, send_events
 from .layout import APPLICATION_ID, PARAMS_DOC, blueprint, params_document, static_styling
 
@@ -75,7 +75,7 @@ def _wait_listening(port: int, timeout_s: float = 3.0) -> None:
 
 
 class Recorder:
-    """Consumes :class:`~clmpc_app.records.StepRecord` s and writes them to rerun.
+    """Consumes :class:`~clmpc_app.core.records.StepRecord` s and writes them to rerun.
 
     Build one with :meth:`to_file` or :meth:`serve_grpc`; see the package docstring for the
     whole API and the thread model.

@@ -1,12 +1,12 @@
 """The one declarative parameter spec.
 
 Every tunable value of clmpc is declared once, in :data:`SPECS`: its default (the paper's
-value, as read in DESIGN.md section 1), bounds, step, unit, the paper's symbol, a help text,
+value, as read in docs/paper-reading.md), bounds, step, unit, the paper's symbol, a help text,
 the dashboard folder it belongs to and whether it may change while a simulation runs.
 Preset validation, ``--set`` overrides and the dashboard's controls all derive from it.
 
-Units are the user's (degrees, DESIGN.md section 1); :mod:`clmpc_app.simulation` converts to
-radians. Weights ``W`` are in their native, radian-based units.
+Units are the user's (degrees); each block's ``from_params`` converts to radians. Weights
+``W`` are in their native, radian-based units.
 """
 
 from __future__ import annotations
@@ -45,6 +45,11 @@ PAPER_SEGMENTS = (
 )
 
 
+#: Blocks of the core that a live change can retune (``ParamSpec.retunes``).
+BLOCKS = ("plant", "reference_model", "adaptive_law", "history_stack", "supervisor", "control",
+          "mpc")
+
+
 class ParamError(ValueError):
     """A user-supplied value is not acceptable; the message is one readable line."""
 
@@ -58,7 +63,7 @@ class ParamSpec:
     key
         Dotted key as written in a preset (``"switch.eps_tol"``); top-level keys have no dot.
     default
-        The paper's value (DESIGN.md section 1), in the user's units.
+        The paper's value (docs/paper-reading.md), in the user's units.
     kind
         Value type: scalars, ``vector`` (fixed ``length``), ``segments`` (command steps),
         ``changes`` (scheduled true-plant changes).
@@ -75,6 +80,9 @@ class ParamSpec:
     live
         True if the value may change while a simulation runs (applied at the next step);
         False if it needs a rebuild (applied on Reset).
+    retunes
+        For a live value, the blocks of the core (names in :data:`BLOCKS`) whose settings a
+        change replaces; ``"mpc"`` sets the QP up anew.
     group
         Dashboard folder, one of :data:`GROUPS`.
     length
@@ -91,6 +99,7 @@ class ParamSpec:
     help: str
     group: str
     live: bool = False
+    retunes: tuple[str, ...] = ()
     lo: float | None = None
     hi: float | None = None
     step: float | None = None
@@ -162,10 +171,10 @@ SPECS: tuple[ParamSpec, ...] = (
     # --- plant and command
     _p("plant.W", PAPER_W, "vector", "", "W*",
        "True wing-rock weights on [1, φ, p, |φ|p, |p|p, φ³] (radian units, eq. 39).", _PC,
-       live=True, lo=-100.0, hi=100.0, step=0.01, length=6),
+       live=True, retunes=("plant",), lo=-100.0, hi=100.0, step=0.01, length=6),
     _p("plant.noise", (0.0, 0.0), "vector", "deg, deg/s", "σ_noise",
        "Std of the white measurement noise on the controller's φ and p.", _PC,
-       live=True, lo=0.0, hi=20.0, step=0.05, length=2),
+       live=True, retunes=("plant",), lo=0.0, hi=20.0, step=0.05, length=2),
     _p("plant.changes", (), "changes", "", "W* changes",
        "Scheduled true-plant changes: at time t the true weights become W.", _PC),
     _p("command.kind", "segments", "choice", "", "r(t)",
@@ -185,42 +194,44 @@ SPECS: tuple[ParamSpec, ...] = (
        lo=0.0, hi=3600.0, step=1.0),
     # --- limits
     _p("limits.p_max", 80.0, "float", "deg/s", "p_max", "Roll-rate bound enforced by the MPC.",
-       _LIM, live=True, lo=1.0, hi=1000.0, step=1.0),
+       _LIM, live=True, retunes=("control",), lo=1.0, hi=1000.0, step=1.0),
     _p("limits.delta_min", -600.0, "float", "deg/s²", "δ_min", "Lower actuator limit.", _LIM,
-       live=True, lo=-10000.0, hi=0.0, step=10.0),
+       live=True, retunes=("control",), lo=-10000.0, hi=0.0, step=10.0),
     _p("limits.delta_max", 600.0, "float", "deg/s²", "δ_max", "Upper actuator limit.", _LIM,
-       live=True, lo=0.0, hi=10000.0, step=10.0),
+       live=True, retunes=("control",), lo=0.0, hi=10000.0, step=10.0),
     _p("limits.saturate", True, "bool", "", "saturate",
-       "Clip the commanded δ to its limits before it reaches the plant.", _LIM, live=True),
+       "Clip the commanded δ to its limits before it reaches the plant.", _LIM,
+       live=True, retunes=("control",)),
     # --- feedback and reference model
     _p("reference_model.wn", 2.0, "float", "rad/s", "ω_n", "Reference-model natural frequency.",
-       _FB, live=True, lo=0.1, hi=20.0, step=0.1),
+       _FB, live=True, retunes=("reference_model",), lo=0.1, hi=20.0, step=0.1),
     _p("reference_model.zeta", 0.5, "float", "", "ζ", "Reference-model damping ratio.", _FB,
-       live=True, lo=0.05, hi=5.0, step=0.05),
+       live=True, retunes=("reference_model",), lo=0.05, hi=5.0, step=0.05),
     _p("adaptive.K", (4.0, 2.0), "vector", "1/s², 1/s", "K",
        "Linear feedback ν_pd = K e on [φ error, p error] (eq. 6).", _FB,
-       live=True, lo=0.01, hi=100.0, step=0.1, length=2),
+       live=True, retunes=("control", "adaptive_law"), lo=0.01, hi=100.0, step=0.1, length=2),
     _p("adaptive.Q", (1.0, 1.0), "vector", "", "Q",
        "Diagonal of Q in AᵀP + PA + Q = 0 (eq. 8).", _FB,
-       live=True, lo=1e-3, hi=1e3, step=0.1, length=2),
+       live=True, retunes=("adaptive_law",), lo=1e-3, hi=1e3, step=0.1, length=2),
     # --- learning
     _p("adaptive.gamma_w", 6.0, "float", "", "Γ_W", "Learning rate on the current state (eq. 9).",
-       _LE, live=True, lo=0.0, hi=100.0, step=0.1),
+       _LE, live=True, retunes=("adaptive_law",), lo=0.0, hi=100.0, step=0.1),
     _p("adaptive.gamma_wb", 6.0, "float", "", "Γ_Wb",
-       "Learning rate on stored data (eq. 10).", _LE, live=True, lo=0.0, hi=100.0, step=0.1),
+       "Learning rate on stored data (eq. 10).", _LE,
+       live=True, retunes=("adaptive_law",), lo=0.0, hi=100.0, step=0.1),
     _p("adaptive.kappa", 0.01, "float", "", "κ",
        "σ-modification gain, active until the history stack has full rank.", _LE,
-       live=True, lo=0.0, hi=10.0, step=0.001),
+       live=True, retunes=("adaptive_law",), lo=0.0, hi=10.0, step=0.001),
     _p("adaptive.w0", (0.0,) * 6, "vector", "", "W(0)", "Initial weight estimate.", _LE,
        lo=-100.0, hi=100.0, step=0.01, length=6),
     _p("adaptive.stack_size", 10, "int", "", "p̄", "Capacity of the history stack.", _LE,
        lo=6, hi=200, step=1),
     _p("adaptive.rank_tol", 0.1, "float", "", "tol_rank",
        "Before full rank, store a point only if this fraction of its norm is new.", _LE,
-       live=True, lo=1e-4, hi=0.5, step=0.01),
+       live=True, retunes=("history_stack",), lo=1e-4, hi=0.5, step=0.01),
     _p("adaptive.novelty_tol", 0.08, "float", "", "ε_novel",
        "After full rank, consider a point only if ‖φ − φ_last‖/‖φ‖ reaches this.", _LE,
-       live=True, lo=0.0, hi=1.0, step=0.01),
+       live=True, retunes=("history_stack",), lo=0.0, hi=1.0, step=0.01),
     _p("adaptive.normalize", True, "bool", "", "normalize",
        "Judge rank and σ_min on unit-norm columns of Z.", _LE),
     _p("adaptive.derivative", "smoother", "choice", "", "ẋ̂",
@@ -231,27 +242,28 @@ SPECS: tuple[ParamSpec, ...] = (
        lo=2, hi=100, step=1),
     # --- switch
     _p("switch.enabled", True, "bool", "", "switch", "Allow the switch to MPC (eq. 11).", _SW,
-       live=True),
+       live=True, retunes=("supervisor",)),
     _p("switch.eps_tol", 0.03, "float", "rad/s²", "ε_tol",
        "Switch to MPC when the window RMS of Δ̂ − ν_ad is at most this (eq. 11).", _SW,
-       live=True, lo=0.0, hi=10.0, step=0.005),
+       live=True, retunes=("supervisor",), lo=0.0, hi=10.0, step=0.005),
     _p("switch.window", 1.0, "float", "s", "T_w", "Window of the switch test.", _SW,
        lo=0.05, hi=10.0, step=0.05),
     _p("switch.x_min", 5.0, "float", "deg", "‖x‖_min",
        "Excitation gate: every sample in the window needs ‖x‖ at least this.", _SW,
-       live=True, lo=0.0, hi=90.0, step=0.5),
+       live=True, retunes=("supervisor",), lo=0.0, hi=90.0, step=0.5),
     _p("switch.dwell", 2.0, "float", "s", "T_dwell", "Minimum time between two switches.", _SW,
-       live=True, lo=0.0, hi=60.0, step=0.1),
+       live=True, retunes=("supervisor",), lo=0.0, hi=60.0, step=0.1),
     _p("switch.switch_back", True, "bool", "", "switch back",
-       "Return to adaptive control when the residual exceeds ε_back.", _SW, live=True),
+       "Return to adaptive control when the residual exceeds ε_back.", _SW,
+       live=True, retunes=("supervisor",)),
     _p("switch.eps_back", 0.5, "float", "rad/s²", "ε_back",
        "Residual above which the plant is taken to have changed.", _SW,
-       live=True, lo=0.0, hi=100.0, step=0.05),
+       live=True, retunes=("supervisor",), lo=0.0, hi=100.0, step=0.05),
     _p("switch.purge_on_back", True, "bool", "", "purge",
-       "Empty the history stack when switching back.", _SW, live=True),
+       "Empty the history stack when switching back.", _SW, live=True, retunes=("control",)),
     _p("switch.bumpless_tau", 0.2, "float", "s", "τ_bump",
        "Time constant of the decaying offset that makes δ continuous at a switch.", _SW,
-       live=True, lo=0.0, hi=5.0, step=0.05),
+       live=True, retunes=("control",), lo=0.0, hi=5.0, step=0.05),
     # --- MPC
     _p("mpc.dt", 0.05, "float", "s", "Δt_MPC", "MPC sample time (a multiple of sim.dt).", _MPC,
        lo=1e-3, hi=1.0, step=0.01),
@@ -260,21 +272,22 @@ SPECS: tuple[ParamSpec, ...] = (
     _p("mpc.control_horizon", 10, "int", "", "N_c", "Control horizon, N_c ≤ N_p.", _MPC,
        lo=1, hi=200, step=1),
     _p("mpc.q_phi", 1.0, "float", "", "q_φ", "Weight on (r − φ)² (eq. 35).", _MPC,
-       live=True, lo=1e-6, hi=1e4, step=0.1),
+       live=True, retunes=("mpc",), lo=1e-6, hi=1e4, step=0.1),
     _p("mpc.r_du", 0.01, "float", "", "r_Δu", "Weight on Δν_avail² (eq. 35).", _MPC,
-       live=True, lo=1e-6, hi=1e3, step=0.001),
+       live=True, retunes=("mpc",), lo=1e-6, hi=1e3, step=0.001),
     _p("mpc.slack_quadratic", 1e4, "float", "", "ρ", "Quadratic weight on the roll-rate slack.",
-       _MPC, live=True, lo=0.0, hi=1e8, step=100.0),
+       _MPC, live=True, retunes=("mpc",), lo=0.0, hi=1e8, step=100.0),
     _p("mpc.slack_linear", 1e3, "float", "", "ρ_lin", "Linear weight on the roll-rate slack.",
-       _MPC, live=True, lo=0.0, hi=1e8, step=100.0),
+       _MPC, live=True, retunes=("mpc",), lo=0.0, hi=1e8, step=100.0),
     _p("mpc.K_M", (-4.0, -2.0), "vector", "1/s², 1/s", "K_M", "MPC feedback ν_fb = K_M x (eq. 12).",
        _MPC, lo=-100.0, hi=0.0, step=0.1, length=2),
     _p("mpc.K_B", 4.0, "float", "1/s²", "K_B", "MPC feed-forward gain (eq. 12).", _MPC,
        lo=0.01, hi=100.0, step=0.1),
     _p("mpc.p_margin", 0.02, "float", "", "back-off",
-       "The MPC plans against (1 − back-off)·p_max.", _MPC, live=True, lo=0.0, hi=0.5, step=0.01),
+       "The MPC plans against (1 − back-off)·p_max.", _MPC,
+       live=True, retunes=("control",), lo=0.0, hi=0.5, step=0.01),
     _p("mpc.gamma", 6.0, "float", "", "Γ", "Learning rate on stored data in MPC (Lemma 1, eq. 18).",
-       _MPC, live=True, lo=0.0, hi=100.0, step=0.1),
+       _MPC, live=True, retunes=("adaptive_law",), lo=0.0, hi=100.0, step=0.1),
     _p("mpc.eps", 1e-5, "float", "", "ε_OSQP", "OSQP absolute and relative tolerance.", _MPC,
        lo=1e-10, hi=1e-2, step=1e-6),
     _p("mpc.max_iter", 4000, "int", "", "max_iter", "OSQP iteration limit.", _MPC,
@@ -442,6 +455,13 @@ class Params(Mapping[str, Any]):
     def replace(self, updates: Mapping[str, Any]) -> Params:
         """Return a copy with ``updates`` (dotted keys) applied and validated."""
         return Params({**self._values, **updates})
+
+    def with_validated(self, updates: Mapping[str, Any]) -> Params:
+        """A copy with ``updates`` whose values come from an already validated set (e.g. a
+        scheduled plant change): no re-validation, so that applying n of them costs O(n)."""
+        new = Params.__new__(Params)
+        new._values = {**self._values, **updates}
+        return new
 
     def changed(self) -> dict[str, Any]:
         """Keys whose value differs from the default."""

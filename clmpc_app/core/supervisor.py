@@ -16,14 +16,16 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from .params import Params
 from .records import MODE_ADAPTIVE, MODE_MPC
 
 Decision = Literal["to_mpc", "back"] | None
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class SwitchSettings:
-    """Thresholds of the switch test (preset section ``[switch]``), all live-tunable.
+    """Thresholds of the switch test (preset section ``[switch]``), all live-tunable: a
+    change replaces :attr:`Supervisor.settings`.
 
     Attributes
     ----------
@@ -42,6 +44,14 @@ class SwitchSettings:
     switch_back: bool = True
     eps_back: float = 0.5
 
+    @classmethod
+    def from_params(cls, params: Params) -> SwitchSettings:
+        """The ``[switch]`` values; the switch is only enabled for the ``clmpc`` controller."""
+        return cls(enabled=params["switch.enabled"] and params["controller"] == "clmpc",
+                   eps_tol=params["switch.eps_tol"], x_min=params["switch.x_min"],
+                   dwell=params["switch.dwell"], switch_back=params["switch.switch_back"],
+                   eps_back=params["switch.eps_back"])
+
 
 class Supervisor:
     """Window statistics and the mode decision.
@@ -51,7 +61,7 @@ class Supervisor:
     window_samples
         Number of residual samples in the window.
     settings
-        Thresholds; the object may be replaced or mutated between steps.
+        Thresholds; replace the attribute between steps to retune.
     """
 
     def __init__(self, window_samples: int, settings: SwitchSettings) -> None:

@@ -1,4 +1,4 @@
-"""Command signals r(t) and the second-order reference model (eq. 5).
+"""Command signals r(t): the pilot input of sec. 5 (steps) or a swept sine.
 
 Commands are in radians here; presets give them in degrees.
 """
@@ -10,8 +10,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-from .linalg import expm
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,50 +66,3 @@ def command_signal(t: np.ndarray, segments: Sequence[tuple[float, float, float]]
     for t0, t1, value in segments:
         r = np.where((t >= t0 - eps) & (t < t1 - eps), value, r)
     return r
-
-
-class ReferenceModel:
-    """Second-order reference model ẍ_rm = ω_n²(r − φ_rm) − 2ζω_n p_rm (eq. 5).
-
-    Discretized exactly (zero-order hold on r) at the simulation step.
-
-    Parameters
-    ----------
-    wn
-        Natural frequency, rad/s.
-    zeta
-        Damping ratio.
-    dt
-        Step, s.
-    """
-
-    def __init__(self, wn: float, zeta: float, dt: float) -> None:
-        self.dt = dt
-        self.phi = 0.0
-        self.p = 0.0
-        self.set_dynamics(wn, zeta)
-
-    def set_dynamics(self, wn: float, zeta: float) -> None:
-        """Change ω_n and ζ (live); recomputes the exact discretization."""
-        self.wn, self.zeta = wn, zeta
-        a = np.array([[0.0, 1.0], [-wn * wn, -2.0 * zeta * wn]])
-        m = np.zeros((3, 3))
-        m[:2, :2] = a
-        m[1, 2] = wn * wn
-        e = expm(m * self.dt)
-        self._ad = tuple(map(float, e[:2, :2].ravel()))
-        self._bd = (float(e[0, 2]), float(e[1, 2]))
-
-    def reset(self, phi: float, p: float) -> None:
-        self.phi, self.p = phi, p
-
-    def accel(self, r: float) -> float:
-        """ν_rm, the model's acceleration at its current state, rad/s²."""
-        return self.wn * self.wn * (r - self.phi) - 2.0 * self.zeta * self.wn * self.p
-
-    def step(self, r: float) -> None:
-        """Advance one step with r held."""
-        a00, a01, a10, a11 = self._ad
-        phi, p = self.phi, self.p
-        self.phi = a00 * phi + a01 * p + self._bd[0] * r
-        self.p = a10 * phi + a11 * p + self._bd[1] * r

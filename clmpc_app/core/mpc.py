@@ -34,6 +34,7 @@ import osqp
 from scipy import sparse
 
 from .linalg import expm
+from .params import Params
 
 _SOLVED = 1  # osqp.SolverStatus.OSQP_SOLVED
 _INF = 1e30  # OSQP_INFTY: osqp treats bounds beyond it as infinite
@@ -81,6 +82,14 @@ class MPCSettings:
     slack_linear: float = 1e3
     eps: float = 1e-5
     max_iter: int = 4000
+
+    @classmethod
+    def from_params(cls, params: Params) -> MPCSettings:
+        return cls(dt=params["mpc.dt"], horizon=params["mpc.horizon"],
+                   control_horizon=params["mpc.control_horizon"], q_phi=params["mpc.q_phi"],
+                   r_du=params["mpc.r_du"], slack_quadratic=params["mpc.slack_quadratic"],
+                   slack_linear=params["mpc.slack_linear"], eps=params["mpc.eps"],
+                   max_iter=params["mpc.max_iter"])
 
 
 @dataclass(slots=True)
@@ -209,10 +218,6 @@ class IncrementalMPC:
         a[-1, nc] = 1.0                                  # s ≥ 0
         return h, a
 
-    def free_response(self, x: Sequence[float], nu_prev: float) -> np.ndarray:
-        """Predicted states (N_p·n) with ΔU = 0."""
-        return self.f @ x + self.g[:, 0] * nu_prev
-
     def qp_vectors(self, x: Sequence[float], nu_prev: float, r: float, nu_lo: float, nu_hi: float,
                    p_bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q, l and u of the incremental QP ½zᵀPz + qᵀz s.t. l ≤ Az ≤ u, z = [ΔU, s]
@@ -311,13 +316,9 @@ class IncrementalMPC:
             nu_plan = nu_prev + np.cumsum(nu_plan)
         return MPCSolution(True, "solved", nu_prev, nu_plan, float(z[nc]), iterations, us)
 
-    def predict(self, x: Sequence[float], nu_prev: float, du: np.ndarray) -> np.ndarray:
-        """Predicted states of (17), shape (N_p, 2), for a plan ``du``."""
-        return (self.free_response(x, nu_prev) + self.phi @ du).reshape(self.np, 2)
-
     def predict_plan(self, x: Sequence[float] | np.ndarray, nu_plan: np.ndarray,
                      scale: float = 1.0) -> np.ndarray:
-        """:meth:`predict` from the planned inputs U: X = F x + Φ D U, shape (N_p, 2),
+        """Predicted states of (17) for the planned inputs U: X = F x + Φ D U, shape (N_p, 2),
         times ``scale`` (e.g. rad → deg). Batched: x (m, 2) and U (m, N_c) give (m, N_p, 2).
         """
         xu = np.concatenate((np.asarray(x, dtype=float), nu_plan), axis=-1)

@@ -1,8 +1,9 @@
-"""Concurrent learning: the Lyapunov P, the history stack and the derivative estimate.
+"""The history stack of concurrent learning (sec. 2 of the paper): recorded regressors
+φ(x_j) and model-error estimates Δ̂_j, with rank-growing recording and the
+σ_min-maximizing replacement of Chowdhary & Johnson (ACC 2011).
 
-The update laws themselves (eqs. 9, 10 and 18) are a few lines and live in
-:mod:`clmpc_app.simulation`, which owns the weights; this module holds the pieces with state
-or enough logic to be tested alone.
+The stack only stores data; the adaptive law (:mod:`clmpc_app.core.adaptive_law`) reads its
+sums Σ z_j z_jᵀ and Σ z_j Δ̂_j.
 """
 
 from __future__ import annotations
@@ -10,23 +11,29 @@ from __future__ import annotations
 import math
 import operator
 from bisect import bisect_left
-from collections import deque
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from .linalg import savgol_derivative_coeffs, solve_lyapunov
+from .params import Params
 
 
-def error_dynamics(k: tuple[float, float]) -> np.ndarray:
-    """A of the tracking-error dynamics (7): canonical form [[0, 1], [−K₀, −K₁]]."""
-    return np.array([[0.0, 1.0], [-k[0], -k[1]]])
+@dataclass(frozen=True, slots=True)
+class StackSettings:
+    """Recording rules of the history stack (preset keys ``adaptive.stack_size``,
+    ``rank_tol``, ``novelty_tol``, ``normalize``); the tolerances are live-tunable."""
 
+    capacity: int = 10
+    rank_tol: float = 0.1
+    novelty_tol: float = 0.08
+    normalize: bool = True
 
-def lyapunov_p(k: tuple[float, float], q: tuple[float, float]) -> np.ndarray:
-    """P solving AᵀP + PA + Q = 0 (eq. 8) with A from :func:`error_dynamics`, Q = diag(q)."""
-    a = error_dynamics(k)
-    return solve_lyapunov(a, np.diag(q))
+    @classmethod
+    def from_params(cls, params: Params) -> StackSettings:
+        return cls(capacity=params["adaptive.stack_size"], rank_tol=params["adaptive.rank_tol"],
+                   novelty_tol=params["adaptive.novelty_tol"],
+                   normalize=params["adaptive.normalize"])
 
 
 class HistoryStack:
@@ -61,6 +68,15 @@ class HistoryStack:
         self.zn = np.zeros((m, capacity))       # columns as judged (unit norm if normalize)
         self.dhat = np.zeros(capacity)          # Δ̂_j, rad/s²
         self.purge()
+
+    @classmethod
+    def from_settings(cls, settings: StackSettings, m: int = 6) -> HistoryStack:
+        return cls(settings.capacity, m, settings.rank_tol, settings.novelty_tol,
+                   settings.normalize)
+
+    def retune(self, settings: StackSettings) -> None:
+        """Adopt new tolerances; capacity and normalization are fixed for the stack's life."""
+        self.rank_tol, self.novelty_tol = settings.rank_tol, settings.novelty_tol
 
     def purge(self) -> None:
         """Forget every stored point (the data describe a plant that has changed)."""
@@ -263,58 +279,3 @@ class HistoryStack:
             return 0.0
         s = np.linalg.svd(self.zn[:, : self.count], compute_uv=False)
         return float(s[-1]) if self.count >= self.m else 0.0
-
-    def cl_gradient(self, w: np.ndarray) -> np.ndarray:
-        """(1/p) Σ_j φ(x_j) ε_j with ε_j = Wᵀφ(x_j) − Δ̂_j (eq. 10); zeros when empty.
-
-        Computed as (Σ z_j z_jᵀ W − Σ z_j Δ̂_j)/p from sums kept up to date on every store.
-        """
-        p = self.count
-        if p == 0:
-            return np.zeros(self.m)
-        return (self.gram @ w - self.zd) / p
-
-
-def savgol_derivative(half_width: int, dt: float, order: int = 3) -> np.ndarray:
-    """Coefficients c of the central Savitzky–Golay first derivative, ẏ(t_c) ≈ c · y[window].
-
-    Exact for polynomials of degree ≤ ``order`` (and, the window being symmetric, for degree
-    ``order + 1`` when ``order`` is odd). ``c`` applies to samples in time order, oldest first.
-    """
-    window = 2 * half_width + 1
-    order = min(order, window - 1)
-    return savgol_derivative_coeffs(half_width, order, dt)
-
-
-class FixedLagSmoother:
-    """Fixed-lag derivative estimate of y = p − ∫δ dt, so that ẏ = Δ(x) (eqs. 38–39).
-
-    Removing the known input integral leaves a smooth signal whose central Savitzky–Golay
-    derivative over ±h samples estimates Δ at the sample h steps in the past.
-
-    Parameters
-    ----------
-    half_width
-        h, samples; the estimate lags by h·dt seconds.
-    dt
-        Sample time, s.
-    """
-
-    def __init__(self, half_width: int, dt: float) -> None:
-        self.half_width = half_width
-        self.lag = half_width
-        self.coeffs = savgol_derivative(half_width, dt)
-        self._weights = self.coeffs.tolist()
-        self._window: deque[float] = deque([0.0] * (2 * half_width + 1),
-                                           maxlen=2 * half_width + 1)
-        self._n = 0
-
-    def push(self, y: float) -> float | None:
-        """Add the newest y; return ẏ at the sample ``lag`` steps back, once defined."""
-        window = self._window
-        window.append(y)
-        self._n += 1
-        if self._n < window.maxlen:  # type: ignore[operator]
-            return None
-        # 21 products: a Python sum beats a numpy call at this size.
-        return sum(map(operator.mul, self._weights, window))
