@@ -30,7 +30,6 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tools")]  # this checkout's sources, not 
 
 import compiled_core  # noqa: E402
 
-import clmpc_app.core.closed_loop as simulation  # noqa: E402
 from clmpc_app import presets  # noqa: E402
 from clmpc_app.core.closed_loop import Simulation  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""The ``clmpc`` command: ``run``, ``serve`` and ``presets`` (DESIGN.md section 3).
+"""The ``clmpc`` command: ``run``, ``serve`` and ``presets`` (docs/contracts.md).
 
 User errors print one ``error:`` line on stderr and exit with status 2, never a traceback.
 """

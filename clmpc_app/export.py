@@ -20,7 +20,7 @@ __all__ = ["write_columns", "write_text_atomic"]
 
 
 def write_columns(path: Path, columns: Mapping[str, np.ndarray], complete: bool = True) -> None:
-    """Write one row per sample with the columns of DESIGN.md section 3 (``.npz`` or ``.csv``)."""
+    """Write one row per sample with the columns of docs/contracts.md (``.npz`` or ``.csv``)."""
     path = Path(path)
     data = np.column_stack([np.asarray(columns[c], dtype=float) for c in COLUMNS]) \
         if len(columns["t"]) else np.zeros((0, len(COLUMNS)))

@@ -1,4 +1,4 @@
-"""Metrics of a finished run (DESIGN.md section 3, "Metrics JSON")."""
+"""Metrics of a finished run (docs/contracts.md, "Metrics JSON")."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Presets: TOML files <-> :class:`~clmpc_app.core.params.Params`.
 
 A preset is a TOML document with top-level keys (``name``, ``description``, ``controller``)
-and the sections of DESIGN.md section 3; every key is optional and defaults to the paper.
+and the sections of docs/contracts.md; every key is optional and defaults to the paper.
 Unknown keys or sections, ill-typed or out-of-range values are :class:`ParamError` s naming
 the key. Built-in presets ship in the package (``presets/`` in the repository); user presets
 are saved atomically to :func:`user_dir`.
@@ -93,7 +93,7 @@ def from_toml(text: str, source: str = "preset") -> Params:
     except tomllib.TOMLDecodeError as exc:
         raise ParamError(f"{source}: TOML syntax error: {exc}") from None
     flat = flatten(doc)
-    # With kind = "chirp" the default is no segments (DESIGN.md section 3).
+    # With kind = "chirp" the default is no segments (docs/contracts.md).
     if flat.get("command.kind") == "chirp" and "command.segments" not in flat:
         flat["command.segments"] = []
     try:

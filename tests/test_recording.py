@@ -32,7 +32,7 @@ from clmpc_app.recording import (
 )
 from clmpc_app.recording.layout import COLUMN_ENTITY, SERIES
 
-#: The entities of DESIGN.md section 3 (contract) with their series count.
+#: The entities of docs/contracts.md (contract) with their series count.
 CONTRACT = {
     "/roll/angle": 3, "/roll/rate": 2, "/control/delta": 1, "/weights/W": 6,
     "/weights/W_true": 6, "/mode": 1, "/learning/sigma_min": 1, "/switch/residual": 1,

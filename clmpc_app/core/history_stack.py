@@ -39,7 +39,7 @@ class StackSettings:
 class HistoryStack:
     """The history stack Z = [φ(x₁), …, φ(x_p)] with its model-error estimates Δ̂_j.
 
-    Recording follows DESIGN.md section 1: until rank m, store a point only if the part of it
+    Recording follows docs/paper-reading.md: until rank m, store a point only if the part of it
     orthogonal to the stored points exceeds ``rank_tol`` of its norm; then append points that
     are novel (‖φ − φ_last‖/‖φ‖ ≥ ``novelty_tol``) up to ``capacity``; then replace by the
     singular-value-maximizing rule of Chowdhary & Johnson (ACC 2011): try the new point in every

@@ -1,7 +1,7 @@
 """Condensed incremental MPC on the ideal feedback-linearized system (17), solved by OSQP.
 
 Decision variables z = [ΔU (N_c values), s]. With ν_avail held after the control horizon the
-predicted states are (DESIGN.md section 1, replacing the paper's mixed eq. 30)
+predicted states are (docs/paper-reading.md, replacing the paper's mixed eq. 30)
 
     X = F x(k) + G ν_avail(k−1) + Φ ΔU,    F_i = A^i,  G_i = Σ_{j<i} A^j B,  Φ_{i,m} = G_{i−m},
 
@@ -71,7 +71,7 @@ def prediction_matrices(ad: np.ndarray, bd: np.ndarray, np_: int, nc: int
 
 @dataclass(frozen=True, slots=True)
 class MPCSettings:
-    """Tuning of :class:`IncrementalMPC` (DESIGN.md section 3, preset section ``[mpc]``)."""
+    """Tuning of :class:`IncrementalMPC` (docs/contracts.md, preset section ``[mpc]``)."""
 
     dt: float = 0.05
     horizon: int = 30

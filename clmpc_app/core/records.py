@@ -1,9 +1,9 @@
 """What the simulation emits: one :class:`StepRecord` per sample, events, MPC plans.
 
 These types are the contract between the numerical core and its consumers (metrics, export,
-the rerun recorder and the dashboard). Every value is in the user's units (DESIGN.md
-section 1): angles deg, rates deg/s, δ, δ_cmd and ν_ad deg/s²; weights in native units;
-the switch residual in rad/s².
+the rerun recorder and the dashboard). Every value is in the user's units
+(docs/paper-reading.md): angles deg, rates deg/s, δ, δ_cmd and ν_ad deg/s²; weights in
+native units; the switch residual in rad/s².
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-#: Export columns (DESIGN.md section 3), in order; ``W*`` and ``Wtrue*`` are 6 columns each.
+#: Export columns (docs/contracts.md), in order; ``W*`` and ``Wtrue*`` are 6 columns each.
 COLUMNS: tuple[str, ...] = (
     "t", "phi", "p", "phi_meas", "p_meas", "phi_rm", "p_rm", "r", "delta", "delta_cmd",
     "nu_ad", *(f"W{i}" for i in range(6)), *(f"Wtrue{i}" for i in range(6)),

@@ -1,4 +1,4 @@
-"""The switch test of eq. (11) as DESIGN.md reads it, with dwell and switch back.
+"""The switch test of eq. (11) as docs/paper-reading.md reads it, with dwell and switch back.
 
 Over a moving window the supervisor keeps the residuals ε = Wᵀφ(x_j) − Δ̂_j (rad/s²) and the
 state norms ‖x_j‖ (deg, deg/s combined). It proposes

@@ -1,5 +1,5 @@
 """The top of the side panel: status line, transport, speed, presets, plant change,
-recording, messages and the event log (DESIGN.md section 3, "Dashboard").
+recording, messages and the event log (docs/contracts.md, "Dashboard").
 
 Every callback only issues commands to the :class:`~clmpc_app.runner.Runner`.
 """

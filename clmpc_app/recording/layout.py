@@ -1,6 +1,6 @@
 """What a clmpc recording contains and how it is laid out in the rerun viewer.
 
-Entity paths and timelines are the contract of DESIGN.md section 3; this module adds extra
+Entity paths and timelines are the contract of docs/contracts.md; this module adds extra
 entities (constraint lines, measured state, thresholds, the MPC plan) and never renames or
 drops a contracted one. Every per-sample entity is one multi-scalar ``rr.Scalars`` whose
 series are named (``rr.SeriesLines``, logged once as static) with the export column names,

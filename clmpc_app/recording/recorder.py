@@ -19,7 +19,7 @@ from ..core.records import Event, StepRecord
 from .batch import SampleBuffer, send_batch, send_events
 from .layout import APPLICATION_ID, PARAMS_DOC, blueprint, params_document, static_styling
 
-#: Address the live stream binds; never anything else (DESIGN.md section 3).
+#: Address the live stream binds; never anything else (docs/contracts.md).
 LOOPBACK = "127.0.0.1"
 
 
