@@ -114,8 +114,22 @@ def test_roll_rate_bound_holds_on_the_ideal_system(mpc):
     assert max_p > 0.9 * P_MAX  # the bound is actually reached: the test is not vacuous
 
 
-def test_osqp_workspace_is_set_up_once(mpc):
-    solver = mpc.solver
-    for _ in range(3):
-        mpc.solve(np.zeros(2), 0.0, 0.2, -1.0, 1.0, 1.0)
-    assert mpc.solver is solver
+def test_osqp_workspace_is_set_up_once_and_only_updated():
+    """Every solve updates q, l and u of the one workspace: OSQP's setup (and its KKT
+    factorization) is never repeated, the updates take effect, and the warm start persists."""
+    mpc = IncrementalMPC(A_M, B_M, MPCSettings())
+    info = mpc.solver._solver.info
+    setup_time = info.setup_time
+    assert setup_time > 0.0
+    plans = []
+    for r in (0.2, -0.3, 0.5):
+        sol = mpc.solve(np.array([0.05, 0.0]), 0.0, r, -50.0, 50.0, 1.0)
+        assert sol.ok
+        plans.append(sol.nu_plan[0])
+        info = mpc.solver._solver.info
+        assert info.setup_time == setup_time        # no new setup
+        assert info.update_time > 0.0                # vectors were updated
+    assert plans[0] > 0 > plans[1] and plans[2] > plans[0]   # each solve saw its own r
+    first = mpc.solve(np.array([0.3, -0.2]), 0.1, -0.4, -1.0, 1.0, 1.0).iterations
+    again = mpc.solve(np.array([0.3, -0.2]), 0.1, -0.4, -1.0, 1.0, 1.0).iterations
+    assert again < first                             # warm-started from the same workspace

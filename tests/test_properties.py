@@ -1,8 +1,8 @@
 """Property-based tests over the valid parameter space (hypothesis).
 
 Every generated run must finish without an exception, emit no NaN into the export columns
-(the switch residual is NaN by contract until its window is full), keep the applied input
-inside its limits in MPC mode, and replay identically from the same seed.
+(the switch residual is NaN by contract until its window is full), keep the commanded input
+inside the eq. (14) limits in MPC mode, and replay identically from the same seed.
 """
 
 import math
@@ -76,9 +76,12 @@ def test_any_valid_run_finishes_cleanly(d):
     assert not np.any(np.isinf(c["residual"]))
     assert np.all(np.abs(np.stack([c[f"W{i}"] for i in range(6)])) <= 1e6)
     mpc = c["mode"] == 1
-    if mpc.any() and p["limits.saturate"]:
-        assert np.all(c["delta"][mpc] <= p["limits.delta_max"] + 1e-9)
-        assert np.all(c["delta"][mpc] >= p["limits.delta_min"] - 1e-9)
+    if mpc.any():
+        # In MPC mode the commanded δ (before saturation) obeys the eq. (14) bounds: ν_avail is
+        # clipped so that δ_cmd = ν_fb + K_B ν_avail − ν_ad stays within [δ_min, δ_max].
+        tol = 1e-9 * max(1.0, float(np.max(np.abs(c["delta_cmd"][mpc]))))
+        assert np.all(c["delta_cmd"][mpc] <= p["limits.delta_max"] + tol)
+        assert np.all(c["delta_cmd"][mpc] >= p["limits.delta_min"] - tol)
 
 
 @settings(max_examples=8, deadline=None)
