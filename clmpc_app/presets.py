@@ -92,6 +92,7 @@ def from_toml(text: str, source: str = "preset") -> Params:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParamError(f"{source}: TOML syntax error: {exc}") from None
+    lesson = doc.pop("lesson", None)  # a lesson's steps: validated by lessons.parse below
     flat = flatten(doc)
     # With kind = "chirp" the default is no segments (docs/contracts.md).
     if flat.get("command.kind") == "chirp" and "command.segments" not in flat:
@@ -101,6 +102,10 @@ def from_toml(text: str, source: str = "preset") -> Params:
         check_inside_run(params)
     except ParamError as exc:
         raise ParamError(f"{source}: {exc}") from None
+    if lesson is not None:
+        from .lessons import parse
+
+        parse(lesson, params, source)
     return params
 
 
