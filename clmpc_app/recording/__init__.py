@@ -11,7 +11,7 @@ API
     Records to an ``.rrd`` file (with the default blueprint). ``clmpc run --record``.
 ``Recorder.serve_grpc(port, params)``
     Serves a live gRPC stream on ``127.0.0.1:port`` only (``port=0``: any free port) through
-    ``rr.GrpcServerSink(bind_ip="127.0.0.1")``; rerun 0.41's ``serve_grpc()`` has no bind
+    ``rr.GrpcServerSink(bind_ip="127.0.0.1")``; rerun's ``serve_grpc()`` (0.46) has no bind
     address and listens on 0.0.0.0, so it is not used. ``rec.connect_hint`` is the command to
     print: ``rerun --connect rerun+http://127.0.0.1:PORT/proxy``; ``rec.url``, ``rec.port``.
     Raises :class:`RecorderError` if the port is taken (rerun itself would only log it).
@@ -50,11 +50,11 @@ is used and the recorder is safe to call from any thread (one internal lock). Ea
 owns its ``rr.RecordingStream`` s (application id ``"clmpc"``); the global recording is never
 touched.
 
-Cost (``bench/bench_recording.py``, paper run): about 5 µs per sample for the batches plus
-about 20 ms to open (blueprint, static styling) and close (flush, footer) a file. A headless
-batch path (writing a finished ``RunResult``) is deliberately absent: the trace does not keep
-the MPC plans, an interrupted run has no ``RunResult``, and it would only save the
-per-sample field extraction (about 2 µs).
+Cost (``bench/bench_recording.py``, paper run; figures in the README, "Benchmarks"): a few
+µs per sample for the batches plus a fixed cost to open (blueprint, static styling) and close
+(flush, footer) a file. A headless batch path (writing a finished ``RunResult``) is
+deliberately absent: the trace does not keep the MPC plans, an interrupted run has no
+``RunResult``, and it would only save the per-sample field extraction (about 2 µs).
 
 Interruption: everything sent is on disk in order, so a file cut short (even by SIGKILL) is
 readable up to its last batch (``load_recording`` reads files without footer); ``clmpc run``

@@ -35,8 +35,9 @@ entity                     series (names)                        unit
 The MPC plan is drawn in a 2D view: x is the time ahead of the solve in hundredths of a
 second (:data:`PLAN_X_PER_S` units per second; the first point is the measured state at the
 solve), y is the value in deg, deg/s or deg. Rerun's 2D views point y down, so the strips store
-``-value`` (:data:`PLAN_Y_SIGN`) and the plot reads the right way up; :func:`plan_values`
-undoes it. In the viewer, scrub the timeline and the view shows the latest plan.
+``-value`` (:data:`PLAN_Y_SIGN`) and the plot reads the right way up;
+:meth:`~clmpc_app.recording.reader.LoadedRecording.plans` undoes it. In the viewer, scrub
+the timeline and the view shows the latest plan.
 """
 
 from __future__ import annotations
