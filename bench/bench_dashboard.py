@@ -168,7 +168,7 @@ def measure(clients: int, browser: Any, window: float, presses: int) -> Result:
     params = presets.load("paper").replace({"sim.duration": 3600.0})
     runner = Runner(params, playing=True)
     watch = StepWatch()
-    runner.subscribe(watch)
+    runner.records.subscribe(watch)
     dash = Dashboard(runner, port=free_port())
     runner.start()
     tabs: list[Tab] = []

@@ -126,6 +126,7 @@ class WireClient:
 
     ``props[uuid]`` holds the latest properties of every GUI element (from its create message
     and every later ``GuiUpdateMessage``); ``types[uuid]`` its message type;
+    ``containers[uuid]`` the uuid of the folder, tab or panel it sits in;
     ``notifications`` every notification shown to this client; ``seen`` counts the messages
     received by type.
 
@@ -149,6 +150,7 @@ class WireClient:
                           max_size=None, open_timeout=timeout, close_timeout=2)
         self.props: dict[str, dict[str, Any]] = {}
         self.types: dict[str, str] = {}
+        self.containers: dict[str, str | None] = {}
         self.notifications: list[dict[str, Any]] = []
         self.seen: Counter[str] = Counter()
         self.replayed = False
@@ -170,6 +172,7 @@ class WireClient:
         elif kind.startswith("Gui") and isinstance(message.get("props"), dict) and uuid:
             self.props[uuid] = dict(message["props"])
             self.types[uuid] = kind
+            self.containers[uuid] = message.get("container_uuid")
         elif kind == "NotificationShowMessage":
             self.notifications.append(dict(message.get("props", {})))
 
@@ -630,7 +633,7 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
             while worker.poll() is None and time.monotonic() < deadline + 60.0:
                 snap = runner.snapshot()
                 samples.append((_rss_mb(), snap.measured_speed, len(dash.server.get_clients()),
-                                len(dash.trace._rows), _broadcast_size(dash.server)))
+                                len(dash.trace), _broadcast_size(dash.server)))
                 if notify_every > 0 and time.monotonic() >= next_note:
                     next_note += notify_every
                     dash.panel.notify_all("Load test", f"t = {snap.t:.2f} s", "blue",

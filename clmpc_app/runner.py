@@ -1,55 +1,54 @@
 """A :class:`~clmpc_app.core.closed_loop.Simulation` in a background thread, for the dashboard.
 
-The :class:`Runner` owns one simulation and advances it on its own thread, paced to real
-time × a speed factor (or as fast as possible). Every other thread talks to it through
-thread-safe commands that take effect at the next step boundary:
+The :class:`Runner` owns one simulation and advances it on its own thread. Every other thread
+talks to it through commands that are validated at once and take effect at the next step
+boundary:
 
 - transport: :meth:`Runner.play`, :meth:`Runner.pause`, :meth:`Runner.step`,
-  :meth:`Runner.reset` (rebuild from the current parameters, t = 0, play state kept),
-  :meth:`Runner.set_speed`;
-- parameters: :meth:`Runner.set_params` validates at once against the spec and either queues
-  live-tunable values for the next step or keeps rebuild-only ones as *pending* until the next
-  Reset; :meth:`Runner.load_preset`, :meth:`Runner.perturb_plant`;
-- consumers: :meth:`Runner.subscribe` (every :class:`~clmpc_app.core.records.StepRecord`, on the
-  simulation thread, e.g. the rerun recorder), :meth:`Runner.subscribe_notices` (runner-level
-  :class:`~clmpc_app.core.records.Event` s that are not part of a record),
-  :meth:`Runner.subscribe_reset`
-  and :meth:`Runner.subscribe_params`.
+  :meth:`Runner.reset` (rebuild from the accepted parameters at t = 0, play state kept),
+  :meth:`Runner.set_speed` — the timing is :class:`~clmpc_app.runner_pacing.Pacer`'s;
+- parameters: :meth:`Runner.set_params` (live values at the next step, rebuild-only ones on
+  Reset — :class:`~clmpc_app.runner_staging.Staging`), :meth:`Runner.load` (a whole new
+  parameter set, rebuilt at once), :meth:`Runner.note`;
+- consumers subscribe to four typed topics (:mod:`clmpc_app.runner_topics`):
+  ``runner.records`` (every :class:`~clmpc_app.core.records.StepRecord`, on the simulation
+  thread), ``runner.notices`` (runner-level :class:`~clmpc_app.core.records.Event` s that
+  are in no record), ``runner.rebuilds`` and ``runner.param_changes``.
 
 Failure policy: an exception in the simulation thread (in the simulation or in a subscriber)
-or a divergence pauses the run, is kept in :attr:`Runner.error` and sent as a notice; Reset
-recovers. The thread itself never ends until :meth:`Runner.stop`.
+or a divergence pauses the run, is kept in :attr:`Runner.error` and published as a notice; a
+subscriber that raised is removed. Reset recovers. The thread itself never ends until
+:meth:`Runner.stop`.
 """
 
 from __future__ import annotations
 
-import math
 import sys
 import threading
 import time
 import traceback
-from collections import deque
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
-from . import presets
 from .core.closed_loop import Simulation
-from .core.params import SPEC_BY_KEY, ParamError, Params, get_spec
-from .core.records import MODE_NAMES, Event, StepRecord
+from .core.params import ParamError, Params
+from .core.records import Event, EventKind, StepRecord
+from .runner_pacing import SPEED_FASTEST, SPEED_MAX, SPEED_MIN, Pacer, check_speed
+from .runner_staging import Staging, UpdateResult
+from .runner_topics import ParamsChanged, Rebuilt, Topic
 
-SPEED_MIN = 0.1
-SPEED_MAX = 10.0
-#: Speed factor meaning "as fast as possible".
-SPEED_FASTEST = math.inf
+__all__ = [
+    "SPEED_FASTEST", "SPEED_MAX", "SPEED_MIN", "ParamsChanged", "Rebuilt", "Runner",
+    "Snapshot", "Topic", "UpdateResult", "check_speed",
+]
+
+#: Builds the simulation of a run; ``Simulation`` unless a caller supplies its own.
+SimulationFactory = Callable[[Params], Simulation]
 
 _YIELD_EVERY_S = 0.01
 _YIELD_S = 0.0005
-
-RecordCallback = Callable[[StepRecord], None]
-EventCallback = Callable[[Event], None]
-ResetCallback = Callable[[Params, int], None]
-ParamsCallback = Callable[[Params, str], None]
+_M = TypeVar("_M")
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,7 +83,9 @@ class Snapshot:
     n_samples, dt
         Of the running simulation.
     preset
-        Name of the loaded parameter set.
+        Name of the accepted parameter set.
+    qp_solves, qp_failures
+        QPs solved and failed so far in the running simulation.
     """
 
     t: float
@@ -102,54 +103,16 @@ class Snapshot:
     n_samples: int
     dt: float
     preset: str
-
-    @property
-    def mode_name(self) -> str:
-        return MODE_NAMES.get(self.mode, str(self.mode))
-
-    @property
-    def status_line(self) -> str:
-        """The dashboard's status line, e.g. ``"t = 27.74 s · MPC"``."""
-        return f"t = {self.t:.2f} s · {self.mode_name}"
+    qp_solves: int = 0
+    qp_failures: int = 0
 
 
-@dataclass(frozen=True, slots=True)
-class UpdateResult:
-    """Outcome of an accepted :meth:`Runner.set_params`.
+@dataclass(slots=True)
+class _Commands:
+    """Commands waiting for the next step boundary (besides the staged live values)."""
 
-    Attributes
-    ----------
-    live
-        Keys queued for the next step.
-    on_reset
-        Rebuild-only keys that now wait for the next Reset.
-    """
-
-    live: tuple[str, ...]
-    on_reset: tuple[str, ...]
-
-
-def speed_label(speed: float) -> str:
-    """``"1×"``, ``"0.25×"`` or ``"max"``."""
-    return "max" if math.isinf(speed) else f"{speed:g}×"
-
-
-def check_speed(speed: float) -> float:
-    """Return ``speed`` if it is ``SPEED_FASTEST`` or within ``SPEED_MIN … SPEED_MAX``.
-
-    Raises
-    ------
-    ParamError
-        Otherwise.
-    """
-    if isinstance(speed, bool) or not isinstance(speed, int | float) or math.isnan(speed):
-        raise ParamError(f"speed: expected a number, got {speed!r}")
-    if math.isinf(speed) and speed > 0:
-        return SPEED_FASTEST
-    if not SPEED_MIN <= speed <= SPEED_MAX:
-        raise ParamError(f"speed {speed:g} is out of range; allowed: {SPEED_MIN:g} … "
-                         f"{SPEED_MAX:g}, or as fast as possible")
-    return float(speed)
+    rebuild: tuple[str, EventKind] | None = None      # reason and event kind
+    notes: list[tuple[str, str, str]] = field(default_factory=list)
 
 
 class Runner:
@@ -168,49 +131,46 @@ class Runner:
         (counted in :attr:`Snapshot.slips`) instead of caught up in a burst.
     clock
         Monotonic clock, seconds.
+    simulation
+        Builds each simulation from its parameters (``Simulation``); a test may pass a
+        subclass that injects faults.
+
+    Attributes
+    ----------
+    records, notices, rebuilds, param_changes
+        The topics consumers subscribe to (see the module docstring).
     """
 
     def __init__(self, params: Params, *, playing: bool = False, speed: float = 1.0,
-                 max_lag: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 max_lag: float = 1.0, clock: Callable[[], float] = time.monotonic,
+                 simulation: SimulationFactory = Simulation) -> None:
         self._clock = clock
-        self._max_lag = max_lag
+        self._simulation = simulation
         self._lock = threading.RLock()
         self._wake = threading.Condition(self._lock)
-        self._dispatch_lock = threading.RLock()
-        self._params = params
-        self._base = params
-        self._sim = Simulation(params)
-        self._live: dict[str, Any] = {}
-        self._live_sources: list[str] = []
-        self._notes: list[tuple[str, str, str]] = []
-        self._reset_requested = False
-        self._reset_reason = ("", "info")
+        self._staging = Staging(params)
+        self._sim = simulation(params)
+        self._pacer = Pacer(playing=playing, speed=speed, max_lag=max_lag)
+        self._commands = _Commands()
         self._dirty = False
         self._submitted = 0
         self._applied = 0
-        self._budget = 0
-        self._playing = playing
-        self._speed = check_speed(speed)
         self._error: str | None = None
         self._finished = False
         self._generation = 0
-        self._slips = 0
-        self._anchor_wall = clock()
-        self._anchor_t = 0.0
-        self._meter: deque[tuple[float, float]] = deque(maxlen=64)
-        self._record_subs: list[RecordCallback] = []
-        self._notice_subs: list[EventCallback] = []
-        self._reset_subs: list[ResetCallback] = []
-        self._params_subs: list[ParamsCallback] = []
         self._stop = False
         self._thread: threading.Thread | None = None
+        self.records: Topic[StepRecord] = Topic("records")
+        self.notices: Topic[Event] = Topic("notices")
+        self.rebuilds: Topic[Rebuilt] = Topic("rebuilds")
+        self.param_changes: Topic[ParamsChanged] = Topic("param_changes")
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Runner:
         """Start the simulation thread (idempotent)."""
         with self._lock:
             if self._thread is None:
-                self._anchor()
+                self._pacer.anchor(self._clock(), self._sim.t)
                 self._thread = threading.Thread(target=self._loop, name="clmpc-runner",
                                                 daemon=True)
                 self._thread.start()
@@ -246,26 +206,24 @@ class Runner:
             False if the run is paused by an error (Reset first).
         """
         with self._wake:
-            if self._error is not None and not self._reset_requested:
+            rebuilding = self._commands.rebuild is not None
+            if self._error is not None and not rebuilding:
                 return False
-            if self._finished and not self._reset_requested:
-                self._request_reset("restart after the end of the run")
-            self._playing = True
-            self._budget = 0
-            self._anchor()
+            if self._finished and not rebuilding:
+                self._request_rebuild("restart after the end of the run")
+            self._pacer.play(self._clock(), self._sim.t)
             self._touch()
         return True
 
     def pause(self) -> None:
         with self._wake:
-            self._playing = False
-            self._budget = 0
+            self._pacer.pause()
             self._touch()
 
     def toggle(self) -> bool:
         """Play if paused, pause if playing; return the new play state."""
         with self._lock:
-            if self._playing:
+            if self._pacer.playing:
                 self.pause()
                 return False
             return self.play()
@@ -275,10 +233,10 @@ class Runner:
         if n < 1:
             raise ValueError(f"step count must be at least 1, got {n}")
         with self._wake:
-            if (self._error is not None or self._finished) and not self._reset_requested:
+            stuck = self._error is not None or self._finished
+            if stuck and self._commands.rebuild is None:
                 return
-            self._playing = False
-            self._budget += int(n)
+            self._pacer.request_steps(n)
             self._touch()
 
     def step_mpc_interval(self) -> int:
@@ -289,17 +247,22 @@ class Runner:
         return n
 
     def reset(self) -> None:
-        """Rebuild the simulation from the current parameters at t = 0, keeping play state."""
+        """Rebuild the simulation from the accepted parameters at t = 0, keeping play state."""
         with self._wake:
-            self._request_reset("reset")
+            self._request_rebuild("reset")
             self._touch()
 
     def set_speed(self, speed: float) -> None:
-        """Set the speed factor (:data:`SPEED_FASTEST` for as fast as possible)."""
+        """Set the speed factor (:data:`SPEED_FASTEST` for as fast as possible).
+
+        Raises
+        ------
+        ParamError
+            If the speed is out of range.
+        """
         value = check_speed(speed)
         with self._wake:
-            self._speed = value
-            self._anchor()
+            self._pacer.set_speed(value, self._clock(), self._sim.t)
             self._touch()
 
     # ------------------------------------------------------------------ parameters
@@ -307,7 +270,7 @@ class Runner:
     def params(self) -> Params:
         """Accepted parameters: what the next Reset builds."""
         with self._lock:
-            return self._params
+            return self._staging.accepted
 
     @property
     def sim_params(self) -> Params:
@@ -319,12 +282,7 @@ class Runner:
     def pending(self) -> dict[str, Any]:
         """Rebuild-only values accepted but not yet in the running simulation."""
         with self._lock:
-            return self._pending_locked()
-
-    def _pending_locked(self) -> dict[str, Any]:
-        current = self._sim.params
-        return {s.key: self._params[s.key] for s in SPEC_BY_KEY.values()
-                if not s.live and self._params[s.key] != current[s.key]}
+            return self._staging.pending(self._sim.params)
 
     def set_params(self, updates: Mapping[str, Any], source: str = "dashboard") -> UpdateResult:
         """Validate ``updates`` now and apply them at the next step (live keys) or on Reset.
@@ -334,113 +292,37 @@ class Runner:
         ParamError
             If a key is unknown or a value (or the combination) is invalid; nothing changes.
         """
-        if not updates:
-            return UpdateResult((), ())
-        for key in updates:
-            get_spec(key)
         with self._wake:
-            new = self._params.replace(updates)
-            live = tuple(k for k in updates if SPEC_BY_KEY[k].live)
-            for key in live:
-                self._live[key] = new[key]
-            if live:
-                self._live_sources.append(source)
-            self._params = new
-            waiting = self._pending_locked()
-            on_reset = tuple(k for k in updates if k in waiting)
+            result = self._staging.stage(updates, source, self._sim.params)
+            if not updates:
+                return result
+            accepted = self._staging.accepted
             self._touch()
-            subs = tuple(self._params_subs)
-        self._notify_params(subs, new, source)
-        return UpdateResult(live, on_reset)
+        self._publish(self.param_changes, ParamsChanged(accepted, source))
+        return result
 
     def set_param(self, key: str, value: Any, source: str = "dashboard") -> UpdateResult:
         """:meth:`set_params` for one key."""
         return self.set_params({key: value}, source)
 
-    def load_preset(self, name: str) -> Params:
-        """Load a built-in or user preset (or a .toml path) and rebuild at t = 0.
+    def load(self, params: Params, reason: str, kind: EventKind = "preset_load",
+             source: str = "preset") -> None:
+        """Accept ``params`` as a whole and rebuild at t = 0 (e.g. a preset load).
 
-        Raises
-        ------
-        ParamError
-            If the preset does not exist or is invalid; nothing changes.
+        The first record of the new run carries the event ``"REASON: restarted at t = 0"``
+        of kind ``kind``; ``param_changes`` subscribers get ``source``.
         """
-        params = presets.load(name)
         with self._wake:
-            self._params = params
-            self._base = params
-            self._live.clear()
-            self._live_sources.clear()
-            self._request_reset(f"preset '{params['name']}' loaded", "preset_load")
+            self._staging.load(params)
+            self._request_rebuild(reason, kind)
             self._touch()
-            subs = tuple(self._params_subs)
-        self._notify_params(subs, params, "preset")
-        return params
-
-    def perturb_plant(self, w: tuple[float, ...] | None = None,
-                      source: str = "plant change") -> tuple[float, ...]:
-        """Change the true weights W* while running; return the new W*.
-
-        Parameters
-        ----------
-        w
-            New W*; by default the one-click demo: flip the sign of the constant term W*₀
-            (a trim change), which the switch test detects within a fraction of a second.
-        """
-        if w is None:
-            with self._lock:
-                current = list(self._sim.params["plant.W"])
-            current[0] = -current[0] if current[0] != 0.0 else 0.8
-            w = tuple(current)
-        self.set_params({"plant.W": tuple(w)}, source)
-        return tuple(w)
-
-    def restore_plant(self) -> tuple[float, ...]:
-        """Set W* back to the value of the loaded preset."""
-        return self.perturb_plant(tuple(self._base["plant.W"]), source="plant restored")
+        self._publish(self.param_changes, ParamsChanged(params, source))
 
     def note(self, text: str, kind: str = "info", level: str = "INFO") -> None:
         """Attach an event to the next record."""
         with self._wake:
-            self._notes.append((text, kind, level))
+            self._commands.notes.append((text, kind, level))
             self._touch()
-
-    # ------------------------------------------------------------------ consumers
-    def subscribe(self, fn: RecordCallback) -> Callable[[], None]:
-        """Call ``fn(record)`` on the simulation thread for every step; return an unsubscribe.
-
-        The unsubscribe function returns only after any call of ``fn`` in flight finished.
-        """
-        return self._add(self._record_subs, fn)
-
-    def subscribe_notices(self, fn: EventCallback) -> Callable[[], None]:
-        """Call ``fn(event)`` for runner-level events that are not part of a record.
-
-        Examples: an error that paused the run, a live value the simulation refused. Called on
-        the thread that caused them.
-        """
-        return self._add(self._notice_subs, fn)
-
-    def subscribe_reset(self, fn: ResetCallback) -> Callable[[], None]:
-        """Call ``fn(params, generation)`` on the simulation thread after every rebuild."""
-        return self._add(self._reset_subs, fn)
-
-    def subscribe_params(self, fn: ParamsCallback) -> Callable[[], None]:
-        """Call ``fn(params, source)`` whenever the accepted parameters change."""
-        return self._add(self._params_subs, fn)
-
-    def _add(self, subs: list, fn: Callable) -> Callable[[], None]:
-        with self._lock:
-            subs.append(fn)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if fn in subs:
-                    subs.remove(fn)
-            with self._dispatch_lock:
-                pass
-
-        return unsubscribe
 
     # ------------------------------------------------------------------ state
     @property
@@ -451,13 +333,14 @@ class Runner:
 
     def snapshot(self) -> Snapshot:
         with self._lock:
-            sim = self._sim
+            sim, pacer = self._sim, self._pacer
             return Snapshot(
-                t=sim.t, step=sim.k, mode=sim.mode, playing=self._playing, speed=self._speed,
-                measured_speed=self._measured_speed(), slips=self._slips,
+                t=sim.t, step=sim.k, mode=sim.mode, playing=pacer.playing, speed=pacer.speed,
+                measured_speed=pacer.measured_speed(), slips=pacer.slips,
                 finished=self._finished, diverged=sim.diverged, error=self._error,
-                pending=tuple(self._pending_locked()), generation=self._generation,
-                n_samples=sim.n_samples, dt=sim.dt, preset=str(self._params["name"]),
+                pending=tuple(self._staging.pending(sim.params)), generation=self._generation,
+                n_samples=sim.n_samples, dt=sim.dt, preset=str(self._staging.accepted["name"]),
+                qp_solves=sim.qp_solves, qp_failures=sim.qp_failures,
             )
 
     def wait_applied(self, timeout: float = 5.0) -> bool:
@@ -465,30 +348,17 @@ class Runner:
         with self._wake:
             target = self._submitted
             return self._wake.wait_for(
-                lambda: self._applied >= target and self._budget == 0, timeout)
+                lambda: self._applied >= target and self._pacer.budget == 0, timeout)
 
-    # ------------------------------------------------------------------ internals
+    # ------------------------------------------------------------------ the thread
     def _touch(self) -> None:
         self._dirty = True
         self._submitted += 1
         self._wake.notify_all()
 
-    def _anchor(self) -> None:
-        self._anchor_wall = self._clock()
-        self._anchor_t = self._sim.t
-        self._meter.clear()
-
-    def _request_reset(self, reason: str, kind: str = "info") -> None:
-        self._reset_requested = True
-        self._reset_reason = (reason, kind)
-        self._budget = 0
-
-    def _measured_speed(self) -> float:
-        m = self._meter
-        if not self._playing or len(m) < 2:
-            return 0.0
-        (w0, t0), (w1, t1) = m[0], m[-1]
-        return (t1 - t0) / (w1 - w0) if w1 > w0 else 0.0
+    def _request_rebuild(self, reason: str, kind: EventKind = "info") -> None:
+        self._commands.rebuild = (reason, kind)
+        self._pacer.budget = 0
 
     def _loop(self) -> None:
         last_yield = self._clock()
@@ -498,14 +368,13 @@ class Runner:
                     return
             except Exception as exc:  # never let the thread die
                 self._fail("runner fault", exc)
-            now = self._clock()
-            if now - last_yield > _YIELD_EVERY_S:
+            if self._clock() - last_yield > _YIELD_EVERY_S:
                 # Lets threads blocked on the lock in: CPython locks are not fair.
                 time.sleep(_YIELD_S)
                 last_yield = self._clock()
 
     def _iterate(self) -> bool:
-        """One step or one wait; False when stopped."""
+        """Apply the commands, then take one step or wait; False when stopped."""
         with self._wake:
             if self._stop:
                 return False
@@ -517,146 +386,105 @@ class Runner:
             if wait is None or wait > 0.0:
                 self._wake.wait(wait if wait is not None else 1.0)
                 return True
-            sim = self._sim
-            t = sim.t
-            try:
-                rec = sim.step()
-            except Exception as exc:
-                self._fail(f"simulation error at t = {t:.2f} s", exc)
-                return True
-            if self._budget > 0:
-                self._budget -= 1
-                if self._budget == 0:
-                    self._wake.notify_all()
-            self._after_step(rec)
-            subs = tuple(self._record_subs)
-        self._dispatch(rec, subs)
+            rec = self._take_step()
+        if rec is not None:
+            self._publish(self.records, rec)
         return True
 
     def _due(self) -> float | None:
         """Seconds until the next step is due; 0 for now, None when nothing is due."""
         if self._error is not None or self._finished or self._sim.done:
-            self._budget = 0
+            self._pacer.budget = 0
             return None
-        if self._budget > 0:
-            return 0.0
-        if not self._playing:
-            return None
-        if math.isinf(self._speed):
-            return 0.0
-        now = self._clock()
-        behind = self._anchor_t + (now - self._anchor_wall) * self._speed - self._sim.t
-        if behind >= 0.0:
-            if behind > self._max_lag * self._speed:
-                self._slips += 1
-                self._anchor()
-            return 0.0
-        return -behind / self._speed
+        return self._pacer.due(self._clock(), self._sim.t)
 
-    def _after_step(self, rec: StepRecord) -> None:
+    def _take_step(self) -> StepRecord | None:
         sim = self._sim
-        now = self._clock()
-        if not self._meter or now - self._meter[-1][0] >= 0.02:
-            self._meter.append((now, sim.t))
+        t = sim.t
+        try:
+            rec = sim.step()
+        except Exception as exc:
+            self._fail(f"simulation error at t = {t:.2f} s", exc)
+            return None
+        if self._pacer.advanced(self._clock(), sim.t):
+            self._wake.notify_all()
         if sim.diverged:
-            text = next((e.text for e in rec.events if e.kind == "divergence"),
-                        f"divergence after t = {rec.t:.2f} s")
-            self._error = text
-            self._playing = False
+            self._error = next((e.text for e in rec.events if e.kind == "divergence"),
+                               f"divergence after t = {rec.t:.2f} s")
         elif sim.done:
             self._finished = True
-            self._playing = False
         if sim.done:
-            self._budget = 0
+            self._pacer.halt()
             self._wake.notify_all()
+        return rec
 
     def _apply_commands(self) -> None:
         self._dirty = False
-        if self._reset_requested:
-            self._rebuild()
-        if self._live:
-            updates = dict(self._live)
-            source = ", ".join(dict.fromkeys(self._live_sources))
-            self._live.clear()
-            self._live_sources.clear()
-            try:
-                self._sim.set_params(updates, source)
-            except ParamError as exc:
-                current = self._sim.params
-                self._params = self._params.replace({k: current[k] for k in updates})
-                self._notice(Event(self._sim.t, self._sim.k, "error",
-                                   f"refused by the simulation: {exc}", "WARN"))
-        for text, kind, level in self._notes:
+        commands = self._commands
+        if commands.rebuild is not None:
+            self._rebuild(*commands.rebuild)
+        self._apply_live()
+        for text, kind, level in commands.notes:
             self._sim.note(text, kind, level)
-        self._notes.clear()
+        commands.notes.clear()
 
-    def _rebuild(self) -> None:
-        self._reset_requested = False
-        reason, kind = self._reset_reason
+    def _apply_live(self) -> None:
+        taken = self._staging.take_live()
+        if taken is None:
+            return
+        updates, source = taken
+        sim = self._sim
         try:
-            sim = Simulation(self._params)
+            sim.set_params(updates, source)
+        except ParamError as exc:
+            self._staging.refused(updates, sim.params)
+            self._publish(self.notices, Event(sim.t, sim.k, "error",
+                                              f"refused by the simulation: {exc}", "WARN"))
+
+    def _rebuild(self, reason: str, kind: EventKind) -> None:
+        self._commands.rebuild = None
+        params = self._staging.accepted
+        try:
+            sim = self._simulation(params)
         except Exception as exc:
             self._fail("cannot build the simulation from the current parameters", exc)
             return
-        applied = list(self._pending_locked())
+        applied = list(self._staging.pending(self._sim.params))
         self._sim = sim
-        self._live.clear()
-        self._live_sources.clear()
+        self._staging.clear_live()
         self._error = None
         self._finished = False
         self._generation += 1
-        self._anchor()
+        self._pacer.anchor(self._clock(), sim.t)
         text = f"{reason}: restarted at t = 0"
         if applied:
             text += " with " + ", ".join(applied)
         sim.note(text, kind)
-        for fn in tuple(self._reset_subs):
-            try:
-                fn(self._params, self._generation)
-            except Exception as exc:
-                self._reset_subs.remove(fn)
-                self._fail(f"reset subscriber {_name(fn)} failed and was removed", exc)
+        self._publish(self.rebuilds, Rebuilt(params, self._generation))
 
-    def _dispatch(self, rec: StepRecord, subs: tuple[RecordCallback, ...]) -> None:
-        with self._dispatch_lock:
-            for fn in subs:
-                try:
-                    fn(rec)
-                except Exception as exc:
-                    with self._lock:
-                        if fn in self._record_subs:
-                            self._record_subs.remove(fn)
-                    self._fail(f"record subscriber {_name(fn)} failed and was removed", exc)
-
-    def _notify_params(self, subs: tuple[ParamsCallback, ...], params: Params,
-                       source: str) -> None:
-        for fn in subs:
-            try:
-                fn(params, source)
-            except Exception as exc:
-                self._fail(f"parameter subscriber {_name(fn)} failed", exc)
-
-    def _notice(self, event: Event) -> None:
-        for fn in tuple(self._notice_subs):
-            try:
-                fn(event)
-            except Exception:
-                traceback.print_exc(file=sys.stderr)
+    def _publish(self, topic: Topic[_M], message: _M) -> None:
+        for failure in topic.publish(message):
+            what = f"{failure.topic} subscriber {failure.name} failed and was removed"
+            if topic is self.notices:
+                _report(what, failure.error)  # no notice about a failing notice subscriber
+            else:
+                self._fail(what, failure.error)
 
     def _fail(self, what: str, exc: BaseException) -> None:
         """Pause, keep the message, tell stderr and the notice subscribers."""
-        message = f"{what}: {type(exc).__name__}: {exc}"
-        print(f"clmpc runner: {message}", file=sys.stderr)
-        traceback.print_exception(exc, file=sys.stderr)
+        message = _report(what, exc)
         with self._wake:
             self._error = message
-            self._playing = False
-            self._budget = 0
+            self._pacer.halt()
             sim = self._sim
             event = Event(sim.t, sim.k, "error", message, "ERROR")
             self._wake.notify_all()
-        self._notice(event)
+        self._publish(self.notices, event)
 
 
-def _name(fn: Callable) -> str:
-    return getattr(fn, "__qualname__", None) or repr(fn)
+def _report(what: str, exc: BaseException) -> str:
+    """Print ``what`` and the traceback on stderr; return the one-line message."""
+    message = f"{what}: {type(exc).__name__}: {exc}"
+    print(f"clmpc runner: {message}", file=sys.stderr)
+    traceback.print_exception(exc, file=sys.stderr)
+    return message

@@ -22,6 +22,7 @@ from helpers import free_port, port_is_free
 from clmpc_app import presets
 from clmpc_app.core.records import MODE_MPC
 from clmpc_app.dashboard import Dashboard
+from clmpc_app.dashboard.panel import status_text
 from clmpc_app.runner import SPEED_FASTEST, Runner
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -245,7 +246,7 @@ def test_second_browser_sees_the_same_simulation(browser: Any, viewer: Viewer,
         viewer.ensure_paused()
         assert wait_for(lambda: other.button("Play").count() == 1, 5.0)
         time.sleep(0.3)
-        expected = runner.snapshot().status_line
+        expected = status_text(runner.snapshot())
         assert wait_for(lambda: other.status_locator.inner_text() == expected, 5.0)
         assert viewer.status_locator.inner_text() == expected
         other.open_folder("Learning")
@@ -257,8 +258,8 @@ def test_second_browser_sees_the_same_simulation(browser: Any, viewer: Viewer,
 
 def test_switch_is_announced_and_screenshot(viewer: Viewer,
                                             served: tuple[Runner, Dashboard]) -> None:
-    runner = served[0]
-    runner.load_preset("paper")
+    runner, dash = served
+    dash.session.load_preset("paper")
     runner.set_speed(SPEED_FASTEST)
     runner.play()
     assert wait_for(lambda: runner.snapshot().mode == MODE_MPC, 30.0)

@@ -10,16 +10,15 @@ import signal
 import subprocess
 import sys
 import time
-import types
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
 import viser
-from helpers import free_port, port_is_free
+from helpers import bench_module, free_port, port_is_free
 
 from clmpc_app import presets
 from clmpc_app.core.params import GROUPS, SPEC_BY_KEY, SPECS, Params
@@ -27,10 +26,10 @@ from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.app import exposure_warning
 from clmpc_app.dashboard.controls import ON_RESET, format_list, parse_list, uses_slider
-from clmpc_app.dashboard.panel import info_text, status_text
+from clmpc_app.dashboard.panel import info_text, speed_label, status_text
 from clmpc_app.dashboard.plots import Trace
 from clmpc_app.dashboard.scene import MESH_FILE, load_obj, roll_wxyz, static_path
-from clmpc_app.runner import Runner, Snapshot
+from clmpc_app.runner import SPEED_FASTEST, Runner, Snapshot
 
 ROOT = Path(__file__).resolve().parents[1]
 STATUS_RE = re.compile(r"^t = \d+\.\d{2} s · (adaptive|MPC)$")
@@ -54,7 +53,7 @@ def dash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
 @pytest.fixture
 def fresh(dash: Dashboard) -> Dashboard:
     """The shared dashboard, paused at t = 0 with the paper's values."""
-    dash.runner.load_preset("paper")
+    dash.session.load_preset("paper")
     dash.runner.pause()
     assert dash.runner.wait_applied()
     dash.controls.sync(dash.runner.params)
@@ -111,9 +110,15 @@ def test_folders_follow_the_groups(dash: Dashboard) -> None:
     assert list(folders) == [g for g in GROUPS if any(
         s.group == g and s.kind != "text" for s in SPECS)]
     assert all(f.label == g for g, f in folders.items())
-    for key, control in dash.controls.controls.items():
-        folder = folders[SPEC_BY_KEY[key].group]
-        assert control.handles[0]._impl.parent_container_id == folder._impl.uuid
+    # where a browser puts each control: the folder its create message names
+    with bench_module("bench_load").WireClient(dash.url) as client:
+        folder_of = {client.props[u]["label"]: u for u, kind in client.types.items()
+                     if kind == "GuiFolderMessage"}
+        for key, control in dash.controls.controls.items():
+            label = control.handles[0].label
+            (uuid,) = [u for u, p in client.props.items()
+                       if p.get("label") == label and client.types[u] != "GuiFolderMessage"]
+            assert client.containers[uuid] == folder_of[SPEC_BY_KEY[key].group], key
 
 
 def test_widget_value_reaches_the_simulation_at_the_next_step(fresh: Dashboard) -> None:
@@ -183,27 +188,26 @@ def test_preset_load_and_plant_change_update_the_widgets(fresh: Dashboard) -> No
     runner, controls = fresh.runner, fresh.controls.controls
     runner.set_param("adaptive.gamma_w", 2.0, source="test")
     assert controls["adaptive.gamma_w"].handles[0].value == 2.0
-    runner.load_preset("paper")
+    fresh.session.load_preset("paper")
     assert controls["adaptive.gamma_w"].handles[0].value == 6.0
-    fresh.panel._perturb(None)
+    assert fresh.panel.perturb_plant()
     assert controls["plant.W"].handles[0].value == pytest.approx(-0.8)
-    fresh.panel._restore(None)
+    assert fresh.panel.restore_plant()
     assert controls["plant.W"].handles[0].value == pytest.approx(0.8)
 
 
 def test_save_preset_validates_the_name(fresh: Dashboard) -> None:
     panel = fresh.panel
-    panel.save_name.value = "paper"
-    panel._save(None)
+    assert panel.save_preset("paper") is None
     assert "built-in" in panel.message.content
-    panel.save_name.value = "../evil"
-    panel._save(None)
-    assert "not allowed" in panel.message.content
-    panel.save_name.value = "my-tuning"
-    panel._save(None)
+    for bad in ("../evil", "ok\n", "/tmp/x", ""):
+        assert panel.save_preset(bad) is None
+        assert "not allowed" in panel.message.content
+    assert not list(presets.user_dir().glob("*"))
+    assert panel.save_preset("my-tuning") == presets.user_dir() / "my-tuning.toml"
     assert "my-tuning" in panel.preset.options and panel.preset.value == "my-tuning"
     assert (presets.user_dir() / "my-tuning.toml").is_file()
-    panel._load("my-tuning", None)
+    assert panel.load_preset("my-tuning")
     assert fresh.runner.params["name"] == "my-tuning"
 
 
@@ -213,6 +217,8 @@ def test_status_line_format() -> None:
                     6001, 0.01, "paper")
     assert status_text(snap) == "t = 27.74 s · MPC"
     assert STATUS_RE.match(status_text(snap))
+    assert speed_label(0.25) == "0.25×" and speed_label(1.0) == "1×"
+    assert speed_label(SPEED_FASTEST) == "max"
 
 
 def test_panel_update_shows_time_mode_and_play_state(fresh: Dashboard) -> None:
@@ -311,19 +317,18 @@ def test_scene_sends_only_moved_angles(fresh: Dashboard) -> None:
 
 # ---------------------------------------------------------------- recording wiring
 class FakeRecorder:
+    """A :class:`~clmpc_app.dashboard.recorder_link.RunRecorder` that keeps what it gets."""
+
     instances: ClassVar[list[FakeRecorder]] = []
 
     def __init__(self, path: Path, params: Params) -> None:
-        self.path, self.params = path, params
+        self.path: Path | None = path
+        self.params = params
         self.records: list[StepRecord] = []
         self.events: list[Event] = []
         self.runs = 0
         self.closed = False
         FakeRecorder.instances.append(self)
-
-    @classmethod
-    def to_file(cls, path: Path, params: Params) -> FakeRecorder:
-        return cls(path, params)
 
     def log(self, rec: StepRecord) -> None:
         self.records.append(rec)
@@ -331,19 +336,23 @@ class FakeRecorder:
     def log_event(self, event: Event) -> None:
         self.events.append(event)
 
-    def new_run(self, params: Params) -> None:
+    def new_run(self, params: Mapping[str, Any]) -> None:
         self.runs += 1
 
-    def close(self) -> None:
+    def set_params(self, params: Mapping[str, Any]) -> None:
+        self.params = params  # type: ignore[assignment]
+
+    def flush(self) -> None:
+        pass
+
+    def close(self, reason: str | None = None) -> None:
         self.closed = True
 
 
 def test_record_toggle_feeds_and_closes_a_recorder(fresh: Dashboard, tmp_path: Path,
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
-    module = types.ModuleType("clmpc_app.recording")
-    module.Recorder = FakeRecorder  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "clmpc_app.recording", module)
     runner, panel = fresh.runner, fresh.panel
+    monkeypatch.setattr(panel, "recorder_factory", FakeRecorder)
     assert panel.start_recording(tmp_path / "s.rrd")
     rec = FakeRecorder.instances[-1]
     runner.step(3)
@@ -351,8 +360,10 @@ def test_record_toggle_feeds_and_closes_a_recorder(fresh: Dashboard, tmp_path: P
     runner.reset()
     runner.step(2)
     assert runner.wait_applied()
+    runner.set_param("switch.eps_tol", 0.04)
     panel.stop_recording()
     assert rec.closed and len(rec.records) == 5 and rec.runs == 1
+    assert rec.params["switch.eps_tol"] == 0.04
     runner.step()
     assert runner.wait_applied() and len(rec.records) == 5
     assert not panel.start_recording(tmp_path / "s.txt")

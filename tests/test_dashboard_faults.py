@@ -36,6 +36,7 @@ from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.params import Params
 from clmpc_app.core.records import MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard
+from clmpc_app.dashboard.panel import status_text
 from clmpc_app.recording import Recorder, load_recording
 from clmpc_app.runner import SPEED_FASTEST, Runner
 
@@ -97,8 +98,8 @@ def serve(tmp_path: Path) -> Iterator[Callable[..., Served]]:
         dash.panel.adopt_recording(Recorder.to_file(path, runner.params), path)
         s = Served(runner, dash, path)
         made.append(s)
-        runner.subscribe(s.records.append)
-        runner.subscribe_notices(s.notices.append)
+        runner.records.subscribe(s.records.append)
+        runner.notices.subscribe(s.notices.append)
         return s
 
     yield start
@@ -141,7 +142,7 @@ def check_paused_visibly(s: Served, watcher: Any, text: str) -> Any:
         assert resp.status == 200
     late = s.client()
     assert any(text in h and "press Reset" in h for h in late.html()), late.html()
-    status = runner.snapshot().status_line
+    status = status_text(runner.snapshot())
     assert late.pump(lambda c: c.status() == status, 5.0), (late.status(), status)
     return late
 
@@ -206,28 +207,29 @@ def test_failed_qps_are_counted_logged_recorded_and_the_run_continues(serve) -> 
     assert wait_for(lambda: s.runner.snapshot().t > 32.0, 30.0)
     s.runner.pause()
     assert s.runner.wait_applied()
-    sim = s.runner._sim
+    snap = s.runner.snapshot()
     failures = s.events("qp_failure")
-    assert sim.qp_failures > 10 and len(failures) == sim.qp_failures
+    assert snap.qp_failures > 10 and len(failures) == snap.qp_failures
     assert all(e.level == "WARN" and "holding the last feasible input" in e.text
                for e in failures)
     # handled, not fatal: no error, the run went on in MPC mode within the input limits
-    assert s.runner.error is None and not sim.diverged
+    assert s.runner.error is None and not snap.diverged
     assert s.records[-1].t > failures[0].t + 4.0
     mpc = [r for r in s.records if r.mode == MODE_MPC]
     assert mpc and all(-600.0 - 1e-9 <= r.delta <= 600.0 + 1e-9 for r in mpc)
     assert wait_for(lambda: "QP failure" in s.dash.panel.events.content, 5.0)
     late = s.client()
-    status = s.runner.snapshot().status_line  # the panel follows at plot_hz (10 Hz)
+    status = status_text(s.runner.snapshot())  # the panel follows at plot_hz (10 Hz)
     assert late.pump(lambda c: c.status() == status, 5.0) and status.endswith("· MPC")
     s.runner.play()  # and it plays on to the end
     assert wait_for(lambda: s.runner.snapshot().finished, 30.0)
     failures = s.events("qp_failure")
-    assert s.runner.error is None and len(failures) == sim.qp_failures
+    snap = s.runner.snapshot()
+    assert s.runner.error is None and len(failures) == snap.qp_failures
     reset_through_the_browser(s, late, speed=1.0)
     failed, _after = recorded(s)
     logged = [e for e in failed.events() if "QP failure" in e.text]
-    assert len(logged) == sim.qp_failures and {e.level for e in logged} == {"WARN"}
+    assert len(logged) == snap.qp_failures and {e.level for e in logged} == {"WARN"}
     assert [e.step for e in logged] == [e.step for e in failures]
 
 
@@ -269,6 +271,7 @@ sys.path.insert(0, {bench!r})
 from bench_load import WireClient, _wait
 from clmpc_app import presets
 from clmpc_app.dashboard import Dashboard
+from clmpc_app.dashboard.panel import status_text
 from clmpc_app.runner import Runner
 
 runner = Runner(presets.load("paper")).start()
@@ -329,7 +332,7 @@ def test_a_clients_share_url_request_opens_no_tunnel(
     assert tunnels == [], "viser tried to open a public share tunnel"
     t0 = client.status_time() or 0.0
     assert client.pump(lambda c: (c.status_time() or 0.0) > t0 + 0.3, 5.0)  # still serving
-    assert tunnels == [] and s.dash.server._share_tunnel is None
+    assert tunnels == []
     assert client.seen["ShareUrlUpdated"] == 0 and s.runner.error is None
 
 

@@ -165,7 +165,7 @@ def test_param_change_through_the_dashboard_runner(tmp_path: Path) -> None:
     params = _short()
     rec = Recorder.to_file(path, params)
     runner = Runner(params, playing=False, speed=SPEED_FASTEST)
-    unsubscribe = runner.subscribe(rec.log)
+    unsubscribe = runner.records.subscribe(rec.log)
     with runner:
         runner.step(50)
         assert runner.wait_applied(10.0)

@@ -1,4 +1,6 @@
-"""In-process tests of :mod:`clmpc_app.runner`: transport, parameter updates, failures."""
+"""In-process tests of :mod:`clmpc_app.runner` (the thread): transport, parameter updates,
+subscriptions, failures. The pacer, the staging and the topics alone: tests/test_pacing.py,
+tests/test_staging.py, tests/test_topics.py."""
 
 from __future__ import annotations
 
@@ -9,9 +11,10 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from clmpc_app import presets
+from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.params import ParamError, Params
 from clmpc_app.core.records import Event, StepRecord
-from clmpc_app.runner import SPEED_FASTEST, Runner, check_speed, speed_label
+from clmpc_app.runner import SPEED_FASTEST, ParamsChanged, Rebuilt, Runner, check_speed
 
 
 def wait_for(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
@@ -41,7 +44,7 @@ def make_runner() -> Iterator[Callable[..., Runner]]:
 def test_live_value_reaches_the_simulation_at_the_next_step(make_runner) -> None:
     runner = make_runner()
     records: list[StepRecord] = []
-    runner.subscribe(records.append)
+    runner.records.subscribe(records.append)
     result = runner.set_param("limits.p_max", 55.0)
     assert result.live == ("limits.p_max",) and result.on_reset == ()
     runner.step()
@@ -53,7 +56,7 @@ def test_live_value_reaches_the_simulation_at_the_next_step(make_runner) -> None
 def test_live_value_while_playing_changes_every_later_step(make_runner) -> None:
     runner = make_runner(playing=True, speed=SPEED_FASTEST)
     records: list[StepRecord] = []
-    runner.subscribe(records.append)
+    runner.records.subscribe(records.append)
     assert wait_for(lambda: len(records) > 50)
     runner.set_param("limits.p_max", 42.0)
     n = len(records)
@@ -117,14 +120,14 @@ def test_reset_restarts_at_zero_with_current_params(make_runner, playing: bool) 
 
 def test_reset_subscribers_see_the_rebuild(make_runner) -> None:
     runner = make_runner()
-    seen: list[tuple[Params, int]] = []
-    runner.subscribe_reset(lambda p, g: seen.append((p, g)))
+    seen: list[Rebuilt] = []
+    runner.rebuilds.subscribe(seen.append)
     records: list[StepRecord] = []
-    runner.subscribe(records.append)
+    runner.records.subscribe(records.append)
     runner.reset()
     runner.step()
     assert runner.wait_applied()
-    assert [g for _, g in seen] == [1]
+    assert [m.generation for m in seen] == [1] and seen[0].params == runner.params
     assert any("restarted at t = 0" in e.text for e in records[0].events)
 
 
@@ -177,7 +180,6 @@ def test_speed_is_validated() -> None:
     for bad in (0.05, 11.0, float("nan"), -1.0, True):
         with pytest.raises(ParamError):
             check_speed(bad)  # type: ignore[arg-type]
-    assert speed_label(0.25) == "0.25×" and speed_label(SPEED_FASTEST) == "max"
 
 
 def test_real_time_pacing(make_runner) -> None:
@@ -249,13 +251,13 @@ def test_concurrent_updates_never_corrupt_state(make_runner) -> None:
 def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner) -> None:
     runner = make_runner(playing=True)
     notices: list[Event] = []
-    runner.subscribe_notices(notices.append)
+    runner.notices.subscribe(notices.append)
 
     def broken(rec: StepRecord) -> None:
         if rec.step == 20:
             raise RuntimeError("disk full")
 
-    runner.subscribe(broken)
+    runner.records.subscribe(broken)
     assert wait_for(lambda: runner.error is not None)
     snap = runner.snapshot()
     assert "disk full" in (snap.error or "") and not snap.playing and runner.alive
@@ -269,14 +271,22 @@ def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner) -> No
     assert runner.error is None
 
 
-@pytest.mark.patches_core
+class ExplodingOnce(Simulation):
+    """A simulation whose first run fails at its first step (a fault in the core)."""
+
+    armed = True
+
+    def step(self) -> StepRecord:
+        if ExplodingOnce.armed:
+            ExplodingOnce.armed = False
+            raise FloatingPointError("boom")
+        return super().step()
+
+
+@pytest.mark.patches_core  # a Python subclass of the (maybe compiled) Simulation
 def test_simulation_exception_pauses_without_killing_the_thread(make_runner) -> None:
-    runner = make_runner()
-
-    def explode() -> StepRecord:
-        raise FloatingPointError("boom")
-
-    runner._sim.step = explode  # type: ignore[method-assign]
+    ExplodingOnce.armed = True
+    runner = make_runner(simulation=ExplodingOnce)
     runner.play()
     assert wait_for(lambda: runner.error is not None)
     assert "simulation error at t = 0.00 s" in (runner.error or "") and runner.alive
@@ -304,46 +314,55 @@ def test_finished_run_pauses_and_play_restarts(make_runner) -> None:
     assert runner.snapshot().generation == snap.generation + 1
 
 
-def test_load_preset_rebuilds_and_unknown_is_refused(make_runner) -> None:
+def test_load_rebuilds_with_the_new_parameters(make_runner) -> None:
     runner = make_runner(presets.load("paper").replace({"adaptive.gamma_w": 1.0}),
                          playing=True, speed=5.0)
     assert wait_for(lambda: runner.snapshot().t > 0.3)
-    seen: list[tuple[str, str]] = []
-    runner.subscribe_params(lambda p, s: seen.append((p["name"], s)))
+    seen: list[ParamsChanged] = []
+    runner.param_changes.subscribe(seen.append)
     records: list[StepRecord] = []
-    runner.subscribe(records.append)
-    runner.load_preset("paper")
+    runner.records.subscribe(records.append)
+    runner.set_param("adaptive.gamma_wb", 2.0)  # staged, then dropped by the load
+    runner.load(presets.load("paper"), reason="preset 'paper' loaded")
     assert runner.wait_applied()
     assert runner.snapshot().t < 0.3 and runner.sim_params["adaptive.gamma_w"] == 6.0
-    assert seen == [("paper", "preset")]
+    assert runner.sim_params["adaptive.gamma_wb"] == 6.0
+    assert [(m.params["name"], m.source) for m in seen] == [("paper", "dashboard"),
+                                                             ("paper", "preset")]
     assert wait_for(lambda: any(r.step == 0 for r in records))
     first = next(r for r in records if r.step == 0)
     assert [e.kind for e in first.events] == ["preset_load"]
     assert "preset 'paper' loaded: restarted at t = 0" in first.events[0].text
-    with pytest.raises(ParamError):
-        runner.load_preset("no-such-preset")
 
 
-def test_perturb_plant_flips_w0_live_and_restore(make_runner) -> None:
+def test_a_failing_subscriber_of_any_topic_is_removed_and_reported(make_runner) -> None:
     runner = make_runner()
-    w = runner.perturb_plant()
-    assert w[0] == pytest.approx(-0.8)
-    records: list[StepRecord] = []
-    runner.subscribe(records.append)
+    notices: list[Event] = []
+    runner.notices.subscribe(notices.append)
+    calls: list[str] = []
+
+    def broken(message: object) -> None:
+        calls.append(type(message).__name__)
+        raise RuntimeError("subscriber bug")
+
+    runner.param_changes.subscribe(broken)
+    runner.set_param("adaptive.gamma_w", 3.0)
+    runner.set_param("adaptive.gamma_w", 4.0)
+    assert calls == ["ParamsChanged"] and runner.error is not None
+    assert "param_changes subscriber" in runner.error and "subscriber bug" in runner.error
+    assert notices[-1].level == "ERROR"
+    runner.rebuilds.subscribe(broken)
+    runner.reset()
     runner.step()
     assert runner.wait_applied()
-    assert records[-1].W_true[0] == pytest.approx(-0.8)
-    assert any(e.kind == "plant_change" for e in records[-1].events)
-    runner.restore_plant()
-    runner.step()
-    assert runner.wait_applied()
-    assert records[-1].W_true[0] == pytest.approx(0.8)
+    assert calls == ["ParamsChanged", "Rebuilt"] and "rebuilds subscriber" in (runner.error or "")
+    assert len(runner.rebuilds) == 0 and len(runner.param_changes) == 0
 
 
 def test_unsubscribe_stops_delivery(make_runner) -> None:
     runner = make_runner(playing=True, speed=SPEED_FASTEST)
     got: list[StepRecord] = []
-    unsubscribe = runner.subscribe(got.append)
+    unsubscribe = runner.records.subscribe(got.append)
     assert wait_for(lambda: len(got) > 10)
     unsubscribe()
     n = len(got)

@@ -18,18 +18,23 @@ import traceback
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING
 
 import viser
 
 from ..core.params import Params
 from ..core.records import Event, StepRecord
-from ..runner import Runner
+from ..runner import ParamsChanged, Rebuilt, Runner
 from . import recorder_link
 from .controls import Controls
 from .panel import Panel
 from .plots import Charts, Trace
+from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
 from .scene import Scene
+from .session import Session
+
+if TYPE_CHECKING:
+    from ..recording import Recorder
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 TITLE = "clmpc · CL-MPC on wing rock"
@@ -48,6 +53,8 @@ class Dashboard:
     recorder, record_path
         A file recorder already writing ``record_path``, handed to the Record toggle; or
         only ``record_path``, the toggle's default file.
+    recorder_factory
+        Builds the Record toggle's file recorders (a rerun recording by default).
     plot_hz
         Chart and status updates per second.
     scene_hz
@@ -59,22 +66,24 @@ class Dashboard:
     """
 
     def __init__(self, runner: Runner, *, host: str = "127.0.0.1", port: int = 8080,
-                 recorder: Any = None, record_path: Path | None = None,
+                 recorder: RunRecorder | None = None, record_path: Path | None = None,
+                 recorder_factory: RecorderFactory = rerun_file_recorder,
                  plot_hz: float = 10.0, scene_hz: float = 30.0, slow_every: int = 4,
                  window_s: float = 20.0, points: int = 250) -> None:
         self.runner = runner
+        self.session = Session(runner)
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
         self.server = server = viser.ViserServer(host=host, port=port, label=TITLE,
                                                  verbose=False)
         refuse_share_requests(server)
         try:
-            self._build(runner, recorder, record_path, window_s, points)
+            self._build(runner, recorder, record_path, recorder_factory, window_s, points)
         except BaseException:
             server.stop()
             raise
 
-    def _build(self, runner: Runner, recorder: Any, record_path: Path | None,
-               window_s: float, points: int) -> None:
+    def _build(self, runner: Runner, recorder: RunRecorder | None, record_path: Path | None,
+               recorder_factory: RecorderFactory, window_s: float, points: int) -> None:
         server = self.server
         gui = server.gui
         gui.configure_theme(show_share_button=False, show_logo=False, control_width="large",
@@ -84,8 +93,9 @@ class Dashboard:
         self.trace.set_thresholds(runner.params)
         self.trace.clear(runner.params)
         self._events: queue.SimpleQueue[Event] = queue.SimpleQueue()
-        self._recorders: list[Any] = []
-        self.panel = Panel(server, runner, self.attach_recorder, record_path)
+        self._recorders: list[RunRecorder] = []
+        self.panel = Panel(server, runner, self.session, self.attach_recorder, record_path,
+                           recorder_factory)
         self.controls = Controls(gui, runner, self.panel.show_message)
         charts_panel = gui.add_panel()
         with charts_panel.add_tab("Plots"):
@@ -94,10 +104,10 @@ class Dashboard:
         charts_panel.set_width(560)
         self.scene = Scene(server)
         self._unsubscribe = (
-            runner.subscribe(self._on_record),
-            runner.subscribe_notices(self._events.put),
-            runner.subscribe_reset(self._on_reset),
-            runner.subscribe_params(self._on_params),
+            runner.records.subscribe(self._on_record),
+            runner.notices.subscribe(self._events.put),
+            runner.rebuilds.subscribe(self._on_rebuild),
+            runner.param_changes.subscribe(self._on_params),
         )
         self._stop = threading.Event()
         self.ui_errors = 0
@@ -116,7 +126,7 @@ class Dashboard:
         host = f"[{host}]" if ":" in host else host
         return f"http://{host}:{self.port}/"
 
-    def attach_recorder(self, recorder: Any) -> Callable[[], None]:
+    def attach_recorder(self, recorder: RunRecorder) -> Callable[[], None]:
         """Feed ``recorder`` (a :mod:`clmpc_app.recording` recorder) from the run.
 
         It is flushed whenever the run pauses. Returns the function that detaches it.
@@ -146,15 +156,16 @@ class Dashboard:
         for event in rec.events:
             self._events.put(event)
 
-    def _on_reset(self, params: Params, generation: int) -> None:
-        self.trace.set_thresholds(params)
-        self.trace.clear(params)
+    def _on_rebuild(self, rebuilt: Rebuilt) -> None:
+        self.trace.set_thresholds(rebuilt.params)
+        self.trace.clear(rebuilt.params)
 
-    def _on_params(self, params: Params, source: str) -> None:
+    def _on_params(self, change: ParamsChanged) -> None:
+        params = change.params
         self.trace.set_thresholds(params)
-        if source != "dashboard":
+        if change.source != "dashboard":
             self.controls.sync(params)
-        if source == "preset":
+        if change.source == "preset":
             self.panel.sync_preset(params["name"])
 
     # ------------------------------------------------------------------ UI thread
@@ -176,7 +187,7 @@ class Dashboard:
                     snap = self.runner.snapshot()
                     if was_playing and not snap.playing:
                         for recorder in tuple(self._recorders):
-                            recorder_link.flush(recorder)
+                            recorder.flush()
                     was_playing = snap.playing
                     self.panel.update(snap)
                     self.charts.update(self.slow_every)
@@ -247,12 +258,12 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
     warning = exposure_warning(host)
     if warning:
         print(warning, file=sys.stderr)
-    opened: list[Any] = []
+    opened: list[Recorder] = []
     try:
-        file_rec = _recorder("to_file", record, params) if record is not None else None
+        file_rec = _open_recorder(record, None, params) if record is not None else None
         if file_rec is not None:
             opened.append(file_rec)
-        live = _recorder("serve_grpc", rerun_port, params) if rerun_port is not None else None
+        live = _open_recorder(None, rerun_port, params) if rerun_port is not None else None
         if live is not None:
             opened.append(live)
     except RuntimeError as exc:
@@ -298,12 +309,14 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
     return 0
 
 
-def _recorder(factory: str, target: Any, params: Params) -> Any:
-    """``Recorder.<factory>(target, params)``; RuntimeError with a readable message."""
-    what = "record to" if factory == "to_file" else "serve the rerun stream on port"
+def _open_recorder(path: Path | None, port: int | None, params: Params) -> Recorder:
+    """A rerun recorder writing ``path`` or serving ``port``; RuntimeError, readable, if not."""
+    what = f"record to {path}" if path is not None else f"serve the rerun stream on port {port}"
     try:
         from ..recording import Recorder
 
-        return getattr(Recorder, factory)(target, params)
+        if path is not None:
+            return Recorder.to_file(path, params)
+        return Recorder.serve_grpc(int(port or 0), params)
     except Exception as exc:
-        raise RuntimeError(f"cannot {what} {target}: {type(exc).__name__}: {exc}") from exc
+        raise RuntimeError(f"cannot {what}: {type(exc).__name__}: {exc}") from exc

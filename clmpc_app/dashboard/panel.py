@@ -21,10 +21,10 @@ import viser
 from .. import presets
 from ..core.params import ParamError
 from ..core.records import MODE_NAMES, Event
-from ..runner import SPEED_FASTEST, Runner, Snapshot, speed_label
+from ..runner import SPEED_FASTEST, Runner, Snapshot
+from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
+from .session import Session
 
-SPEEDS: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, SPEED_FASTEST)
-SPEED_OPTIONS: tuple[str, ...] = tuple(speed_label(s) for s in SPEEDS)
 CURRENT = "(current)"
 _MODE_COLORS = {0: "#1c7ed6", 1: "#e8590c"}
 _TOASTS = {
@@ -48,15 +48,29 @@ def ignore_departed_client_warnings() -> None:
                             message="Queued a NotificationShowMessage on a closed connection")
 
 
+def speed_label(speed: float) -> str:
+    """``"1×"``, ``"0.25×"`` or ``"max"``."""
+    return "max" if math.isinf(speed) else f"{speed:g}×"
+
+
+SPEEDS: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, SPEED_FASTEST)
+SPEED_OPTIONS: tuple[str, ...] = tuple(speed_label(s) for s in SPEEDS)
+
+
+def mode_name(mode: int) -> str:
+    """``"adaptive"`` or ``"MPC"``."""
+    return MODE_NAMES.get(mode, str(mode))
+
+
 def status_text(snap: Snapshot) -> str:
-    """``"t = 27.74 s · MPC"``."""
-    return snap.status_line
+    """The status line (docs/contracts.md, "Dashboard"), e.g. ``"t = 27.74 s · MPC"``."""
+    return f"t = {snap.t:.2f} s · {mode_name(snap.mode)}"
 
 
 def mode_badge(mode: int) -> str:
     """HTML of the colored mode indicator."""
     color = _MODE_COLORS.get(mode, "#495057")
-    name = html.escape(MODE_NAMES.get(mode, str(mode)))
+    name = html.escape(mode_name(mode))
     return (f'<div style="padding:2px 0 4px 0"><span style="background:{color};color:white;'
             f'border-radius:4px;padding:2px 8px;font-weight:600">● {name}</span></div>')
 
@@ -93,20 +107,27 @@ class Panel:
     server
         The viser server (notifications go to every connected client).
     runner
-        Receives the commands.
+        Receives the transport commands.
+    session
+        Loads, perturbs and saves parameter sets.
     attach
         Subscribes a recorder to the run; returns the function that detaches it.
     record_path
         Default file of the Record toggle.
+    recorder_factory
+        Builds the Record toggle's file recorder.
     """
 
-    def __init__(self, server: viser.ViserServer, runner: Runner,
-                 attach: Callable[[Any], Callable[[], None]],
-                 record_path: Path | None = None) -> None:
+    def __init__(self, server: viser.ViserServer, runner: Runner, session: Session,
+                 attach: Callable[[RunRecorder], Callable[[], None]],
+                 record_path: Path | None = None,
+                 recorder_factory: RecorderFactory = rerun_file_recorder) -> None:
         ignore_departed_client_warnings()
         self._attach = attach
         self.server = server
         self.runner = runner
+        self.session = session
+        self.recorder_factory = recorder_factory
         gui = server.gui
         snap = runner.snapshot()
         self.status = gui.add_markdown(status_text(snap))
@@ -146,7 +167,7 @@ class Panel:
             self.events = gui.add_html(_colored("switches, plant changes and parameter changes "
                                                 "appear here", _LEVEL_COLORS["INFO"]))
         self._log: deque[Event] = deque(maxlen=8)
-        self._recorder: Any = None
+        self._recorder: RunRecorder | None = None
         self._detach: Callable[[], None] | None = None
         self._record_lock = threading.Lock()
         self._last_toast: dict[str, float] = {}
@@ -155,13 +176,13 @@ class Panel:
     # ------------------------------------------------------------------ callbacks
     def _wire(self) -> None:
         r = self.runner
-        self.play.on_click(lambda e: self._play(e.client))
+        self.play.on_click(lambda e: self.toggle_play(e.client))
         self.step.on_click(lambda e: r.step())
         self.step_mpc.on_click(lambda e: r.step_mpc_interval())
-        self.reset.on_click(lambda e: self._reset())
-        self.perturb.on_click(lambda e: self._perturb(e.client))
-        self.restore.on_click(lambda e: self._restore(e.client))
-        self.save.on_click(lambda e: self._save(e.client))
+        self.reset.on_click(lambda e: self.reset_run())
+        self.perturb.on_click(lambda e: self.perturb_plant(e.client))
+        self.restore.on_click(lambda e: self.restore_plant(e.client))
+        self.save.on_click(lambda e: self.save_preset(self.save_name.value.strip(), e.client))
 
         @self.speed.on_update
         def _(event: viser.GuiEvent) -> None:
@@ -171,7 +192,7 @@ class Panel:
         @self.preset.on_update
         def _(event: viser.GuiEvent) -> None:
             if event.client is not None and self.preset.value != CURRENT:
-                self._load(self.preset.value, event.client)
+                self.load_preset(self.preset.value, event.client)
 
         @self.record.on_update
         def _(event: viser.GuiEvent) -> None:
@@ -182,48 +203,60 @@ class Panel:
             else:
                 self.stop_recording()
 
-    def _play(self, client: viser.ClientHandle | None) -> None:
+    def toggle_play(self, client: viser.ClientHandle | None = None) -> bool:
+        """The Play/Pause button: toggle the play state; return it."""
         playing = self.runner.toggle()
         if not playing and self.runner.error:
             self.show_message("refused", "the run is paused by an error; press Reset", client)
         self.play.label = "Pause" if playing else "Play"
+        return playing
 
-    def _reset(self) -> None:
+    def reset_run(self) -> None:
+        """The Reset button: restart at t = 0 and clear the message line."""
         self.runner.reset()
         self.message.content = ""
 
-    def _perturb(self, client: viser.ClientHandle | None) -> None:
+    def perturb_plant(self, client: viser.ClientHandle | None = None) -> bool:
+        """The plant-change button (flip W*₀); False if refused."""
         try:
-            self.runner.perturb_plant()
+            self.session.perturb_plant()
         except ParamError as exc:
             self.show_message("refused", f"refused: {exc}", client)
+            return False
+        return True
 
-    def _restore(self, client: viser.ClientHandle | None) -> None:
+    def restore_plant(self, client: viser.ClientHandle | None = None) -> bool:
+        """The Restore W* button; False if refused."""
         try:
-            self.runner.restore_plant()
+            self.session.restore_plant()
         except ParamError as exc:
             self.show_message("refused", f"refused: {exc}", client)
+            return False
+        return True
 
-    def _load(self, name: str, client: viser.ClientHandle | None) -> None:
+    def load_preset(self, name: str, client: viser.ClientHandle | None = None) -> bool:
+        """Load the listed preset ``name`` (the Preset dropdown); False if refused."""
         try:
-            self.runner.load_preset(name)
+            self.session.load_preset(name)
         except ParamError as exc:
             self.show_message("refused", f"preset not loaded: {exc}", client)
-            self.preset.value = self._preset_value(self.runner.params["name"])
-            return
+            self.sync_preset(self.runner.params["name"])
+            return False
         self.message.content = ""
         self.notify_all(f"Preset '{name}' loaded", "Restarted at t = 0.", "blue")
+        return True
 
-    def _save(self, client: viser.ClientHandle | None) -> None:
-        name = self.save_name.value.strip()
+    def save_preset(self, name: str, client: viser.ClientHandle | None = None) -> Path | None:
+        """Save the accepted values as user preset ``name`` (the Save button)."""
         try:
-            path = presets.save_user(self.runner.params, name)
+            path = self.session.save_preset(name)
         except (ParamError, OSError) as exc:
             self.show_message("refused", f"preset not saved: {exc}", client)
-            return
+            return None
         self.preset.options = self._preset_options(name)
         self.preset.value = name
         self.show_message("info", f"saved preset '{name}' to {path}", client)
+        return path
 
     # ------------------------------------------------------------------ recording
     def start_recording(self, path: Path, client: viser.ClientHandle | None = None) -> bool:
@@ -241,9 +274,7 @@ class Panel:
                 return False
             path = unused_path(path)
             try:
-                from ..recording import Recorder
-
-                rec = Recorder.to_file(path, self.runner.params)
+                rec = self.recorder_factory(path, self.runner.params)
             except Exception as exc:  # missing module, rerun or disk errors
                 self.show_message("refused", f"cannot record: {type(exc).__name__}: {exc}",
                                   client)
@@ -252,7 +283,7 @@ class Panel:
             self.adopt_recording(rec, path, client)
             return True
 
-    def adopt_recording(self, rec: Any, path: Path,
+    def adopt_recording(self, rec: RunRecorder, path: Path,
                         client: viser.ClientHandle | None = None) -> None:
         """Make the running file recorder ``rec`` (writing ``path``) the Record toggle's."""
         self._recorder = rec
@@ -262,7 +293,7 @@ class Panel:
         self.show_message("info", f"recording to {path}", client)
 
     @property
-    def recorder(self) -> Any:
+    def recorder(self) -> RunRecorder | None:
         """The Record toggle's recorder, or None."""
         return self._recorder
 
@@ -341,9 +372,8 @@ class Panel:
         self.preset.options = self._preset_options(name)
         self.preset.value = self._preset_value(name)
 
-    @staticmethod
-    def _preset_options(current: str) -> tuple[str, ...]:
-        names = tuple(dict.fromkeys(presets.builtin_names() + presets.user_names()))
+    def _preset_options(self, current: str) -> tuple[str, ...]:
+        names = self.session.preset_names()
         return names if current in names else (CURRENT, *names)
 
     def _preset_value(self, current: str) -> str:

@@ -60,6 +60,11 @@ class Trace:
         self.version = 0
         self.latest: StepRecord | None = None
 
+    def __len__(self) -> int:
+        """Rows kept (bounded by ``points + 64``)."""
+        with self._lock:
+            return len(self._rows)
+
     def set_thresholds(self, params: Params) -> None:
         """Keep ε_tol and ε_back for the rows to come."""
         self._eps = (params["switch.eps_tol"], params["switch.eps_back"])

@@ -1,42 +1,81 @@
-"""Wiring a rerun recorder (:mod:`clmpc_app.recording`) to a :class:`Runner`.
+"""Wiring a recorder to a :class:`~clmpc_app.runner.Runner`, through a typed Protocol.
 
-Only the minimal recorder API is required (``log``, ``log_event``, ``close``); the optional
-``new_run`` (after a Reset or preset load), ``set_params`` (live thresholds) and ``flush``
-(when the run pauses) are used when the recorder has them.
+The dashboard never imports rerun itself: it reaches :class:`clmpc_app.recording.Recorder`
+(or a test's stand-in) through :class:`RunRecorder`, and builds file recorders with a
+:data:`RecorderFactory`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Protocol
 
+from ..core.params import Params
+from ..core.records import Event, StepRecord
 from ..runner import Runner
+from ..runner_topics import Unsubscribe
 
 
-def attach(runner: Runner, recorder: Any) -> Callable[[], None]:
+class RunRecorder(Protocol):
+    """What the dashboard needs from a recorder (:class:`clmpc_app.recording.Recorder`)."""
+
+    @property
+    def path(self) -> Path | None:
+        """The file being written now, or None (a live stream only)."""
+        ...
+
+    def log(self, rec: StepRecord) -> None:
+        """One sample, on the simulation thread."""
+        ...
+
+    def log_event(self, event: Event) -> None:
+        """An event that is in no record (any thread)."""
+        ...
+
+    def new_run(self, params: Mapping[str, Any]) -> None:
+        """A Reset or preset load: t restarts at 0."""
+        ...
+
+    def set_params(self, params: Mapping[str, Any]) -> None:
+        """Accepted parameters changed (thresholds shown in the plots)."""
+        ...
+
+    def flush(self) -> None:
+        """Send what is buffered now."""
+        ...
+
+    def close(self, reason: str | None = None) -> None:
+        """Finish every sink; idempotent."""
+        ...
+
+
+#: Builds a recorder writing a file: ``factory(path, params)``.
+RecorderFactory = Callable[[Path, Params], RunRecorder]
+
+
+def rerun_file_recorder(path: Path, params: Params) -> RunRecorder:
+    """The default :data:`RecorderFactory`: a rerun file recording (imports rerun lazily)."""
+    from ..recording import Recorder
+
+    return Recorder.to_file(path, params)
+
+
+def attach(runner: Runner, recorder: RunRecorder) -> Unsubscribe:
     """Subscribe ``recorder`` to ``runner``; return the function that detaches it.
 
     The recorder's ``log`` runs on the simulation thread, as rerun's timeline needs. If it
     raises, the runner pauses and reports it (see the runner's failure policy).
     """
-    unsubscribe = [runner.subscribe(recorder.log),
-                   runner.subscribe_notices(recorder.log_event)]
-    new_run = getattr(recorder, "new_run", None)
-    if callable(new_run):
-        unsubscribe.append(runner.subscribe_reset(lambda params, generation: new_run(params)))
-    set_params = getattr(recorder, "set_params", None)
-    if callable(set_params):
-        unsubscribe.append(runner.subscribe_params(lambda params, source: set_params(params)))
+    unsubscribe = [
+        runner.records.subscribe(recorder.log),
+        runner.notices.subscribe(recorder.log_event),
+        runner.rebuilds.subscribe(lambda m: recorder.new_run(m.params)),
+        runner.param_changes.subscribe(lambda m: recorder.set_params(m.params)),
+    ]
 
     def detach() -> None:
         for fn in unsubscribe:
             fn()
 
     return detach
-
-
-def flush(recorder: Any) -> None:
-    """Send what ``recorder`` buffered, if it buffers."""
-    fn = getattr(recorder, "flush", None)
-    if callable(fn):
-        fn()

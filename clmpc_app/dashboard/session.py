@@ -1,0 +1,108 @@
+"""What the dashboard does with whole parameter sets: presets, the plant-change demo, saving.
+
+The :class:`~clmpc_app.runner.Runner` only knows parameters; this module knows where they
+come from. Every choice a browser makes is checked here, on the server, whatever the widget
+offered: a preset is loaded only if it is one of the listed names (built-in or saved user
+presets, never a path), and a preset is saved only under a plain name in the user-preset
+folder (:func:`clmpc_app.presets.user_dir`).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from .. import presets
+from ..core.params import ParamError, Params
+from ..runner import Runner
+
+#: A preset name: what the Preset dropdown lists and the save box accepts (whole string).
+PRESET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+
+
+def shorten(text: str, limit: int = 80) -> str:
+    """``repr(text)``, cut to about ``limit`` characters with "…" (for messages)."""
+    shown = repr(text)
+    return shown if len(shown) <= limit else shown[:limit - 1] + "…"
+
+
+class Session:
+    """Preset loading, the plant-change demo and preset saving for one runner.
+
+    Parameters
+    ----------
+    runner
+        Receives the parameter sets.
+    """
+
+    def __init__(self, runner: Runner) -> None:
+        self.runner = runner
+        self._base = runner.params
+
+    @property
+    def base(self) -> Params:
+        """The parameters as loaded (the preset's own, before any live change)."""
+        return self._base
+
+    @staticmethod
+    def preset_names() -> tuple[str, ...]:
+        """The presets a browser may load: built-in ones first, then saved user presets."""
+        names = dict.fromkeys(presets.builtin_names() + presets.user_names())
+        return tuple(n for n in names if PRESET_NAME.fullmatch(n))
+
+    def load_preset(self, name: str) -> Params:
+        """Load a listed preset and rebuild at t = 0.
+
+        Raises
+        ------
+        ParamError
+            If ``name`` is not a listed preset (a path never is) or the preset is invalid;
+            nothing changes.
+        """
+        if not isinstance(name, str) or name not in self.preset_names():
+            raise ParamError(f"{shorten(str(name))} is not one of the listed presets")
+        params = presets.load(name)
+        self._base = params
+        self.runner.load(params, reason=f"preset '{params['name']}' loaded")
+        return params
+
+    def perturb_plant(self, w: tuple[float, ...] | None = None,
+                      source: str = "plant change") -> tuple[float, ...]:
+        """Change the true weights W* while running; return the new W*.
+
+        Parameters
+        ----------
+        w
+            New W*; by default the one-click demo: flip the sign of the constant term W*₀
+            (a trim change), which the switch test detects within a fraction of a second.
+
+        Raises
+        ------
+        ParamError
+            If ``w`` is not a valid W*.
+        """
+        if w is None:
+            current = list(self.runner.sim_params["plant.W"])
+            current[0] = -current[0] if current[0] != 0.0 else 0.8
+            w = tuple(current)
+        self.runner.set_params({"plant.W": tuple(w)}, source)
+        return tuple(w)
+
+    def restore_plant(self) -> tuple[float, ...]:
+        """Set W* back to the value of the loaded preset."""
+        return self.perturb_plant(tuple(self._base["plant.W"]), source="plant restored")
+
+    def save_preset(self, name: str) -> Path:
+        """Save the accepted parameters as user preset ``name``; return the file.
+
+        Raises
+        ------
+        ParamError
+            If the name is not a plain preset name or is a built-in's.
+        OSError
+            If the file cannot be written.
+        """
+        if not isinstance(name, str) or not PRESET_NAME.fullmatch(name):
+            raise ParamError(f"preset name {shorten(str(name))} is not allowed; use 1-64 "
+                             "letters, digits, '-' or '_', starting with a letter or digit")
+        return presets.save_user(self.runner.params, name)
