@@ -6,6 +6,8 @@ User errors print one ``error:`` line on stderr and exit with status 2, never a 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import json
 import os
 import signal
@@ -17,6 +19,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from . import presets
+from .atomic import resolve
 from .core.params import ParamError, Params, get_spec
 
 EXIT_USAGE = 2
@@ -68,19 +71,34 @@ def apply_overrides(params: Params, sets: Sequence[str], duration: float | None)
 
 
 def _check_output(path: str | None, flag: str, suffixes: tuple[str, ...]) -> Path | None:
+    """Validate an output path up front; a symbolic link is followed (its target is replaced)."""
     if path is None:
         return None
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise UserError(f"{flag} {path}: the file must end in {' or '.join(suffixes)}")
-    parent = p.parent if str(p.parent) else Path(".")
+    target = resolve(p)
+    via = f" (a link to '{target}')" if p.is_symlink() else ""
+    parent = target.parent
     if not parent.is_dir():
-        raise UserError(f"{flag} {path}: folder '{parent}' does not exist")
-    if p.is_dir():
-        raise UserError(f"{flag} {path}: is a folder")
-    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
-        raise UserError(f"{flag} {path}: not writable")
+        raise UserError(f"{flag} {path}{via}: folder '{parent}' does not exist")
+    if target.is_dir():
+        raise UserError(f"{flag} {path}{via}: is a folder")
+    if not os.access(parent, os.W_OK):
+        raise UserError(f"{flag} {path}{via}: folder '{parent}' is not writable "
+                        f"({_why_unwritable(parent)})")
+    if target.exists() and not os.access(target, os.W_OK):
+        raise UserError(f"{flag} {path}{via}: the file is not writable (no permission)")
     return p
+
+
+def _why_unwritable(folder: Path) -> str:
+    try:
+        if os.statvfs(folder).f_flag & os.ST_RDONLY:
+            return "read-only file system"
+    except OSError:
+        pass
+    return "no permission"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -88,7 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = sub.add_parser("run", help="run a preset to the end, headless")
-    run.add_argument("preset", help="built-in preset name, saved user preset or a .toml file")
+    run.add_argument("preset", nargs="?",
+                     help="built-in preset name, saved user preset or a .toml file")
+    run.add_argument("--from-sweep", metavar="DIR:RUN",
+                     help="instead of PRESET: the parameters of run RUN of the sweep in DIR")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a parameter, e.g. --set switch.eps_tol=0.05 (repeatable)")
     run.add_argument("--duration", type=float, metavar="S", help="simulated time, s")
@@ -110,6 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--paused", action="store_true", help="start paused")
 
     sub.add_parser("presets", help="list the built-in presets")
+    from .sweep.cli import add_parser as add_sweep_parser
+
+    add_sweep_parser(sub)
     return parser
 
 
@@ -138,16 +162,23 @@ def _progress_bar(quiet: bool):
 
 
 class _StopOnSignal:
-    """SIGINT / SIGTERM during ``clmpc run``: stop cleanly at the next sample boundary.
+    """SIGINT / SIGTERM during ``clmpc run``, by phase (docs/reliability.md):
 
-    The first signal sets a flag that :meth:`check` (called after every record) turns into
-    ``KeyboardInterrupt`` between samples, so ``finally:`` closes a consistent recording; a
-    second signal interrupts at once. Handlers are installed only on the main thread and
-    restored on exit.
+    - *setup* (until the first sample): stop at once (``KeyboardInterrupt``); nothing has
+      been written yet;
+    - *running*: stop at the next sample boundary: :meth:`check` (called after every record)
+      turns the flag into ``KeyboardInterrupt``, which ``run()`` turns into an interrupted
+      result; more signals change nothing;
+    - *shutdown* (:meth:`shutdown`, writing the outputs): noted, never raised, so a second
+      signal cannot skip writing the metrics, the export or the end of the recording.
+
+    Handlers are installed only on the main thread and restored on exit.
     """
 
     def __init__(self) -> None:
         self.signum: int | None = None
+        self.phase = "setup"
+        self.started = False        # the first sample was emitted
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> _StopOnSignal:
@@ -161,12 +192,21 @@ class _StopOnSignal:
             signal.signal(sig, old)
 
     def _handle(self, signum: int, _frame: object) -> None:
-        if self.signum is not None:
+        if self.signum is None:
+            self.signum = signum
+        if self.phase == "setup":
             raise KeyboardInterrupt
-        self.signum = signum
+
+    def running(self) -> None:
+        if not self.started:
+            self.started = True
+            self.phase = "running"
+
+    def shutdown(self) -> None:
+        self.phase = "shutdown"
 
     def check(self) -> None:
-        if self.signum is not None:
+        if self.signum is not None and self.phase == "running":
             raise KeyboardInterrupt
 
     @property
@@ -174,40 +214,180 @@ class _StopOnSignal:
         return None if self.signum is None else f"interrupted by {signal.Signals(self.signum).name}"
 
 
+#: Samples one ``clmpc run`` may have unless ``CLMPC_MAX_SAMPLES`` says otherwise: a
+#: streaming headless run holds about 64 bytes per sample (the simulation's time and command
+#: tables), so about 0.7 GB at this budget (docs/reliability.md).
+DEFAULT_MAX_SAMPLES = 10_000_000
+BUDGET_ENV = "CLMPC_MAX_SAMPLES"
+
+
+def sample_budget() -> int:
+    """The sample budget: ``$CLMPC_MAX_SAMPLES`` or :data:`DEFAULT_MAX_SAMPLES`."""
+    text = os.environ.get(BUDGET_ENV, "").strip()
+    if not text:
+        return DEFAULT_MAX_SAMPLES
+    try:
+        value = int(text.replace("_", "")) if len(text) <= 20 else -1
+    except ValueError:
+        value = -1
+    if value < 1:
+        raise UserError(f"{BUDGET_ENV}={text}: expected a whole number of samples >= 1, "
+                        f"e.g. {BUDGET_ENV}=50000000")
+    return value
+
+
+def check_sample_budget(params: Params, runs: int = 1) -> int:
+    """Refuse up front a command whose ``runs`` runs of ``params`` exceed the sample budget.
+
+    Returns the budget. The count is sim.duration / sim.dt + 1 per run.
+    """
+    from .core.closed_loop import sample_count
+
+    n, budget = sample_count(params), sample_budget()
+    if n * runs > budget:
+        each = f" in each of {runs} runs" if runs > 1 else ""
+        raise UserError(
+            f"sim.duration = {params['sim.duration']:g} s at sim.dt = {params['sim.dt']:g} s is "
+            f"{n:,} samples{each}, over the sample budget of {budget:,} ({BUDGET_ENV}); raise "
+            f"sim.dt, shorten the run (--duration) or set {BUDGET_ENV} higher")
+    return budget
+
+
+class OutputError(UserError):
+    """Writing an output file failed (full disk, no permission, read-only file system...)."""
+
+    def __init__(self, flag: str, path: Path, exc: BaseException, existed: bool) -> None:
+        super().__init__(flag, str(path))
+        self.flag, self.path, self.exc, self.existed = flag, path, exc, existed
+
+    def __str__(self) -> str:
+        exc = self.exc
+        if isinstance(exc, OSError) and exc.strerror:
+            code = errno.errorcode.get(exc.errno or 0)
+            why = f"{exc.strerror} ({code})" if code else exc.strerror
+        else:
+            why = str(exc) or type(exc).__name__
+        kept = "the previous file is unchanged" if self.existed else "no file was written"
+        return f"{self.flag} {self.path}: cannot write: {why}; {kept}"
+
+
+class _Output:
+    """One output of ``clmpc run``; :meth:`guard` turns its failures into :class:`OutputError`."""
+
+    def __init__(self, flag: str, path: Path) -> None:
+        self.flag, self.path = flag, path
+        self.existed = path.exists()
+
+    def error(self, exc: BaseException) -> OutputError:
+        return OutputError(self.flag, self.path, exc, self.existed)
+
+
+class _FileRecorder:
+    """``--record``: the rerun recorder, opened at the first sample (so that a run stopped or
+    refused during setup leaves an existing recording alone)."""
+
+    def __init__(self, out: _Output, params: Params) -> None:
+        self.out, self.params = out, params
+        self.recorder: Any = None
+
+    def log(self, rec: Any) -> None:
+        try:
+            if self.recorder is None:
+                from .recording import Recorder
+
+                self.recorder = Recorder.to_file(self.out.path, self.params)
+            self.recorder.log(rec)
+        except (OSError, RuntimeError) as exc:  # rerun's failures are RuntimeErrors
+            raise self.out.error(exc) from None
+
+    def close(self, reason: str | None) -> None:
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.close(reason)
+        except (OSError, RuntimeError) as exc:
+            raise self.out.error(exc) from None
+
+
+def _outputs(args: argparse.Namespace) -> dict[str, _Output]:
+    """The validated outputs of ``clmpc run`` by flag; nothing is created yet."""
+    outs = {}
+    for flag, value, suffixes in (("--record", args.record, (".rrd",)),
+                                  ("--metrics", args.metrics, (".json",)),
+                                  ("--export", args.export, (".npz", ".csv"))):
+        path = _check_output(value, flag, suffixes)
+        if path is not None:
+            outs[flag] = _Output(flag, path)
+    return outs
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    stop = _StopOnSignal()
+    with stop:
+        try:
+            return _run_headless(args, stop)
+        except KeyboardInterrupt:
+            if stop.started:
+                raise
+            print(f"{stop.reason or 'interrupted'} during setup; nothing written",
+                  file=sys.stderr)
+            return 130
+
+
+def _run_headless(args: argparse.Namespace, stop: _StopOnSignal) -> int:
+    """``clmpc run``: stream the samples to the online metrics, the export and the recording.
+
+    Nothing is held per sample but the simulation's own tables; outputs are put in place
+    only at the end (the recording by its recorder), metrics and export before the recording
+    is closed. A failed output is an :class:`OutputError` (exit 2), the others still written.
+    """
     from . import export, metrics
     from .core.closed_loop import run
+    from .core.records import Trace
 
-    params = apply_overrides(_load(args.preset), args.set, args.duration)
-    record = _check_output(args.record, "--record", (".rrd",))
-    metrics_path = _check_output(args.metrics, "--metrics", (".json",))
-    export_path = _check_output(args.export, "--export", (".npz", ".csv"))
+    params = apply_overrides(_run_base(args), args.set, args.duration)
+    budget = check_sample_budget(params)
+    outs = _outputs(args)
+    if "--record" in outs:
+        os.environ.setdefault("RUST_LOG", "off")   # failures are reported here, in one line
+    online = metrics.Online(params)
+    writer = export.ColumnWriter(outs["--export"].path) if "--export" in outs else None
 
-    recorder = None
-    if record is not None:
-        from .recording import Recorder
+    def write_chunk(cols: dict[str, Any], _events: Any) -> None:
+        assert writer is not None
+        try:
+            writer.write(cols)
+        except OSError as exc:
+            raise outs["--export"].error(exc) from None
 
-        recorder = Recorder.to_file(record, params)
-    stop = _StopOnSignal()
+    recorder = _FileRecorder(outs["--record"], params) if "--record" in outs else None
 
     def on_record(rec: Any) -> None:
+        stop.running()
         if recorder is not None:
             recorder.log(rec)
         stop.check()
 
-    with stop:
-        try:
-            result = run(params, on_record=on_record, progress=_progress_bar(args.quiet),
-                         stop_on_interrupt=True)
-        finally:
-            if recorder is not None:
-                recorder.close(stop.reason)
-        m = metrics.compute(result)
-        complete = not (result.diverged or result.interrupted)
-        if metrics_path is not None:
-            export.write_text_atomic(metrics_path, json.dumps(m, indent=2) + "\n")
-        if export_path is not None:
-            export.write_columns(export_path, result.columns, complete=complete)
+    sinks = [online.add] if writer is None else [online.add, write_chunk]
+    try:
+        result = run(params, on_record=on_record, progress=_progress_bar(args.quiet),
+                     stop_on_interrupt=True, trace=Trace(keep=False, sinks=sinks),
+                     max_samples=budget)
+    except BaseException as exc:
+        stop.shutdown()
+        if writer is not None:
+            writer.discard()
+        if recorder is not None:
+            with contextlib.suppress(OutputError):
+                recorder.close(f"run failed: {type(exc).__name__}")
+        raise
+    stop.shutdown()
+    m = online.finish(result)
+    failures = _write_outputs(outs, m, writer, recorder, result, stop.reason)
+    if failures:
+        more = f" (also failed: {', '.join(f.flag for f in failures[1:])})" if failures[1:] \
+            else ""
+        raise UserError(f"{failures[0]}{more}")
     if result.interrupted:
         print(f"\ninterrupted at t = {m['duration_s']:.2f} s ({stop.reason or 'Ctrl-C'}); "
               "outputs written and marked incomplete", file=sys.stderr)
@@ -215,6 +395,32 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(summary(m))
     return 0
+
+
+def _write_outputs(outs: dict[str, _Output], m: dict[str, Any], writer: Any,
+                   recorder: _FileRecorder | None, result: Any,
+                   reason: str | None) -> list[OutputError]:
+    """Metrics, export, then the end of the recording; every one is tried."""
+    from . import export
+
+    failures: list[OutputError] = []
+    complete = not (result.diverged or result.interrupted)
+    if "--metrics" in outs:
+        try:
+            export.write_text_atomic(outs["--metrics"].path, json.dumps(m, indent=2) + "\n")
+        except OSError as exc:
+            failures.append(outs["--metrics"].error(exc))
+    if writer is not None:
+        try:
+            writer.close(complete)
+        except OSError as exc:
+            failures.append(outs["--export"].error(exc))
+    if recorder is not None:
+        try:
+            recorder.close(reason)
+        except OutputError as exc:
+            failures.append(exc)
+    return failures
 
 
 def summary(m: dict[str, Any]) -> str:
@@ -256,6 +462,17 @@ def _load(name: str) -> Params:
         raise UserError(str(exc)) from None
 
 
+def _run_base(args: argparse.Namespace) -> Params:
+    """``clmpc run``'s parameters before --set: PRESET, or --from-sweep DIR:RUN."""
+    if (args.preset is None) == (args.from_sweep is None):
+        raise UserError("run: give a PRESET or --from-sweep DIR:RUN (one of them)")
+    if args.from_sweep is None:
+        return _load(args.preset)
+    from .sweep.cli import params_from_sweep
+
+    return params_from_sweep(args.from_sweep)
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     _check_port(args.port, "--port")
     _check_port(args.rerun_port, "--rerun-port")
@@ -279,16 +496,32 @@ def cmd_presets(_args: argparse.Namespace) -> int:
     return 0
 
 
+#: Longest ``error:`` line printed, in characters (a longer message is cut and ends in "…").
+MAX_ERROR_CHARS = 300
+
+
+def error_line(message: object, limit: int = MAX_ERROR_CHARS) -> str:
+    """``error: MESSAGE`` on one line (line breaks and control characters escaped), cut to
+    ``limit`` characters with a final "…"."""
+    raw = f"error: {message}"
+    text = "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in raw[:limit + 1])
+    return text if len(text) <= limit and len(raw) <= limit else text[:limit - 1] + "…"
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep.cli import main as sweep_main
+
+    return sweep_main(args)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        handler = {"run": cmd_run, "serve": cmd_serve, "presets": cmd_presets}[args.command]
+        handler = {"run": cmd_run, "serve": cmd_serve, "presets": cmd_presets,
+                   "sweep": _cmd_sweep}[args.command]
         return handler(args)
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except ParamError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except (UserError, ParamError) as exc:
+        print(error_line(exc), file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

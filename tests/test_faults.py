@@ -68,3 +68,56 @@ def test_sigterm_during_a_run_writes_outputs_marked_incomplete(tmp_path):
     data = np.load(e)
     assert int(data["complete"]) == 0
     assert len(data["t"]) == metrics["steps"] > 10
+
+
+def test_sigterm_during_setup_acts_within_one_second(tmp_path):
+    """9 000 001 samples take seconds to set up (the simulation's tables): a SIGTERM then
+    stops the process within 1 s, with a one-line note and no output created."""
+    import signal
+    import time
+
+    m = tmp_path / "m.json"
+    proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "run", "paper", "--set",
+                             "sim.dt=1e-4", "--duration", "900", "--metrics", str(m)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)
+    assert proc.poll() is None
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGTERM)
+    _out, err = proc.communicate(timeout=60)
+    waited = time.perf_counter() - t0
+    assert proc.returncode == 130, err
+    assert "SIGTERM during setup; nothing written" in err and "Traceback" not in err
+    assert waited < 1.0, f"took {waited:.2f} s"
+    assert not m.exists()
+
+
+def test_more_signals_during_shutdown_do_not_lose_the_outputs(tmp_path):
+    """SIGTERM, SIGINT 50 ms later, then a signal every 10 ms until the process ends: the
+    first stops the run, none of the others skips writing the metrics or the export."""
+    import signal
+    import time
+
+    m, e = tmp_path / "m.json", tmp_path / "e.npz"
+    proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "run", "paper", "--duration",
+                             "3000", "--metrics", str(m), "--export", str(e), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGTERM)
+    time.sleep(0.05)
+    sent = 1
+    while proc.poll() is None:
+        proc.send_signal(signal.SIGINT if sent % 2 else signal.SIGTERM)
+        sent += 1
+        time.sleep(0.01)
+    _out, err = proc.communicate(timeout=60)
+    assert sent >= 2
+    # 130 as a rule; a signal after the outputs are in place (once the handlers are restored)
+    # may still end the process by that signal, which loses nothing.
+    assert proc.returncode in (130, -signal.SIGINT, -signal.SIGTERM), err
+    assert "outputs written and marked incomplete" in err and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.npz", "m.json"]  # no temp files
+    metrics = json.loads(m.read_text())
+    assert metrics["interrupted"] is True
+    data = np.load(e)
+    assert int(data["complete"]) == 0 and len(data["t"]) == metrics["steps"] > 100

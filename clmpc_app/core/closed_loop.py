@@ -283,7 +283,11 @@ def _fmt(value: Any) -> str:
 
 @dataclass(slots=True)
 class RunResult:
-    """A finished run: its parameters, columns, events and timing."""
+    """A finished run: its parameters, trace (columns and events) and timing.
+
+    ``qp_us`` holds the time of every QP solve, µs, when the trace keeps its columns (a
+    streaming trace hands them to its sinks in the ``qp_us`` column instead).
+    """
 
     params: Params
     trace: Trace
@@ -296,12 +300,30 @@ class RunResult:
 
     @property
     def columns(self) -> dict[str, np.ndarray]:
+        """The columns of a kept trace (:meth:`Trace.columns`)."""
         return self.trace.columns()
+
+
+class SampleBudgetError(ParamError):
+    """A run would keep more samples than its budget allows (``run(max_samples=...)``)."""
+
+    def __init__(self, samples: int, budget: int) -> None:
+        self.samples = samples
+        self.budget = budget
+        super().__init__(f"the run has {samples:,} samples (sim.duration / sim.dt + 1), more "
+                         f"than the sample budget of {budget:,}; raise sim.dt or shorten "
+                         "sim.duration")
+
+
+def sample_count(params: Params) -> int:
+    """Samples a run of ``params`` emits: sim.duration / sim.dt + 1 (t = 0 … T)."""
+    return int(round(params["sim.duration"] / params["sim.dt"])) + 1
 
 
 def run(params: Params, on_record: Callable[[StepRecord], None] | None = None,
         progress: Callable[[int, int], None] | None = None,
-        stop_on_interrupt: bool = False) -> RunResult:
+        stop_on_interrupt: bool = False, trace: Trace | None = None,
+        max_samples: int | None = None) -> RunResult:
     """Run ``params`` to the end (or to divergence).
 
     Parameters
@@ -315,17 +337,33 @@ def run(params: Params, on_record: Callable[[StepRecord], None] | None = None,
     stop_on_interrupt
         If True, a KeyboardInterrupt (Ctrl-C, or SIGTERM turned into one) ends the run
         early with ``interrupted = True`` instead of propagating.
+    trace
+        Where the samples go: by default a :class:`Trace` that keeps them; pass a streaming
+        one (``Trace(keep=False, sinks=...)``) to hand them out in chunks instead. It is
+        flushed before the result is returned, also when the run is interrupted.
+    max_samples
+        Refuse, before anything is set up, a run of more samples than this.
+
+    Raises
+    ------
+    SampleBudgetError
+        If the run has more than ``max_samples`` samples.
     """
+    n = sample_count(params)
+    if max_samples is not None and n > max_samples:
+        raise SampleBudgetError(n, max_samples)
     sim = Simulation(params)
-    trace = Trace()
+    if trace is None:
+        trace = Trace()
     qp_us: list[float] = []
+    keep_qp = trace.keep
     every = max(1, sim.n_samples // 100)
     interrupted = False
     try:
         while not sim.done:
             rec = sim.step()
             trace.append(rec)
-            if rec.qp_us > 0.0:
+            if keep_qp and rec.qp_us > 0.0:
                 qp_us.append(rec.qp_us)
             if on_record is not None:
                 on_record(rec)
@@ -335,6 +373,7 @@ def run(params: Params, on_record: Callable[[StepRecord], None] | None = None,
         if not stop_on_interrupt:
             raise
         interrupted = True
+    trace.flush()
     if progress is not None and not interrupted:
         progress(sim.n_samples if not sim.diverged else sim.k, sim.n_samples)
     return RunResult(sim.params, trace, sim.diverged, sim.wall_s, sim.qp_solves,

@@ -8,7 +8,8 @@ native units; the switch residual in rad/s².
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -194,21 +195,106 @@ class StepRecord:
         return row
 
 
-@dataclass(slots=True)
-class Trace:
-    """Columns of a run: a growing list of rows turned into arrays on demand."""
+#: Receives each sealed chunk of a :class:`Trace`: ``{column: array}`` (one float64 array per
+#: name of :data:`COLUMNS`, equally long) and the events attached to those samples.
+ChunkSink = Callable[[dict[str, np.ndarray], list[Event]], None]
 
-    rows: list[tuple[float, ...]] = field(default_factory=list)
-    events: list[Event] = field(default_factory=list)
+#: Events a streaming trace keeps in :attr:`Trace.events` (its sinks see every one).
+MAX_STREAM_EVENTS = 10_000
+
+
+class Trace:
+    """Columns of a run, packed into float64 chunks of ``chunk_rows`` samples.
+
+    With ``keep=True`` the chunks stay in memory (8 bytes per value, 240 bytes per sample)
+    and :meth:`columns` joins them. With ``keep=False`` the trace streams: each sealed chunk
+    goes to every sink and is dropped, so memory does not grow with the run (only the first
+    :data:`MAX_STREAM_EVENTS` events stay in :attr:`events`; the rest are counted in
+    ``events_dropped``). Sinks see the chunks in order, the last (partial) one on
+    :meth:`flush`.
+
+    Parameters
+    ----------
+    keep
+        Keep the columns for :meth:`columns`.
+    sinks
+        Called with every chunk (e.g. online metrics, an export writer); an exception raised
+        by a sink propagates out of :meth:`append` / :meth:`flush`.
+    chunk_rows
+        Samples per chunk.
+    """
+
+    def __init__(self, keep: bool = True, sinks: Sequence[ChunkSink] = (),
+                 chunk_rows: int = 8192) -> None:
+        if chunk_rows < 1:
+            raise ValueError("chunk_rows must be at least 1")
+        self.keep = keep
+        self.sinks: tuple[ChunkSink, ...] = tuple(sinks)
+        self.chunk_rows = chunk_rows
+        self.events: list[Event] = []
+        self.events_dropped = 0
+        self._rows: list[tuple[float, ...]] = []
+        self._row_events: list[Event] = []
+        self._chunks: list[np.ndarray] = []     # (len(COLUMNS), m) each, C order
+        self._sealed = 0
 
     def append(self, record: StepRecord) -> None:
-        self.rows.append(record.row())
-        self.events.extend(record.events)
+        self._rows.append(record.row())
+        if record.events:
+            self._row_events.extend(record.events)
+        if len(self._rows) >= self.chunk_rows:
+            self._seal()
+
+    def flush(self) -> None:
+        """Seal the partial chunk now (hand it to the sinks)."""
+        if self._rows or self._row_events:
+            self._seal()
+
+    def _seal(self) -> None:
+        data = np.ascontiguousarray(
+            np.asarray(self._rows, dtype=np.float64).reshape(-1, len(COLUMNS)).T)
+        events = self._row_events
+        self._rows = []
+        self._row_events = []
+        self._sealed += data.shape[1]
+        if self.keep:
+            self._chunks.append(data)
+            self.events.extend(events)
+        else:
+            room = max(MAX_STREAM_EVENTS - len(self.events), 0)
+            self.events.extend(events[:room])
+            self.events_dropped += max(len(events) - room, 0)
+        if self.sinks:
+            cols = {name: data[i] for i, name in enumerate(COLUMNS)}
+            for sink in self.sinks:
+                sink(cols, events)
 
     def __len__(self) -> int:
-        return len(self.rows)
+        return self._sealed + len(self._rows)
+
+    @property
+    def rows(self) -> list[tuple[float, ...]]:
+        """The kept samples as row tuples in :data:`COLUMNS` order, equal to the records'
+        :meth:`StepRecord.row` (a NaN is ``math.nan``, the object the core emits)."""
+        data = self.columns()
+        table = np.stack([data[c] for c in COLUMNS], axis=1).tolist()
+        return [tuple(math.nan if v != v else v for v in row) for row in table]
 
     def columns(self) -> dict[str, np.ndarray]:
-        """One float64 array per name of :data:`COLUMNS`."""
-        data = np.asarray(self.rows, dtype=np.float64).reshape(-1, len(COLUMNS))
-        return {name: data[:, i].copy() for i, name in enumerate(COLUMNS)}
+        """One read-only float64 array per name of :data:`COLUMNS`.
+
+        Raises
+        ------
+        ValueError
+            If the trace streams (``keep=False``): its columns went to its sinks.
+        """
+        if not self.keep:
+            raise ValueError("this trace streamed its columns to its sinks (keep=False)")
+        self.flush()
+        if len(self._chunks) != 1:
+            joined = (np.concatenate(self._chunks, axis=1) if self._chunks
+                      else np.zeros((len(COLUMNS), 0)))
+            self._chunks = [joined]
+        data = self._chunks[0]
+        data.flags.writeable = False
+        return {name: data[i] for i, name in enumerate(COLUMNS)}

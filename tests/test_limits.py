@@ -1,0 +1,132 @@
+"""Resource limits of ``clmpc run``: the sample budget and memory that does not grow per sample.
+
+The parsing limits (nesting depth, integer size) and the error-line cut are here too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from clmpc_app import metrics, presets
+from clmpc_app.cli import DEFAULT_MAX_SAMPLES, main
+from clmpc_app.core.closed_loop import SampleBudgetError, run
+from clmpc_app.core.records import MAX_STREAM_EVENTS, Trace
+
+
+def clmpc(*args: str, env: dict[str, str] | None = None, timeout: float = 120):
+    full = {k: v for k, v in os.environ.items() if k != "CLMPC_MAX_SAMPLES"}
+    full.update(env or {})
+    return subprocess.run([sys.executable, "-m", "clmpc_app", *args], capture_output=True,
+                          text=True, timeout=timeout, env=full)
+
+
+def one_error_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+# ---------------------------------------------------------------------------- sample budget
+def test_the_issue_run_is_refused_up_front_with_how_to_lower_it(tmp_path):
+    """36 000 001 samples (both values within their bounds): refused before any setup, no
+    output created, and the line says where the budget comes from and what to change."""
+    m, e = tmp_path / "m.json", tmp_path / "e.npz"
+    out = clmpc("run", "paper", "--set", "sim.dt=1e-4", "--duration", "3600",
+                "--metrics", str(m), "--export", str(e))
+    assert out.returncode == 2
+    line = one_error_line(out.stderr)
+    for needle in ("36,000,001 samples", f"{DEFAULT_MAX_SAMPLES:,}", "CLMPC_MAX_SAMPLES",
+                   "sim.dt", "--duration"):
+        assert needle in line, needle
+    assert not m.exists() and not e.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_the_budget_is_read_from_the_environment(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("CLMPC_MAX_SAMPLES", "6000")            # paper: 6001 samples
+    assert main(["run", "paper", "--quiet"]) == 2
+    assert "6,001 samples" in one_error_line(capsys.readouterr().err)
+    monkeypatch.setenv("CLMPC_MAX_SAMPLES", "6_001")
+    assert main(["run", "paper", "--quiet", "--metrics", "m.json"]) == 0
+    assert json.loads((tmp_path / "m.json").read_text())["steps"] == 6001
+    for bad in ("lots", "0", "-5", "9" * 5000):
+        monkeypatch.setenv("CLMPC_MAX_SAMPLES", bad)
+        assert main(["run", "paper", "--quiet"]) == 2
+        assert "CLMPC_MAX_SAMPLES" in one_error_line(capsys.readouterr().err)
+
+
+def test_run_refuses_a_run_over_max_samples_before_building_it():
+    p = presets.load("paper")
+    with pytest.raises(SampleBudgetError, match="6,001 samples"):
+        run(p, max_samples=6000)
+    assert len(run(p.replace({"sim.duration": 1.0}), max_samples=101).trace) == 101
+
+
+PEAK_RSS = """
+import resource, sys
+from clmpc_app.cli import main
+code = main(sys.argv[1:])
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)   # KiB on Linux
+raise SystemExit(code)
+"""
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="ru_maxrss in KiB is Linux's")
+def test_a_streaming_run_holds_under_200_bytes_per_sample(tmp_path):
+    """Peak RSS of ``clmpc run --metrics --export`` at 50 001 and 350 001 samples: the
+    difference per sample stays under 200 bytes (what is left is the simulation's own time
+    and command tables, ~64 B). The kept trace of before grew by ~1.6 KB per sample."""
+    peaks = {}
+    for duration in (5, 35):
+        e = tmp_path / f"e{duration}.npz"
+        out = subprocess.run(
+            [sys.executable, "-c", PEAK_RSS, "run", "paper", "--set", "sim.dt=1e-4",
+             "--duration", str(duration), "--quiet", "--metrics", str(tmp_path / "m.json"),
+             "--export", str(e)], capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        peaks[duration] = int(out.stdout.split()[-1]) * 1024
+        assert len(np.load(e)["t"]) == duration * 10_000 + 1
+    per_sample = (peaks[35] - peaks[5]) / 300_000
+    assert per_sample < 200, f"{per_sample:.0f} B/sample, peaks {peaks}"
+
+
+def test_streamed_metrics_equal_the_batch_metrics_at_any_chunk_size():
+    """Online metrics over chunks of 97 and 1 samples equal metrics.compute on the kept
+    columns, for runs with a switch, a switch back (plant change) and a divergence."""
+    for name in ("paper", "plant_change", "baseline"):
+        p = presets.load("paper" if name == "baseline" else name).replace(
+            {"sim.duration": 70.0 if name == "plant_change" else 30.0})
+        if name == "baseline":      # W(0) = 0 held: diverges within 3 s
+            p = p.replace({"controller": "baseline"})
+        full = metrics.compute(run(p))
+        for chunk in (97, 1) if name == "baseline" else (97,):
+            online = metrics.Online(p)
+            result = run(p, trace=Trace(keep=False, sinks=[online.add], chunk_rows=chunk))
+            got = online.finish(result)
+            assert got.keys() == full.keys()
+            for key, value in full.items():
+                if key in ("wall_s", "realtime_factor", "qp_us_p50", "qp_us_p99"):
+                    continue
+                assert got[key] == pytest.approx(value, rel=1e-12, nan_ok=True), (name, key)
+        if name == "plant_change":
+            assert full["switch_back_times"] and full["rms_cmd_post"] is not None
+        if name == "baseline":
+            assert full["diverged"]
+
+
+def test_a_streaming_trace_keeps_no_columns_and_a_bounded_number_of_events():
+    seen = []
+    trace = Trace(keep=False, sinks=[lambda cols, ev: seen.append(len(cols["t"])), ],
+                  chunk_rows=1000)
+    result = run(presets.load("paper").replace({"sim.duration": 25.0}), trace=trace)
+    assert seen == [1000] * 2 + [501] and len(result.trace) == 2501
+    with pytest.raises(ValueError, match="streamed"):
+        result.columns  # noqa: B018
+    assert MAX_STREAM_EVENTS >= 1000 and len(trace.events) <= MAX_STREAM_EVENTS
