@@ -340,6 +340,8 @@ class Checkpoint:
         Index into :attr:`LessonRun.segments` of the run the step played in.
     index
         Row of that segment's columns at the last sample of the step (None if none).
+    record
+        That last sample itself (None if none).
     """
 
     step: int
@@ -348,6 +350,7 @@ class Checkpoint:
     t: float | None
     segment: int
     index: int | None
+    record: StepRecord | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass(slots=True)
@@ -385,20 +388,23 @@ RecordCallback = Callable[[StepRecord], None]
 class _Segment:
     """The run being played: its simulation and what a :class:`RunResult` needs."""
 
-    def __init__(self, params: Params) -> None:
+    def __init__(self, params: Params, trace: Trace) -> None:
         self.sim = Simulation(params)
-        self.trace = Trace()
+        self.trace = trace
+        self.samples = 0
         self.qp_us: list[float] = []
 
     def step(self) -> StepRecord:
         rec = self.sim.step()
         self.trace.append(rec)
-        if rec.qp_us > 0.0:
+        self.samples += 1
+        if self.trace.keep and rec.qp_us > 0.0:
             self.qp_us.append(rec.qp_us)
         return rec
 
     def result(self, interrupted: bool = False) -> RunResult:
         s = self.sim
+        self.trace.flush()
         return RunResult(s.params, self.trace, s.diverged, s.wall_s, s.qp_solves,
                          s.qp_failures, self.qp_us, interrupted)
 
@@ -409,10 +415,22 @@ def step_note(step: Step, n: int) -> str:
     return f"lesson step {step.number} of {n}: {first[:80]}"
 
 
+def sample_count(lesson: Lesson) -> int:
+    """Samples a headless run of ``lesson`` emits at most: every run it builds, in full."""
+    return sum(int(round(s.params["sim.duration"] / s.params["sim.dt"])) + 1
+               for s in lesson.steps if s.rebuild)
+
+
+def final_params(lesson: Lesson) -> Params:
+    """Parameters in force at the end of the lesson (what the last run's outputs describe)."""
+    return lesson.steps[-1].params
+
+
 def run(lesson: Lesson, on_record: RecordCallback | None = None,
         on_new_run: Callable[[Params], None] | None = None,
         progress: Callable[[int, int], None] | None = None,
-        stop_on_interrupt: bool = False) -> LessonRun:
+        stop_on_interrupt: bool = False, trace: Trace | None = None,
+        max_samples: int | None = None) -> LessonRun:
     """Play ``lesson`` headless: each step's values applied at the previous checkpoint.
 
     Parameters
@@ -428,7 +446,24 @@ def run(lesson: Lesson, on_record: RecordCallback | None = None,
         Called as ``progress(k, 1000)``, k growing with the steps done.
     stop_on_interrupt
         If True, KeyboardInterrupt ends the run early with ``interrupted = True``.
+    trace
+        Trace of the last run (the one ``--metrics`` and ``--export`` describe), e.g. a
+        streaming one; earlier runs then stream to nowhere (their events are kept). By
+        default every run keeps its columns.
+    max_samples
+        Refuse a lesson whose runs add up to more samples than this (:func:`sample_count`).
+
+    Raises
+    ------
+    ParamError
+        If the lesson is over ``max_samples``.
     """
+    total = sample_count(lesson)
+    if max_samples is not None and total > max_samples:
+        raise ParamError(f"lesson '{lesson.name}' has {total:,} samples over all its runs, "
+                         f"more than the sample budget of {max_samples:,}; raise sim.dt or "
+                         "shorten sim.duration")
+    last_build = max(s.number for s in lesson.steps if s.rebuild)
     segments: list[RunResult] = []
     checkpoints: list[Checkpoint] = []
     seg: _Segment | None = None
@@ -441,7 +476,9 @@ def run(lesson: Lesson, on_record: RecordCallback | None = None,
                     segments.append(seg.result())
                     if on_new_run is not None:
                         on_new_run(step.params)
-                seg = _Segment(step.params)
+                mine = trace if step.number == last_build and trace is not None else \
+                    Trace(keep=trace is None)
+                seg = _Segment(step.params, mine)
             elif step.set:
                 assert seg is not None
                 seg.sim.set_params(dict(step.set), source=f"lesson step {step.number}")
@@ -474,9 +511,9 @@ def _play(seg: _Segment, step: Step, segment: int,
             break
     if until is None:
         reached = last is not None and not seg.sim.diverged
-    index = len(seg.trace) - 1 if last is not None else None
+    index = seg.samples - 1 if last is not None else None
     return Checkpoint(step.number, until.text if until else "end", reached,
-                      last.t if last is not None else None, segment, index)
+                      last.t if last is not None else None, segment, index, last)
 
 
 def describe_run(run_: LessonRun) -> str:
