@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import queue
 import sys
 import uuid
 from collections.abc import Callable, Mapping, Sequence
@@ -172,7 +173,6 @@ class DaskBackend:
             import distributed
         except ImportError as exc:  # pragma: no cover - a dependency of clmpc
             raise SweepError(f"--scheduler needs dask[distributed]: {exc}") from None
-        self._distributed = distributed
         self.address = address
         try:
             self.client = distributed.Client(address, timeout=timeout, set_as_default=False)
@@ -182,6 +182,7 @@ class DaskBackend:
         self._start = dict(start)
         self._fn = fn
         self._futures: dict[Any, Batch] = {}
+        self._done: queue.Queue[Any] = queue.Queue()  # futures, as Dask finishes them
         self._token = uuid.uuid4().hex[:8]
         try:
             self._check_workers(timeout, warn)
@@ -225,16 +226,21 @@ class DaskBackend:
         key = f"clmpc-sweep-{batch.items[0][0]}-{self._token}-{uuid.uuid4().hex[:6]}"
         fut = self.client.submit(self._fn, self._start, batch.items, pure=False, key=key)
         self._futures[fut] = batch
+        fut.add_done_callback(self._done.put)
 
     def wait(self, timeout: float) -> list[Outcome]:
         if not self._futures:
             return []
         try:
-            done, _ = self._distributed.wait(list(self._futures), timeout=timeout,
-                                             return_when="FIRST_COMPLETED")
-        except TimeoutError:
+            done = [self._done.get(timeout=timeout)]
+        except queue.Empty:
             return []
-        return [self._outcome(fut) for fut in done]
+        while True:
+            try:
+                done.append(self._done.get_nowait())
+            except queue.Empty:
+                break
+        return [self._outcome(fut) for fut in done if fut in self._futures]
 
     def _outcome(self, fut: Any) -> Outcome:
         batch = self._futures.pop(fut)
