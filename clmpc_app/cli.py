@@ -13,7 +13,6 @@ import os
 import signal
 import sys
 import threading
-import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -34,6 +33,10 @@ class _Parser(argparse.ArgumentParser):
         raise UserError(f"{message} (see '{self.prog} --help')")
 
 
+#: Longest ``--set`` key looked up (the longest real one has 26 characters).
+MAX_KEY_CHARS = 100
+
+
 def parse_set(item: str) -> tuple[str, Any]:
     """Parse one ``--set KEY=VALUE``; VALUE is TOML, a bare word is a string."""
     if "=" not in item:
@@ -41,21 +44,15 @@ def parse_set(item: str) -> tuple[str, Any]:
     key, text = (s.strip() for s in item.split("=", 1))
     if not key:
         raise UserError(f"--set {item!r}: the key is empty")
+    if len(key) > MAX_KEY_CHARS:
+        raise UserError(f"--set: a key of {len(key):,} characters is no parameter (keys are "
+                        "dotted names like switch.eps_tol)")
     try:
         get_spec(key)
+        # Validated later, with the other values (cross-field rules), by Params.replace.
+        return key, presets.parse_value(text, key, validate=False)
     except ParamError as exc:
-        raise UserError(f"--set {key}: {exc}") from None
-    if not text:
-        raise UserError(f"--set {key}: the value is empty")
-    try:
-        value = tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        if text.replace("_", "").replace("-", "").isalnum():
-            value = text
-        else:
-            raise UserError(f"--set {key}={text}: not a TOML value (numbers like 0.05, lists "
-                            "like [1.0, 2.0], true/false, or a bare word)") from None
-    return key, value
+        raise UserError(f"--set {exc}") from None
 
 
 def apply_overrides(params: Params, sets: Sequence[str], duration: float | None) -> Params:

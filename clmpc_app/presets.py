@@ -27,9 +27,169 @@ from .core.params import (
     Params,
     _suggest,
     check_inside_run,
+    coerce,
 )
 
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+#: A preset name: 1-64 letters, digits, '-' or '_', starting with a letter or digit. Anchored
+#: with ``\A`` and ``\Z`` (not ``$``, which also matches before a trailing newline), so
+#: ``match`` and ``fullmatch`` agree.
+NAME_RE = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9_-]{0,63}\Z")
+
+#: Deepest nesting of arrays and inline tables in a preset or a value (the deepest valid
+#: value, ``plant.changes``, needs 3): checked before the parser runs, far below the depth at
+#: which Python's recursion limit would stop it (about 500).
+MAX_DEPTH = 16
+#: Longest bare token (number, key, word) in a preset or a value, in characters: Python
+#: refuses to convert integers of more than 4300 digits, and no valid value needs 30.
+MAX_TOKEN = 100
+#: Largest preset file, and longest value text, accepted.
+MAX_PRESET_BYTES = 1 << 20
+MAX_VALUE_CHARS = 100_000
+
+_SPECIAL = re.compile(r"[\[\]{}\"'#\n]")
+_LONG_TOKEN = re.compile(rf"[A-Za-z0-9_+.:-]{{{MAX_TOKEN + 1},}}")
+
+
+def check_limits(text: str, source: str = "preset") -> None:
+    """Refuse TOML text nested deeper than :data:`MAX_DEPTH` or with a bare token longer than
+    :data:`MAX_TOKEN` characters, before it reaches the parser.
+
+    One pass over ``text`` that skips strings and comments, so brackets or digits inside
+    them count for nothing.
+
+    Raises
+    ------
+    ParamError
+        Naming ``source`` and the line.
+    """
+    depth, line, pos, n = 0, 1, 0, len(text)
+    while pos < n:
+        m = _SPECIAL.search(text, pos)
+        end = n if m is None else m.start()
+        long = _LONG_TOKEN.search(text, pos, end)
+        if long is not None:
+            raise ParamError(f"{source}: line {line}: a number or word of "
+                             f"{long.end() - long.start():,} characters is too long (at most "
+                             f"{MAX_TOKEN})")
+        if m is None:
+            break
+        c, pos = m.group(), end + 1
+        if c == "\n":
+            line += 1
+        elif c == "#":
+            nl = text.find("\n", pos)
+            pos = n if nl < 0 else nl
+        elif c in "[{":
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise ParamError(f"{source}: line {line}: arrays or tables nested more than "
+                                 f"{MAX_DEPTH} deep")
+        elif c in "]}":
+            depth = max(depth - 1, 0)
+        else:
+            close = _string_end(text, end, c)
+            line += text.count("\n", end, close)
+            pos = close
+
+
+def _string_end(text: str, start: int, quote: str) -> int:
+    """Index just past the TOML string opening at ``start`` (or where it breaks off)."""
+    n = len(text)
+    if text.startswith(quote * 3, start):
+        j = start + 3
+        while True:
+            k = text.find(quote * 3, j)
+            if k < 0:
+                return n
+            if quote == '"' and _escaped(text, k, start):
+                j = k + 1
+                continue
+            e = k + 3
+            while e < n and e - k < 5 and text[e] == quote:  # up to two quotes end the content
+                e += 1
+            return e
+    nl = text.find("\n", start)
+    stop = n if nl < 0 else nl
+    j = start + 1
+    while True:
+        k = text.find(quote, j, stop)
+        if k < 0:
+            return stop                     # unterminated: the parser reports it
+        if quote == '"' and _escaped(text, k, start):
+            j = k + 1
+            continue
+        return k + 1
+
+
+def _escaped(text: str, k: int, start: int) -> bool:
+    b = k - 1
+    while b > start and text[b] == "\\":
+        b -= 1
+    return (k - 1 - b) % 2 == 1
+
+
+def parse_toml(text: str, source: str = "preset") -> dict[str, Any]:
+    """Parse a TOML document after :func:`check_limits`; every failure is a ParamError."""
+    check_limits(text, source)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParamError(f"{source}: TOML syntax error: {exc}") from None
+    except (RecursionError, ValueError) as exc:      # not reachable past check_limits
+        raise ParamError(f"{source}: cannot be parsed: {exc}") from None
+
+
+def parse_value(text: str, key: str | None = None, *, validate: bool = True) -> Any:
+    """One value as typed in ``--set KEY=VALUE`` or a dashboard text field.
+
+    ``text`` is a TOML value (``0.05``, ``[1.0, 2.0]``, ``true``, ``"text"``); a bare word
+    (letters, digits, ``-``, ``_``) is taken as a string. The same limits as a preset file
+    apply (:func:`check_limits`). With ``key`` (and ``validate``), the value is checked
+    against the parameter spec and returned in canonical form (:func:`coerce`).
+
+    Raises
+    ------
+    ParamError
+        One line naming ``key``: syntax, nesting, size, type or range.
+    """
+    where = key or "value"
+    text = text.strip()
+    if not text:
+        raise ParamError(f"{where}: the value is empty")
+    if len(text) > MAX_VALUE_CHARS:
+        raise ParamError(f"{where}: the value is {len(text):,} characters long (at most "
+                         f"{MAX_VALUE_CHARS:,})")
+    check_limits(text, where)
+    try:
+        doc = tomllib.loads(f"v = {text}")
+    except tomllib.TOMLDecodeError:
+        if not text.replace("_", "").replace("-", "").isalnum():
+            raise ParamError(f"{where}={text}: not a TOML value (numbers like 0.05, lists "
+                             "like [1.0, 2.0], true/false, or a bare word)") from None
+        value: Any = text
+    except (RecursionError, ValueError) as exc:
+        raise ParamError(f"{where}: cannot be parsed: {exc}") from None
+    else:
+        if list(doc) != ["v"]:
+            raise ParamError(f"{where}={text}: expected one value, not several lines")
+        value = doc["v"]
+    return coerce(key, value) if key is not None and validate else value
+
+
+def read_preset_file(path: Path, source: str) -> str:
+    """The text of a preset file: a regular file of at most :data:`MAX_PRESET_BYTES`, UTF-8."""
+    try:
+        if not path.is_file():
+            if not path.exists():
+                raise ParamError(f"{source} does not exist")
+            raise ParamError(f"{source} is not a regular file")
+        with path.open("rb") as fh:
+            data = fh.read(MAX_PRESET_BYTES + 1)
+        if len(data) > MAX_PRESET_BYTES:
+            raise ParamError(f"{source} is larger than {MAX_PRESET_BYTES // 1024} KiB")
+        return data.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParamError(f"{source} cannot be read: {exc}") from None
 
 
 def _builtin_root() -> Path:
@@ -87,11 +247,8 @@ def flatten(doc: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def from_toml(text: str, source: str = "preset") -> Params:
-    """Parse and validate a preset document."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamError(f"{source}: TOML syntax error: {exc}") from None
+    """Parse and validate a preset document (limits of :func:`check_limits` first)."""
+    doc = parse_toml(text, source)
     lesson = doc.pop("lesson", None)  # a lesson's steps: validated by lessons.parse below
     flat = flatten(doc)
     # With kind = "chirp" the default is no segments (docs/contracts.md).
@@ -115,19 +272,15 @@ def load(name_or_path: str) -> Params:
     if name_or_path.endswith(".toml") or os.sep in name_or_path or candidate.is_file():
         if candidate.suffix != ".toml":
             raise ParamError(f"preset file '{name_or_path}' must end in .toml")
-        try:
-            text = candidate.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise ParamError(f"preset file '{name_or_path}' does not exist") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ParamError(f"preset file '{name_or_path}' cannot be read: {exc}") from None
+        text = read_preset_file(candidate, f"preset file '{name_or_path}'")
         return from_toml(text, str(candidate))
     builtin = _builtin_root() / f"{name_or_path}.toml"
-    if NAME_RE.match(name_or_path) and builtin.is_file():
-        return from_toml(builtin.read_text(encoding="utf-8"), f"preset '{name_or_path}'")
+    if NAME_RE.fullmatch(name_or_path) and builtin.is_file():
+        return from_toml(read_preset_file(builtin, f"preset '{name_or_path}'"),
+                         f"preset '{name_or_path}'")
     user = user_dir() / f"{name_or_path}.toml"
-    if NAME_RE.match(name_or_path) and user.is_file():
-        return from_toml(user.read_text(encoding="utf-8"), str(user))
+    if NAME_RE.fullmatch(name_or_path) and user.is_file():
+        return from_toml(read_preset_file(user, str(user)), str(user))
     known = builtin_names() + user_names()
     raise ParamError(f"unknown preset '{name_or_path}'{_suggest(name_or_path, known)}; "
                      f"built-in presets: {', '.join(builtin_names())}")
@@ -181,7 +334,7 @@ def save_user(params: Params, name: str) -> Path:
     ParamError
         If the name is not a plain identifier (no paths) or is the name of a built-in preset.
     """
-    if not NAME_RE.match(name):
+    if not NAME_RE.fullmatch(name):
         raise ParamError(f"preset name {name!r} is not allowed; use 1-64 letters, digits, "
                          "'-' or '_', starting with a letter or digit")
     if name in builtin_names():

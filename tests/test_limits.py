@@ -130,3 +130,77 @@ def test_a_streaming_trace_keeps_no_columns_and_a_bounded_number_of_events():
     with pytest.raises(ValueError, match="streamed"):
         result.columns  # noqa: B018
     assert MAX_STREAM_EVENTS >= 1000 and len(trace.events) <= MAX_STREAM_EVENTS
+
+
+# ---------------------------------------------------------------------------- parsing limits
+DEEP = {depth: "[" * depth + "]" * depth for depth in (17, 500, 1000, 40_000)}
+
+
+@pytest.mark.parametrize("depth", sorted(DEEP))
+def test_deep_nesting_is_refused_in_set_and_in_files(depth, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "paper", "--set", f"plant.W={DEEP[depth]}"]) == 2
+    assert "nested more than 16 deep" in one_error_line(capsys.readouterr().err)
+    f = tmp_path / "deep.toml"
+    f.write_text(f"name = 'x'\n[plant]\nchanges = [{{ t = 1.0, W = {DEEP[depth]} }}]\n")
+    assert main(["run", str(f)]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "deep.toml: line 3: arrays or tables nested more than 16 deep" in line
+
+
+@pytest.mark.parametrize("text", ["9" * 4301, "9" * 100_000, "0x" + "f" * 5000,
+                                  "1" * 200 + ".5", "-" + "1_" * 3000 + "1"])
+def test_huge_numbers_are_refused_before_conversion(text, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "paper", "--set", f"sim.seed={text}"]) == 2
+    assert "characters is too long (at most 100)" in one_error_line(capsys.readouterr().err)
+    f = tmp_path / "big.toml"
+    f.write_text(f"[sim]\nseed = {text}\n")
+    assert main(["run", str(f)]) == 2
+    assert "big.toml: line 2: a number or word of" in one_error_line(capsys.readouterr().err)
+
+
+def test_values_at_the_limits_reach_the_spec_check(capsys):
+    """16 deep and 100 digits pass the limits; the parameter spec then refuses them as usual."""
+    assert main(["run", "paper", "--set", f"plant.W={'[' * 16}{']' * 16}"]) == 2
+    assert "plant.W: expected a list of 6 numbers" in one_error_line(capsys.readouterr().err)
+    assert main(["run", "paper", "--set", f"sim.seed={'9' * 100}"]) == 2
+    assert "sim.seed = 99999" in one_error_line(capsys.readouterr().err)
+
+
+def test_brackets_and_digits_inside_strings_and_comments_count_for_nothing():
+    text = ('name = "brackets [[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[ \\" [[[[[[[[[[[[[[[[[[["\n'
+            "description = '''" + "[" * 40 + "''' # " + "[" * 40 + " " + "7" * 5000 + "\n"
+            '[sim] # ' + "{" * 30 + "\n"
+            "duration = 62.0\n")
+    p = presets.from_toml(text)
+    assert p["name"].startswith("brackets [[[") and p["description"] == "[" * 40
+    assert p["sim.duration"] == 62.0
+    presets.check_limits('x = """ a \\""" [[[[[[[[[[[[[[[[[[[[ """')
+
+
+def test_parse_value_is_the_one_parser_of_value_text():
+    pv = presets.parse_value
+    assert pv("[1, 2.5]") == [1, 2.5] and pv("clmrac") == "clmrac" and pv(" true ") is True
+    assert pv("[0.8, 6.2, 2.2, -0.6, 0.01, 0.02]", "plant.W") == (0.8, 6.2, 2.2, -0.6, 0.01,
+                                                                    0.02)
+    for text, key, why in [("[" * 17 + "]" * 17, "plant.W", "nested more than 16 deep"),
+                           ("9" * 4301, "sim.seed", "too long"),
+                           ("1\nname = 'x'", "sim.dt", "expected one value"),
+                           ("[1,", "plant.W", "not a TOML value"),
+                           ("'heavy'", "plant.W", "plant.W: expected a list of 6"),
+                           ("", "sim.dt", "empty"),
+                           ("[" + "1," * 60_000 + "]", "plant.W", "characters long")]:
+        with pytest.raises(presets.ParamError, match=why):
+            pv(text, key)
+
+
+def test_preset_files_that_are_not_small_regular_files_are_refused(tmp_path, capsys):
+    big = tmp_path / "big.toml"
+    big.write_text("# " + "x" * (presets.MAX_PRESET_BYTES) + "\n")
+    assert main(["run", str(big)]) == 2
+    assert "larger than 1024 KiB" in one_error_line(capsys.readouterr().err)
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)                  # reading it would block forever
+    assert main(["run", str(fifo)]) == 2
+    assert "is not a regular file" in one_error_line(capsys.readouterr().err)
