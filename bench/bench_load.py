@@ -126,7 +126,8 @@ class WireClient:
 
     ``props[uuid]`` holds the latest properties of every GUI element (from its create message
     and every later ``GuiUpdateMessage``); ``types[uuid]`` its message type;
-    ``containers[uuid]`` the uuid of the folder, tab or panel it sits in;
+    ``containers[uuid]`` the uuid of the folder, tab or panel it sits in; ``values[uuid]`` the
+    value of an input (from its create message and every later update);
     ``notifications`` every notification shown to this client; ``seen`` counts the messages
     received by type.
 
@@ -151,6 +152,7 @@ class WireClient:
         self.props: dict[str, dict[str, Any]] = {}
         self.types: dict[str, str] = {}
         self.containers: dict[str, str | None] = {}
+        self.values: dict[str, Any] = {}
         self.notifications: list[dict[str, Any]] = []
         self.seen: Counter[str] = Counter()
         self.replayed = False
@@ -168,11 +170,16 @@ class WireClient:
         if kind == "ReplayDoneMessage":
             self.replayed = True
         elif kind == "GuiUpdateMessage" and uuid in self.props:
-            self.props[uuid].update(message.get("updates", {}))
+            updates = message.get("updates", {})
+            self.props[uuid].update(updates)
+            if "value" in updates:
+                self.values[uuid] = updates["value"]
         elif kind.startswith("Gui") and isinstance(message.get("props"), dict) and uuid:
             self.props[uuid] = dict(message["props"])
             self.types[uuid] = kind
             self.containers[uuid] = message.get("container_uuid")
+            if "value" in message:
+                self.values[uuid] = message["value"]
         elif kind == "NotificationShowMessage":
             self.notifications.append(dict(message.get("props", {})))
 

@@ -353,6 +353,7 @@ def test_record_toggle_feeds_and_closes_a_recorder(fresh: Dashboard, tmp_path: P
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     runner, panel = fresh.runner, fresh.panel
     monkeypatch.setattr(panel, "recorder_factory", FakeRecorder)
+    monkeypatch.setattr(panel, "record_dir", tmp_path)
     assert panel.start_recording(tmp_path / "s.rrd")
     rec = FakeRecorder.instances[-1]
     runner.step(3)
@@ -368,6 +369,8 @@ def test_record_toggle_feeds_and_closes_a_recorder(fresh: Dashboard, tmp_path: P
     assert runner.wait_applied() and len(rec.records) == 5
     assert not panel.start_recording(tmp_path / "s.txt")
     assert "cannot record" in panel.message.content and panel.record.value is False
+    assert not panel.start_recording(tmp_path.parent / "s.rrd")
+    assert "recordings are written to" in panel.message.content
 
 
 # ---------------------------------------------------------------- server lifecycle
@@ -417,9 +420,11 @@ def test_clmpc_serve_stops_on_signal_and_frees_its_port(sig: signal.Signals) -> 
             proc.wait()
 
 
-def test_record_toggle_with_the_rerun_recorder(fresh: Dashboard, tmp_path: Path) -> None:
+def test_record_toggle_with_the_rerun_recorder(fresh: Dashboard, tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
     recording = pytest.importorskip("clmpc_app.recording")
     runner, panel = fresh.runner, fresh.panel
+    monkeypatch.setattr(panel, "record_dir", tmp_path)
     path = tmp_path / "session.rrd"
     assert panel.start_recording(path)
     runner.step(50)

@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
@@ -27,6 +27,7 @@ from ..core.records import Event, StepRecord
 from ..runner import ParamsChanged, Rebuilt, Runner
 from . import recorder_link
 from .controls import Controls
+from .guard import OriginPolicy, UpdateGuard, parse_origin, start_server
 from .panel import Panel
 from .plots import Charts, Trace
 from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
@@ -53,8 +54,14 @@ class Dashboard:
     recorder, record_path
         A file recorder already writing ``record_path``, handed to the Record toggle; or
         only ``record_path``, the toggle's default file.
+    record_dir
+        The only folder the Record toggle writes to (default: the folder of
+        ``record_path``, else ``recordings/`` in the current folder).
     recorder_factory
         Builds the Record toggle's file recorders (a rerun recording by default).
+    allow_origins
+        Web origins allowed besides the dashboard's own (``--allow-origin``; see
+        :class:`~clmpc_app.dashboard.guard.OriginPolicy`).
     plot_hz
         Chart and status updates per second.
     scene_hz
@@ -67,23 +74,28 @@ class Dashboard:
 
     def __init__(self, runner: Runner, *, host: str = "127.0.0.1", port: int = 8080,
                  recorder: RunRecorder | None = None, record_path: Path | None = None,
+                 record_dir: Path | None = None,
                  recorder_factory: RecorderFactory = rerun_file_recorder,
+                 allow_origins: Iterable[str] = (),
                  plot_hz: float = 10.0, scene_hz: float = 30.0, slow_every: int = 4,
                  window_s: float = 20.0, points: int = 250) -> None:
         self.runner = runner
         self.session = Session(runner)
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
-        self.server = server = viser.ViserServer(host=host, port=port, label=TITLE,
-                                                 verbose=False)
+        self.origins = OriginPolicy(host, allow_origins)
+        self.server = server = start_server(self.origins, host=host, port=port, label=TITLE)
         refuse_share_requests(server)
         try:
-            self._build(runner, recorder, record_path, recorder_factory, window_s, points)
+            self.guard = UpdateGuard(server, self._refused_value)
+            self._build(runner, recorder, record_path, record_dir, recorder_factory,
+                        window_s, points)
         except BaseException:
             server.stop()
             raise
 
     def _build(self, runner: Runner, recorder: RunRecorder | None, record_path: Path | None,
-               recorder_factory: RecorderFactory, window_s: float, points: int) -> None:
+               record_dir: Path | None, recorder_factory: RecorderFactory, window_s: float,
+               points: int) -> None:
         server = self.server
         gui = server.gui
         gui.configure_theme(show_share_button=False, show_logo=False, control_width="large",
@@ -95,8 +107,8 @@ class Dashboard:
         self._events: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self._recorders: list[RunRecorder] = []
         self.panel = Panel(server, runner, self.session, self.attach_recorder, record_path,
-                           recorder_factory)
-        self.controls = Controls(gui, runner, self.panel.show_message)
+                           record_dir, recorder_factory)
+        self.controls = Controls(gui, runner, self.panel.show_message, self.guard.expect)
         charts_panel = gui.add_panel()
         with charts_panel.add_tab("Plots"):
             self.charts = Charts(gui, self.trace)
@@ -149,6 +161,15 @@ class Dashboard:
             unsubscribe()
         self.panel.stop_recording()
         self.server.stop()
+
+    def _refused_value(self, client_id: int, handle: object, reason: str) -> None:
+        """A value a browser sent was refused by the guard (viser's event loop)."""
+        panel = getattr(self, "panel", None)
+        if panel is None:
+            return
+        label = str(getattr(handle, "label", "") or "value")
+        panel.show_message("refused", f"refused: {label}: {reason}",
+                           self.server.get_clients().get(client_id))
 
     # ------------------------------------------------------------------ runner callbacks
     def _on_record(self, rec: StepRecord) -> None:
@@ -233,7 +254,7 @@ def exposure_warning(host: str) -> str | None:
 
 def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
           record: Path | None = None, rerun_port: int | None = None,
-          paused: bool = False) -> int:
+          paused: bool = False, allow_origins: Iterable[str] = ()) -> int:
     """Run the dashboard until SIGINT or SIGTERM (``clmpc serve``).
 
     Parameters
@@ -244,43 +265,82 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         Where to listen; anything but a loopback address exposes the controls to the
         network, which is warned about.
     record
-        Record the session to this .rrd file.
+        Record the session to this .rrd file; its folder is the one the Record toggle
+        writes to (else ``recordings/`` in the current folder).
     rerun_port
         Also serve a live rerun gRPC stream on this port.
     paused
         Start paused instead of playing at 1×.
+    allow_origins
+        Web origins allowed besides the dashboard's own (``--allow-origin``).
 
     Returns
     -------
     int
-        Exit status: 0 after a clean stop, 2 if the rerun stream cannot start.
+        Exit status: 0 after a clean stop, 2 for a bad origin or if a recording cannot
+        start.
     """
+    try:
+        allow = [parse_origin(o) for o in allow_origins]
+    except ValueError as exc:
+        print(f"error: --allow-origin {exc}", file=sys.stderr)
+        return 2
     warning = exposure_warning(host)
     if warning:
         print(warning, file=sys.stderr)
-    opened: list[Recorder] = []
     try:
-        file_rec = _open_recorder(record, None, params) if record is not None else None
-        if file_rec is not None:
-            opened.append(file_rec)
-        live = _open_recorder(None, rerun_port, params) if rerun_port is not None else None
-        if live is not None:
-            opened.append(live)
+        opened = _open_recorders(record, rerun_port, params)
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        for rec in opened:
-            rec.close()
         return 2
+    file_rec, live = opened
     runner = Runner(params, playing=not paused)
     try:
         dashboard = Dashboard(runner, host=host, port=port, recorder=file_rec,
-                              record_path=record)
+                              record_path=record, allow_origins=allow)
     except BaseException:
-        for rec in opened:
-            rec.close()
+        _close(opened)
         raise
     if live is not None:
         dashboard.attach_recorder(live)
+    with _until_signal() as stop:
+        try:
+            runner.start()
+            state = "paused" if paused else "playing at 1×"
+            print(f"clmpc dashboard: {dashboard.url}  ({state}; Ctrl+C to stop)", flush=True)
+            if live is not None:
+                print(f"rerun live stream: {live.connect_hint}", flush=True)
+            while not stop.wait(0.5):
+                pass
+        finally:
+            runner.stop()
+            dashboard.stop()
+            _close((None, live))
+    print("clmpc dashboard stopped", flush=True)
+    return 0
+
+
+def _open_recorders(record: Path | None, rerun_port: int | None,
+                    params: Params) -> tuple[Recorder | None, Recorder | None]:
+    """The file recorder and the live one that ``clmpc serve`` was asked for."""
+    file_rec = _open_recorder(record, None, params) if record is not None else None
+    try:
+        live = _open_recorder(None, rerun_port, params) if rerun_port is not None else None
+    except RuntimeError:
+        _close((file_rec, None))
+        raise
+    return file_rec, live
+
+
+def _close(recorders: tuple[Recorder | None, Recorder | None]) -> None:
+    for rec in recorders:
+        if rec is not None:
+            rec.close()
+
+
+@contextlib.contextmanager
+def _until_signal() -> Iterator[threading.Event]:
+    """An event set by SIGINT or SIGTERM while the block runs (handlers on the main thread)."""
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -291,22 +351,10 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
     try:
-        runner.start()
-        state = "paused" if paused else "playing at 1×"
-        print(f"clmpc dashboard: {dashboard.url}  ({state}; Ctrl+C to stop)", flush=True)
-        if live is not None:
-            print(f"rerun live stream: {live.connect_hint}", flush=True)
-        while not stop.wait(0.5):
-            pass
+        yield stop
     finally:
-        runner.stop()
-        dashboard.stop()
-        if live is not None:
-            live.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    print("clmpc dashboard stopped", flush=True)
-    return 0
 
 
 def _open_recorder(path: Path | None, port: int | None, params: Params) -> Recorder:

@@ -17,8 +17,11 @@ text                      (not shown: name and description belong to presets)
 ========================  ====================================================
 
 GUI callbacks run on viser's thread pool: they only read the widget and hand the value to
-the :class:`~clmpc_app.runner.Runner`, which validates it at once; a refused value is put
-back in the widget and reported through ``on_message``.
+the :class:`~clmpc_app.runner.Runner`, which validates it at once against the parameter spec;
+a refused value is put back in the widget and reported through ``on_message``. Before that,
+every value a browser sends has passed :class:`~clmpc_app.dashboard.guard.UpdateGuard` (the
+widget's type) and, for the list widgets, :func:`list_refusal` (size and nesting depth, so
+that a deep or huge TOML text is refused before it is parsed or stored).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ import viser
 
 from ..core.params import GROUPS, SPECS, ParamError, Params, ParamSpec
 from ..runner import Runner, UpdateResult
+from .guard import ValueCheck
 
 #: A slider is used only when its range has at most this many steps.
 SLIDER_MAX_STEPS = 2000
@@ -41,8 +45,15 @@ BASIS_LABELS = ("1", "φ", "p", "|φ|p", "|p|p", "φ³")
 ON_RESET = " (on Reset)"
 _SUB = "₀₁₂₃₄₅₆₇₈₉"
 
+#: Longest TOML text a list widget takes (characters), and its deepest nesting: a list of
+#: segments needs 2 levels, a list of plant changes 3 (``[{ t = 40, W = [...] }]``).
+MAX_LIST_TEXT = 65_536
+MAX_LIST_DEPTH = 4
+
 #: ``on_message(kind, text, client)``: kind is "refused" or "on_reset".
 MessageCallback = Callable[[str, str, "viser.ClientHandle | None"], None]
+#: Registers an extra check of the values a browser sends to a widget.
+ExpectCallback = Callable[[Any, ValueCheck], None]
 
 
 def control_label(spec: ParamSpec) -> str:
@@ -65,14 +76,54 @@ def format_list(spec: ParamSpec, value: Any) -> str:
     return "[" + ", ".join(items) + "]"
 
 
+def nesting_depth(text: str) -> int:
+    """Deepest nesting of ``[`` / ``{`` in TOML ``text`` (brackets inside strings ignored)."""
+    depth = deepest = 0
+    quote = ""
+    escaped = False
+    for ch in text:
+        if quote:
+            if escaped:
+                escaped = False
+            elif ch == "\\" and quote == '"':
+                escaped = True
+            elif ch == quote:
+                quote = ""
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
+def list_refusal(spec: ParamSpec, text: Any) -> str | None:
+    """Why the text sent to a list widget is refused before parsing, or None."""
+    if not isinstance(text, str):
+        return f"{spec.key}: expected TOML text, got {type(text).__name__}"
+    if len(text) > MAX_LIST_TEXT:
+        return (f"{spec.key}: the text has {len(text)} characters; at most {MAX_LIST_TEXT} "
+                "are accepted")
+    depth = nesting_depth(text)
+    if depth > MAX_LIST_DEPTH:
+        return (f"{spec.key}: the list is nested {depth} levels deep; at most "
+                f"{MAX_LIST_DEPTH} are accepted ({spec.allowed()})")
+    return None
+
+
 def parse_list(spec: ParamSpec, text: str) -> Any:
     """Read the TOML list typed into a ``segments`` or ``changes`` input.
 
     Raises
     ------
     ParamError
-        If the text is not a TOML value.
+        If the text is too long or too deep (:func:`list_refusal`) or not a TOML value.
     """
+    refusal = list_refusal(spec, text)
+    if refusal is not None:
+        raise ParamError(refusal)
     try:
         return tomllib.loads(f"v = {text.strip() or '[]'}")["v"]
     except tomllib.TOMLDecodeError as exc:
@@ -123,6 +174,21 @@ class _Control:
                                          hint=hint),)
 
     def read(self) -> Any:
+        """The widget's value as a parameter value.
+
+        Raises
+        ------
+        ParamError
+            If the widget holds something the spec's kind cannot take.
+        """
+        try:
+            return self._read()
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ParamError(f"{self.spec.key}: cannot read the widget value "
+                             f"({type(exc).__name__}: {exc}); allowed: "
+                             f"{self.spec.allowed()}") from None
+
+    def _read(self) -> Any:
         k = self.spec.kind
         if k == "vector":
             if len(self.handles) == 1:
@@ -151,6 +217,10 @@ class _Control:
             self.handles[0].value = value
 
 
+def _list_check(spec: ParamSpec) -> ValueCheck:
+    return lambda text: list_refusal(spec, text)
+
+
 def _finite(x: float | None) -> float | None:
     return x if x is not None and math.isfinite(x) else None
 
@@ -166,9 +236,13 @@ class Controls:
         Receives every accepted change.
     on_message
         Told about refused values and values that wait for Reset.
+    expect
+        Registers the size and depth check of the list widgets with the dashboard's
+        :class:`~clmpc_app.dashboard.guard.UpdateGuard` (None: not guarded).
     """
 
-    def __init__(self, gui: viser.GuiApi, runner: Runner, on_message: MessageCallback) -> None:
+    def __init__(self, gui: viser.GuiApi, runner: Runner, on_message: MessageCallback,
+                 expect: ExpectCallback | None = None) -> None:
         self._runner = runner
         self._on_message = on_message
         self._lock = threading.Lock()
@@ -187,6 +261,8 @@ class Controls:
                     control = _Control(gui, spec, params[spec.key])
                     for h in control.handles:
                         h.on_update(self._callback(control))
+                    if expect is not None and spec.kind in ("segments", "changes"):
+                        expect(control.handles[0], _list_check(spec))
                     self.controls[spec.key] = control
 
     def _callback(self, control: _Control) -> Callable[[viser.GuiEvent], None]:

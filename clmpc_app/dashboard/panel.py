@@ -23,7 +23,7 @@ from ..core.params import ParamError
 from ..core.records import MODE_NAMES, Event
 from ..runner import SPEED_FASTEST, Runner, Snapshot
 from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
-from .session import Session
+from .session import DEFAULT_RECORDINGS, Session, recording_target
 
 CURRENT = "(current)"
 _MODE_COLORS = {0: "#1c7ed6", 1: "#e8590c"}
@@ -114,13 +114,16 @@ class Panel:
         Subscribes a recorder to the run; returns the function that detaches it.
     record_path
         Default file of the Record toggle.
+    record_dir
+        The only folder the Record toggle writes to (default: the folder of
+        ``record_path``, else ``recordings/`` in the current folder, created when needed).
     recorder_factory
         Builds the Record toggle's file recorder.
     """
 
     def __init__(self, server: viser.ViserServer, runner: Runner, session: Session,
                  attach: Callable[[RunRecorder], Callable[[], None]],
-                 record_path: Path | None = None,
+                 record_path: Path | None = None, record_dir: Path | None = None,
                  recorder_factory: RecorderFactory = rerun_file_recorder) -> None:
         ignore_departed_client_warnings()
         self._attach = attach
@@ -128,6 +131,9 @@ class Panel:
         self.runner = runner
         self.session = session
         self.recorder_factory = recorder_factory
+        if record_dir is None:
+            record_dir = record_path.parent if record_path else Path.cwd() / DEFAULT_RECORDINGS
+        self.record_dir = record_dir.absolute()
         gui = server.gui
         snap = runner.snapshot()
         self.status = gui.add_markdown(status_text(snap))
@@ -159,10 +165,15 @@ class Panel:
                                           hint="Letters, digits, '-' or '_'; not a built-in.")
             self.save = gui.add_button("Save preset", hint="Save the current values as a user "
                                        f"preset in {presets.user_dir()}.")
-            default = record_path or Path.cwd() / "clmpc-session.rrd"
-            self.record_file = gui.add_text("Recording file", initial_value=str(default))
-            self.record = gui.add_checkbox("Record", initial_value=False,
-                                           hint="Record the session to the .rrd file (rerun).")
+            default = record_path or self.record_dir / "clmpc-session.rrd"
+            self.record_file = gui.add_text(
+                "Recording file", initial_value=str(default),
+                hint=f"A NAME.rrd file in {self.record_dir} (the only folder recordings go to).")
+            self.record = gui.add_checkbox(
+                "Record", initial_value=False,
+                hint="Record the session to the .rrd file (rerun). An existing file is never "
+                     "overwritten. Each Reset or preset load starts a new file next to it: "
+                     "NAME-run2.rrd, NAME-run3.rrd, …")
         with gui.add_folder("Events"):
             self.events = gui.add_html(_colored("switches, plant changes and parameter changes "
                                                 "appear here", _LEVEL_COLORS["INFO"]))
@@ -186,7 +197,7 @@ class Panel:
 
         @self.speed.on_update
         def _(event: viser.GuiEvent) -> None:
-            if event.client is not None:
+            if event.client is not None and self.speed.value in SPEED_OPTIONS:
                 r.set_speed(SPEEDS[SPEED_OPTIONS.index(self.speed.value)])
 
         @self.preset.on_update
@@ -199,7 +210,7 @@ class Panel:
             if event.client is None:
                 return
             if self.record.value:
-                self.start_recording(Path(self.record_file.value), event.client)
+                self.start_recording(self.record_file.value, event.client)
             else:
                 self.stop_recording()
 
@@ -238,7 +249,7 @@ class Panel:
         """Load the listed preset ``name`` (the Preset dropdown); False if refused."""
         try:
             self.session.load_preset(name)
-        except ParamError as exc:
+        except (ParamError, OSError) as exc:
             self.show_message("refused", f"preset not loaded: {exc}", client)
             self.sync_preset(self.runner.params["name"])
             return False
@@ -259,20 +270,25 @@ class Panel:
         return path
 
     # ------------------------------------------------------------------ recording
-    def start_recording(self, path: Path, client: viser.ClientHandle | None = None) -> bool:
-        """Record every following step to ``path`` (rerun .rrd); False if impossible.
+    def start_recording(self, path: Path | str,
+                        client: viser.ClientHandle | None = None) -> bool:
+        """Record every following step to ``path`` (rerun .rrd); False if refused.
 
-        An existing file is never overwritten: a numbered sibling is used instead.
+        ``path`` must be a ``NAME.rrd`` in :attr:`record_dir` (see
+        :func:`~clmpc_app.dashboard.session.recording_target`). An existing file is never
+        overwritten: a numbered sibling is used instead.
         """
         with self._record_lock:
             if self._recorder is not None:
                 return True
-            if path.suffix.lower() != ".rrd" or not path.parent.is_dir():
-                self.show_message("refused", f"cannot record to {path}: need a .rrd file in "
-                                  "an existing folder", client)
+            try:
+                target = recording_target(str(path), self.record_dir)
+                self.record_dir.mkdir(parents=True, exist_ok=True)
+            except (ParamError, OSError) as exc:
+                self.show_message("refused", f"{exc}", client)
                 self.record.value = False
                 return False
-            path = unused_path(path)
+            path = unused_path(target)
             try:
                 rec = self.recorder_factory(path, self.runner.params)
             except Exception as exc:  # missing module, rerun or disk errors

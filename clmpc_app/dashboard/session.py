@@ -1,10 +1,12 @@
-"""What the dashboard does with whole parameter sets: presets, the plant-change demo, saving.
+"""What the dashboard does with whole parameter sets and files: presets, the plant-change
+demo, saving, where recordings go.
 
 The :class:`~clmpc_app.runner.Runner` only knows parameters; this module knows where they
-come from. Every choice a browser makes is checked here, on the server, whatever the widget
-offered: a preset is loaded only if it is one of the listed names (built-in or saved user
-presets, never a path), and a preset is saved only under a plain name in the user-preset
-folder (:func:`clmpc_app.presets.user_dir`).
+come from and where files go. Every choice a browser makes is checked here, on the server,
+whatever the widget offered: a preset is loaded only if it is one of the listed names
+(built-in or saved user presets, never a path), a preset is saved only under a plain name in
+the user-preset folder (:func:`clmpc_app.presets.user_dir`), and a recording is written only
+into the recordings folder (:func:`recording_target`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,39 @@ from ..runner import Runner
 
 #: A preset name: what the Preset dropdown lists and the save box accepts (whole string).
 PRESET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+
+
+#: Where the Record toggle writes when ``clmpc serve`` was given no ``--record`` file.
+DEFAULT_RECORDINGS = "recordings"
+#: Suffix of the file a recording is written to until it is closed (clmpc_app.recording).
+PARTIAL_SUFFIX = ".partial.rrd"
+
+
+def recording_target(text: str, folder: Path) -> Path:
+    """The file a recording typed as ``text`` goes to, confined to ``folder``.
+
+    ``text`` is a file name (``session.rrd``) or a path whose folder is ``folder`` itself.
+
+    Raises
+    ------
+    ParamError
+        If the name does not end in ``.rrd``, names a hidden or partial file or a link, or
+        the file would not be directly inside ``folder``.
+    """
+    name = str(text).strip()
+    where = f"recordings are written to {folder} only, as NAME.rrd"
+    if not name or len(name) > 4096 or "\0" in name:
+        raise ParamError(f"cannot record to {shorten(name)}: {where}")
+    path = Path(name).expanduser()
+    if not path.is_absolute():
+        path = folder / path
+    base = path.name
+    if not base.lower().endswith(".rrd") or base.startswith(".") or \
+            base.lower().endswith(PARTIAL_SUFFIX):
+        raise ParamError(f"cannot record to {shorten(name)}: {where}")
+    if path.is_symlink() or path.parent.resolve() != folder.resolve():
+        raise ParamError(f"cannot record to {shorten(name)}: {where}")
+    return folder / base
 
 
 def shorten(text: str, limit: int = 80) -> str:

@@ -1,0 +1,357 @@
+"""What the dashboard accepts from the network: who may connect, and which widget values.
+
+Two checks sit in front of viser 1.1.1, which has neither (docs/dashboard-security.md):
+
+- :class:`OriginPolicy`, applied to every HTTP request and websocket handshake before viser
+  sees it: a browser's request carries the ``Origin`` of the page that makes it, and only
+  this dashboard's own origin (plus ``--allow-origin`` values) may connect. Any web page the
+  user visits could otherwise open ``ws://127.0.0.1:8080`` from the user's browser and get
+  the whole state and the controls. The ``Host`` header is checked too (a DNS-rebinding page
+  sends its own host name). A refused request gets ``403`` before any state is sent, and is
+  logged on stderr.
+- :class:`UpdateGuard`, applied to every ``GuiUpdateMessage`` a client sends, before viser
+  casts and stores the value: only ``value`` may be set, with the type the widget holds
+  (a float slider takes a finite number, an int one an integral number, a checkbox a
+  boolean, a dropdown one of its own options, a text box a bounded string, a vector its
+  length of finite numbers) and whatever extra check the dashboard registered for the
+  widget. A refused value never reaches viser's state, so no other client and no client
+  that connects later sees it; the sender is told and its widget is set back.
+
+viser has no hook for either, so this module is the one place that reaches into its private
+parts (``ViserServer._websock_server``, the handler table, handle state); :func:`start_server`
+refuses to serve if a hook cannot be installed, and the tests check both with real clients.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import socket
+import sys
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from typing import Any
+from urllib.parse import urlsplit
+
+import viser
+from viser import _messages
+
+#: The hosts that mean "this machine, loopback only".
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+#: Listening on these means every interface.
+WILDCARD_HOSTS = ("", "0.0.0.0", "::")
+#: Longest string a text widget accepts from a client (characters).
+MAX_TEXT = 100_000
+#: Distinct refused origins logged one by one; further ones are only counted.
+_MAX_LOGGED = 64
+
+
+def _shorten(value: Any, limit: int = 120) -> str:
+    """``repr(value)`` cut to ``limit`` characters with "…" (for messages and the log)."""
+    shown = repr(value)
+    return shown if len(shown) <= limit else shown[:limit - 1] + "…"
+
+
+def _netloc(host: str, port: int) -> str:
+    host = host.lower()
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+def parse_origin(text: str) -> str:
+    """Normalize an origin given by the user (``--allow-origin``): ``scheme://host:port``.
+
+    Raises
+    ------
+    ValueError
+        If ``text`` is not an ``http`` or ``https`` origin without path, query or user.
+    """
+    parts = urlsplit(text.strip())
+    try:
+        port = parts.port
+    except ValueError:
+        port = -1
+    if parts.scheme not in ("http", "https") or not parts.hostname or port == -1 or \
+            parts.path not in ("", "/") or parts.query or parts.fragment or parts.username:
+        raise ValueError(f"{_shorten(text)} is not an origin; expected e.g. "
+                         "http://myhost:8080 or https://proxy.example")
+    default = 443 if parts.scheme == "https" else 80
+    return f"{parts.scheme}://{_netloc(parts.hostname, port or default)}"
+
+
+@dataclass
+class OriginPolicy:
+    """Which ``Origin`` and ``Host`` headers the dashboard accepts.
+
+    Parameters
+    ----------
+    host
+        The address the server listens on.
+    allow
+        Extra origins (``--allow-origin``), e.g. ``https://proxy.example``.
+    log
+        Where refusals are written (one line each; stderr by default).
+
+    Attributes
+    ----------
+    port
+        The port the server listens on; None until it is known, and then every request is
+        refused (the policy fails closed).
+    refused
+        Requests refused so far.
+    """
+
+    host: str
+    allow: Iterable[str] = ()
+    log: Callable[[str], None] = field(default=lambda line: print(line, file=sys.stderr))
+    port: int | None = None
+    refused: int = 0
+    _extra: tuple[str, ...] = field(init=False, default=())
+    _logged: set[str] = field(init=False, default_factory=set)
+    _lock: threading.Lock = field(init=False, default_factory=threading.Lock)
+
+    def __post_init__(self) -> None:
+        self._extra = tuple(dict.fromkeys(parse_origin(o) for o in self.allow))
+
+    def hostnames(self) -> tuple[str, ...]:
+        """Names under which a browser reaches this server as itself."""
+        host = self.host.lower().strip("[]")
+        if host == "localhost":
+            return LOOPBACK_HOSTS
+        if host in LOOPBACK_HOSTS:
+            return (host, "localhost")
+        if host not in WILDCARD_HOSTS:
+            return (host,)
+        names = [*LOOPBACK_HOSTS, socket.gethostname().lower(), socket.getfqdn().lower()]
+        with contextlib.suppress(OSError):
+            names += socket.gethostbyname_ex(socket.gethostname())[2]
+        return tuple(dict.fromkeys(names))
+
+    def origins(self) -> tuple[str, ...]:
+        """Every accepted ``Origin``: this server's own, then the ``--allow-origin`` ones."""
+        if self.port is None:
+            return self._extra
+        own = tuple(f"http://{_netloc(h, self.port)}" for h in self.hostnames())
+        return own + self._extra
+
+    def hosts(self) -> tuple[str, ...]:
+        """Every accepted ``Host`` header: ``host:port``, or ``host`` for a default port."""
+        out: list[str] = []
+        for origin in self.origins():
+            parts = urlsplit(origin)
+            out.append(parts.netloc)
+            if parts.port == (443 if parts.scheme == "https" else 80):
+                out.append(parts.netloc.rsplit(":", 1)[0])
+        return tuple(out)
+
+    def refusal(self, origin: str | None, host: str | None) -> str | None:
+        """Why a request with these headers is refused, or None if it is accepted.
+
+        A request without ``Origin`` does not come from a web page (browsers send it on
+        every websocket handshake and every cross-origin request) and is accepted if its
+        ``Host`` is.
+        """
+        if self.port is None:
+            return "the server is still starting"
+        if host is not None and _normal_host(host) not in self.hosts():
+            return f"Host {_shorten(host)} is not this dashboard's"
+        if origin is not None:
+            try:
+                normal = parse_origin(origin)
+            except ValueError:
+                return f"Origin {_shorten(origin)} is not an origin"
+            if normal not in self.origins():
+                return f"Origin {_shorten(origin)} is not this dashboard's"
+        return None
+
+    def check(self, origin: str | None, host: str | None, what: str) -> bool:
+        """Apply :meth:`refusal`; log a refusal (rate-limited) and return False for it."""
+        reason = self.refusal(origin, host)
+        if reason is None:
+            return True
+        with self._lock:
+            self.refused += 1
+            key = f"{origin}|{host}"
+            first = key not in self._logged and len(self._logged) < _MAX_LOGGED
+            if first:
+                self._logged.add(key)
+            count = self.refused
+        if first or count % 100 == 0:
+            self.log(f"clmpc dashboard: refused a {what}: {reason} (accepted: "
+                     f"{', '.join(self.origins())}; add others with --allow-origin); "
+                     f"{count} refused so far")
+        return False
+
+
+def _normal_host(host: str) -> str:
+    """``Host`` header in lower case, as ``host:port`` or ``host`` (no port given)."""
+    parts = urlsplit(f"//{host.strip()}")
+    try:
+        port = parts.port
+    except ValueError:
+        return host
+    name = parts.hostname or ""
+    if port is None:
+        return f"[{name}]" if ":" in name else name
+    return _netloc(name, port)
+
+
+def _guarded_process_request(policy: OriginPolicy,
+                             inner: Callable[..., Any] | None) -> Callable[..., Any]:
+    def process_request(connection: Any, request: Any) -> Any:
+        headers = request.headers
+        websocket = str(headers.get("Upgrade", "")).lower() == "websocket"
+        what = "websocket connection" if websocket else f"HTTP request for {request.path}"
+        if not policy.check(headers.get("Origin"), headers.get("Host"), what):
+            return connection.respond(HTTPStatus.FORBIDDEN,
+                                      "403 Forbidden: this origin may not use the dashboard\n")
+        return inner(connection, request) if inner is not None else None
+
+    return process_request
+
+
+_SERVE_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _origin_checked_serve(policy: OriginPolicy) -> Iterator[list[bool]]:
+    """While active, viser's ``websockets.asyncio.server.serve`` calls get the policy.
+
+    viser starts its websockets server on its own thread inside ``ViserServer()``, passing
+    its static-file handler as ``process_request``; the wrapper puts the policy in front of
+    it. Yields a list that is non-empty once the wrapper was used.
+    """
+    import websockets.asyncio.server as ws_server
+
+    used: list[bool] = []
+    original = ws_server.serve
+
+    def serve(handler: Any, *args: Any, **kwargs: Any) -> Any:
+        kwargs["process_request"] = _guarded_process_request(
+            policy, kwargs.get("process_request"))
+        used.append(True)
+        return original(handler, *args, **kwargs)
+
+    with _SERVE_LOCK:
+        ws_server.serve = serve  # type: ignore[assignment,misc]
+        try:
+            yield used
+        finally:
+            ws_server.serve = original  # type: ignore[misc]
+
+
+def start_server(policy: OriginPolicy, *, host: str, port: int,
+                 label: str) -> viser.ViserServer:
+    """A :class:`viser.ViserServer` that applies ``policy`` to every request.
+
+    Raises
+    ------
+    RuntimeError
+        If the policy cannot be installed (another viser version): nothing is served.
+    """
+    with _origin_checked_serve(policy) as used:
+        server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    policy.port = server.get_port()
+    if not used:
+        server.stop()
+        raise RuntimeError(f"cannot install the origin check into viser {viser.__version__}; "
+                           "refusing to serve without it")
+    return server
+
+
+# ---------------------------------------------------------------------- widget values
+#: An extra check of a widget's incoming value: the reason to refuse it, or None.
+ValueCheck = Callable[[Any], str | None]
+#: Told about a refused value: ``on_refused(client_id, handle, reason)``.
+RefusalCallback = Callable[[int, Any, str], None]
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def type_refusal(current: Any, value: Any, options: tuple[str, ...] | None = None) -> str | None:
+    """Why ``value`` cannot replace a widget value ``current`` (same type rules), or None."""
+    if isinstance(current, bool):
+        ok = isinstance(value, bool)
+        want = "true or false"
+    elif isinstance(current, int):
+        ok = _is_number(value) and float(value).is_integer()
+        want = "an integer"
+    elif isinstance(current, float):
+        ok = _is_number(value)
+        want = "a finite number"
+    elif isinstance(current, str):
+        ok = isinstance(value, str) and len(value) <= MAX_TEXT
+        want = f"a string of at most {MAX_TEXT} characters"
+        if ok and options is not None and value not in options:
+            return f"{_shorten(value)} is not one of the options"
+    elif isinstance(current, tuple):
+        ok = isinstance(value, list | tuple) and len(value) == len(current) and all(
+            type_refusal(c, v) is None for c, v in zip(current, value, strict=True))
+        want = f"a list of {len(current)} values like {current!r}"
+    else:
+        return f"this widget takes no value from a browser ({type(current).__name__})"
+    if ok:
+        return None
+    return f"expected {want}, got {_shorten(value)}"
+
+
+class UpdateGuard:
+    """Checks every ``GuiUpdateMessage`` before viser applies it (module docstring).
+
+    Parameters
+    ----------
+    server
+        The viser server whose incoming GUI updates are guarded.
+    on_refused
+        Told about each refused value (on viser's event loop: keep it short).
+    """
+
+    def __init__(self, server: viser.ViserServer, on_refused: RefusalCallback) -> None:
+        self._server = server
+        self._on_refused = on_refused
+        self._checks: dict[str, ValueCheck] = {}
+        self.refused = 0
+        ws = server._websock_server
+        original = server.gui._handle_gui_updates
+        handlers = ws._incoming_handlers.get(_messages.GuiUpdateMessage, [])
+        if original not in handlers:
+            raise RuntimeError(f"cannot guard the GUI updates of viser {viser.__version__}")
+        self._original = original
+
+        async def guarded(client_id: int, message: _messages.GuiUpdateMessage) -> None:
+            if self._admit(client_id, message):
+                await original(client_id, message)
+
+        handlers[handlers.index(original)] = guarded
+
+    def expect(self, handle: Any, check: ValueCheck) -> None:
+        """Also apply ``check`` to the values sent to ``handle``."""
+        self._checks[handle._impl.uuid] = check
+
+    def _admit(self, client_id: int, message: _messages.GuiUpdateMessage) -> bool:
+        handle = self._server.gui._gui_input_handle_from_uuid.get(message.uuid)
+        if handle is None:
+            return True  # viser ignores it
+        updates = message.updates
+        if not isinstance(updates, dict) or set(updates) != {"value"}:
+            reason = "only the value of a widget may be set"
+        elif handle._impl.is_button:
+            reason = None if updates["value"] is True else "a button takes only a press"
+        else:
+            options = getattr(handle, "options", None)
+            reason = type_refusal(handle.value, updates["value"],
+                                  tuple(options) if options is not None else None)
+            check = self._checks.get(message.uuid)
+            if reason is None and check is not None:
+                reason = check(updates["value"])
+        if reason is None:
+            return True
+        self.refused += 1
+        if not handle._impl.is_button:  # put the value in use back in the sender's widget
+            self._server._websock_server.queue_message(
+                _messages.GuiUpdateMessage(message.uuid, {"value": handle.value}))
+        self._on_refused(client_id, handle, reason)
+        return False

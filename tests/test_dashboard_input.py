@@ -1,0 +1,239 @@
+"""Server-side enforcement of every choice a browser makes, over a real websocket.
+
+A plain websocket client speaking viser's protocol (``bench/bench_load.py``'s WireClient)
+sends what a crafted page could: values of the wrong type, options that are not offered, a
+preset path, a recording path outside the recordings folder, deep or huge TOML. Each is
+refused visibly (the panel's message line), never with a traceback, changes nothing in the
+run, and a browser that connects afterwards sees the values in use.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from helpers import bench_module, free_port
+
+from clmpc_app import presets
+from clmpc_app.core.params import SPEC_BY_KEY, ParamError
+from clmpc_app.dashboard import Dashboard
+from clmpc_app.dashboard.controls import MAX_LIST_TEXT, format_list
+from clmpc_app.dashboard.session import recording_target
+from clmpc_app.runner import Runner
+
+bench_load = bench_module("bench_load")
+
+
+def wait_for(pred: Callable[[], Any], timeout: float = 5.0) -> Any:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = pred()
+        if value or time.monotonic() > deadline:
+            return value
+        time.sleep(0.01)
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]:
+    out = {name: tmp_path_factory.mktemp(name) for name in ("presets", "recordings",
+                                                              "outside")}
+    os.environ["CLMPC_PRESET_DIR"] = str(out["presets"])
+    yield out
+    os.environ.pop("CLMPC_PRESET_DIR", None)
+
+
+@pytest.fixture(scope="module")
+def dash(folders: dict[str, Path]) -> Iterator[Dashboard]:
+    runner = Runner(presets.load("paper")).start()
+    d = Dashboard(runner, port=free_port(), record_dir=folders["recordings"])
+    yield d
+    runner.stop()
+    d.stop()
+
+
+@pytest.fixture
+def client(dash: Dashboard) -> Iterator[Any]:
+    dash.panel.message.content = ""
+    with bench_load.capture_faults() as faults, bench_load.WireClient(dash.url) as c:
+        yield c
+    assert faults == [], faults  # no traceback, no warning, nothing on stderr
+
+
+def uuid(client: Any, label: str) -> str:
+    (found,) = [u for u, p in client.props.items() if p.get("label") == label and
+                client.types[u] != "GuiFolderMessage"]
+    return found
+
+
+def control_label(dash: Dashboard, key: str) -> str:
+    return str(dash.controls.controls[key].handles[0].label)
+
+
+def send(client: Any, target: str, value: Any, **extra: Any) -> None:
+    client.send("GuiUpdateMessage", uuid=target, updates={"value": value, **extra})
+
+
+def refused_after(dash: Dashboard, n: int, before: int) -> bool:
+    return wait_for(lambda: dash.guard.refused >= before + n)
+
+
+@pytest.mark.parametrize(("key", "values"), [
+    ("adaptive.gamma_w", ["abc", None, [1.0], True, math.nan, math.inf, {"x": 1}]),
+    ("mpc.horizon", [math.nan, math.inf, -math.inf, 2.5, "3", None]),
+    ("mpc.max_iter", [math.nan, math.inf, "4000", [4000]]),
+    ("limits.saturate", ["false", 0, None]),
+    ("controller", ["evil", 1, None]),
+    ("sim.x0", [["a", 1.0], [1.0], None, [math.nan, 0.0], "1, 2"]),
+])
+def test_a_value_of_the_wrong_type_is_refused_visibly(dash: Dashboard, client: Any, key: str,
+                                                      values: list[Any]) -> None:
+    target = uuid(client, control_label(dash, key))
+    before, params = dash.guard.refused, dash.runner.params
+    shown = dash.controls.controls[key].handles[0].value
+    for value in values:
+        send(client, target, value)
+    assert refused_after(dash, len(values), before), dash.guard.refused - before
+    assert dash.runner.params == params
+    assert dash.controls.controls[key].handles[0].value == shown  # viser never stored it
+    assert wait_for(lambda: "refused" in dash.panel.message.content)
+    assert SPEC_BY_KEY[key].symbol in dash.panel.message.content
+    # the sender's widget is set back to the value in use
+    assert client.pump(lambda c: c.values[target] == pytest.approx(shown), 5.0)
+    with bench_load.WireClient(dash.url) as late:  # and a new browser sees that value
+        assert late.values[uuid(late, control_label(dash, key))] == pytest.approx(
+            shown)
+
+
+def test_only_a_value_may_be_set_and_buttons_only_pressed(dash: Dashboard, client: Any) -> None:
+    slider = uuid(client, control_label(dash, "adaptive.gamma_w"))
+    before, generation = dash.guard.refused, dash.runner.snapshot().generation
+    send(client, slider, 3.0, label="hijacked")
+    client.send("GuiUpdateMessage", uuid=slider, updates={"label": "hijacked"})
+    client.send("GuiUpdateMessage", uuid=slider, updates=[1, 2])
+    send(client, client.button("Reset"), False)
+    send(client, uuid(client, "Speed"), "11×")
+    assert refused_after(dash, 5, before)
+    assert dash.runner.params["adaptive.gamma_w"] == 6.0
+    assert dash.runner.snapshot().generation == generation and dash.runner.snapshot().speed == 1.0
+    assert dash.controls.controls["adaptive.gamma_w"].handles[0].label == control_label(
+        dash, "adaptive.gamma_w")
+
+
+def test_a_valid_value_still_reaches_the_simulation(dash: Dashboard, client: Any) -> None:
+    send(client, uuid(client, control_label(dash, "adaptive.gamma_w")), 4)  # int to a float
+    assert wait_for(lambda: dash.runner.params["adaptive.gamma_w"] == 4.0)
+    dash.session.load_preset("paper")
+
+
+@pytest.mark.parametrize("text", [
+    "[" * 600 + "]" * 600,                                   # RecursionError in tomllib
+    "[[5, 10, [[[[[[30]]]]]]]]",                             # deeper than a list needs
+    "[" + "[5.0, 10.0, 30.0], " * (MAX_LIST_TEXT // 18) + "]",  # over the size limit
+    "x" * 200_000,                                           # over any text limit
+])
+def test_deep_or_huge_toml_is_refused_before_it_is_stored(dash: Dashboard, client: Any,
+                                                          text: str) -> None:
+    spec = SPEC_BY_KEY["command.segments"]
+    label = control_label(dash, spec.key)
+    target = uuid(client, label)
+    accepted = format_list(spec, dash.runner.params[spec.key])
+    before = dash.guard.refused
+    send(client, target, text)
+    assert refused_after(dash, 1, before)
+    assert dash.controls.controls[spec.key].handles[0].value == accepted
+    assert wait_for(lambda: "refused" in dash.panel.message.content)
+    assert client.pump(lambda c: c.values[target] == accepted, 5.0)
+    with bench_load.WireClient(dash.url) as late:
+        assert late.values[uuid(late, label)] == accepted
+
+
+def test_malformed_toml_is_refused_and_the_widget_restored(dash: Dashboard, client: Any) -> None:
+    spec = SPEC_BY_KEY["plant.changes"]
+    label = control_label(dash, spec.key)
+    target = uuid(client, label)
+    accepted = format_list(spec, dash.runner.params[spec.key])
+    send(client, target, "[{ t = 40, W = [1, 2")  # passes the guard, not the parser
+    assert wait_for(lambda: "cannot read" in dash.panel.message.content)
+    assert dash.runner.params[spec.key] == presets.load("paper")[spec.key]
+    assert wait_for(lambda: dash.controls.controls[spec.key].handles[0].value == accepted)
+    with bench_load.WireClient(dash.url) as late:
+        assert late.values[uuid(late, label)] == accepted
+
+
+def test_an_unlisted_preset_path_is_refused(dash: Dashboard, client: Any,
+                                            folders: dict[str, Path]) -> None:
+    evil = folders["outside"] / "evil.toml"
+    evil.write_text('name = "evil"\n[adaptive]\ngamma_w = 1.0\n')
+    assert presets.load(str(evil))["name"] == "evil"  # loadable, were it allowed
+    target = uuid(client, "Preset")
+    before, generation = dash.guard.refused, dash.runner.snapshot().generation
+    for value in (str(evil), "../outside/evil", "paper\n", "evil"):
+        send(client, target, value)
+    assert refused_after(dash, 4, before)
+    # and without the guard (a callback that was handed the value anyway)
+    assert not dash.panel.load_preset(str(evil))
+    assert "not one of the listed presets" in dash.panel.message.content
+    time.sleep(0.2)
+    assert dash.runner.params["name"] == "paper"
+    assert dash.runner.snapshot().generation == generation
+    other = next(n for n in presets.builtin_names() if n != "paper")
+    send(client, target, other)  # a listed one loads
+    assert wait_for(lambda: dash.runner.params["name"] == other)
+    assert dash.runner.snapshot().generation == generation + 1 or dash.runner.wait_applied()
+    dash.session.load_preset("paper")
+
+
+def test_a_recording_outside_the_recordings_folder_is_refused(
+        dash: Dashboard, client: Any, folders: dict[str, Path]) -> None:
+    outside, inside = folders["outside"], folders["recordings"]
+    file_box, toggle = uuid(client, "Recording file"), uuid(client, "Record")
+    link = inside / "link.rrd"
+    link.symlink_to(outside / "target.rrd")
+    for text in (str(outside / "x.rrd"), f"{inside}/../outside/x.rrd", "../x.rrd",
+                 "sub/x.rrd", "x.txt", ".hidden.rrd", "x.partial.rrd", "link.rrd", ""):
+        send(client, file_box, text)
+        assert wait_for(lambda t=text: dash.panel.record_file.value == t)
+        send(client, toggle, True)
+        assert wait_for(lambda: "recordings are written to" in dash.panel.message.content), \
+            text
+        assert wait_for(lambda: dash.panel.record.value is False) and dash.panel.recorder is None
+        dash.panel.message.content = ""
+    assert not [p for p in outside.iterdir() if p.suffix == ".rrd"]
+    assert not (outside / "target.rrd").exists()
+    assert client.pump(lambda c: c.values[toggle] is False, 5.0)
+    send(client, file_box, "ok.rrd")
+    assert wait_for(lambda: dash.panel.record_file.value == "ok.rrd")
+    send(client, toggle, True)
+    assert wait_for(lambda: dash.panel.recorder is not None)
+    dash.panel.stop_recording()
+    assert (inside / "ok.rrd").is_file()
+
+
+def test_a_saved_preset_stays_in_the_user_preset_folder(dash: Dashboard, client: Any,
+                                                         folders: dict[str, Path]) -> None:
+    name_box = uuid(client, "Preset name")
+    for name in ("../evil", "/tmp/evil", "a/b", "o k", "a\nb", "x" * 65, ".hidden"):
+        send(client, name_box, name)
+        assert wait_for(lambda n=name: dash.panel.save_name.value == n)
+        client.click(client.button("Save preset"))
+        assert wait_for(lambda: "not allowed" in dash.panel.message.content), name
+        dash.panel.message.content = ""
+    assert list(folders["presets"].iterdir()) == []
+    send(client, name_box, "tuned")
+    assert wait_for(lambda: dash.panel.save_name.value == "tuned")
+    client.click(client.button("Save preset"))
+    assert wait_for(lambda: (folders["presets"] / "tuned.toml").is_file())
+
+
+def test_recording_target_rules(tmp_path: Path) -> None:
+    assert recording_target("a.rrd", tmp_path) == tmp_path / "a.rrd"
+    assert recording_target(str(tmp_path / "b.RRD"), tmp_path) == tmp_path / "b.RRD"
+    for bad in ("../a.rrd", "/etc/a.rrd", "a.rrd.txt", ".a.rrd", "a.partial.rrd", " ",
+                "x\0.rrd"):
+        with pytest.raises(ParamError, match="recordings are written to"):
+            recording_target(bad, tmp_path)
