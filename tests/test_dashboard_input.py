@@ -152,12 +152,17 @@ def test_deep_or_huge_toml_is_refused_before_it_is_stored(dash: Dashboard, clien
         assert late.values[uuid(late, label)] == accepted
 
 
-def test_malformed_toml_is_refused_and_the_widget_restored(dash: Dashboard, client: Any) -> None:
+@pytest.mark.parametrize("text", [
+    "[{ t = 40, W = [1, 2",                                  # not TOML
+    "[{ t = 40, W = [" + "1" * 5000 + ", 0, 0, 0, 0, 0] }]",  # an int Python cannot convert
+])
+def test_malformed_toml_is_refused_and_the_widget_restored(dash: Dashboard, client: Any,
+                                                           text: str) -> None:
     spec = SPEC_BY_KEY["plant.changes"]
     label = control_label(dash, spec.key)
     target = uuid(client, label)
     accepted = format_list(spec, dash.runner.params[spec.key])
-    send(client, target, "[{ t = 40, W = [1, 2")  # passes the guard, not the parser
+    send(client, target, text)  # passes the guard, not the parser
     assert wait_for(lambda: "cannot read" in dash.panel.message.content)
     assert dash.runner.params[spec.key] == presets.load("paper")[spec.key]
     assert wait_for(lambda: dash.controls.controls[spec.key].handles[0].value == accepted)

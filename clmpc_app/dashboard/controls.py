@@ -28,15 +28,16 @@ from __future__ import annotations
 
 import math
 import threading
-import tomllib
 from collections.abc import Callable
 from typing import Any
 
 import viser
 
+from .. import presets
 from ..core.params import GROUPS, SPECS, ParamError, Params, ParamSpec
 from ..runner import Runner, UpdateResult
 from .guard import ValueCheck
+from .session import shorten
 
 #: A slider is used only when its range has at most this many steps.
 SLIDER_MAX_STEPS = 2000
@@ -124,10 +125,11 @@ def parse_list(spec: ParamSpec, text: str) -> Any:
     refusal = list_refusal(spec, text)
     if refusal is not None:
         raise ParamError(refusal)
-    try:
-        return tomllib.loads(f"v = {text.strip() or '[]'}")["v"]
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamError(f"{spec.key}: cannot read {text!r} as a TOML list ({exc})") from None
+    try:  # the one value parser, with the preset files' limits (token length, …)
+        return presets.parse_value(text.strip() or "[]", spec.key, validate=False)
+    except ParamError as exc:
+        raise ParamError(f"{spec.key}: cannot read {shorten(text)} as a TOML list "
+                         f"({exc})") from None
 
 
 class _Control:
