@@ -13,6 +13,7 @@ SIGKILL) leaves the previous file as it was (or no file). The rules (docs/reliab
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 import stat
@@ -97,11 +98,9 @@ class AtomicFile:
     def discard(self) -> None:
         """Close and remove the temporary file; the target is left as it was."""
         self.done = True
-        try:
+        with contextlib.suppress(OSError):
             self.file.close()
-        except OSError:
-            pass
-        finally:
+        with contextlib.suppress(OSError):   # e.g. the folder became unwritable
             self.tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> AtomicFile:
