@@ -131,6 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .sweep.cli import add_parser as add_sweep_parser
 
     add_sweep_parser(sub)
+    from .figures import add_parser as add_figures_parser
+
+    add_figures_parser(sub)
     return parser
 
 
@@ -343,11 +346,12 @@ def _run_headless(args: argparse.Namespace, stop: _StopOnSignal) -> int:
     from .core.records import Trace
 
     params = apply_overrides(_run_base(args), args.set, args.duration)
+    lesson = _lesson(args.preset, params)   # a preset with a [lesson] table plays its steps
     budget = check_sample_budget(params)
     outs = _outputs(args)
     if "--record" in outs:
         os.environ.setdefault("RUST_LOG", "off")   # failures are reported here, in one line
-    online = metrics.Online(params)
+    online = metrics.Online(params if lesson is None else lesson.lesson.steps[-1].params)
     writer = export.ColumnWriter(outs["--export"].path) if "--export" in outs else None
 
     def write_chunk(cols: dict[str, Any], _events: Any) -> None:
@@ -366,8 +370,10 @@ def _run_headless(args: argparse.Namespace, stop: _StopOnSignal) -> int:
         stop.check()
 
     sinks = [online.add] if writer is None else [online.add, write_chunk]
+    _hook_lesson(lesson, recorder)
     try:
-        result = run(params, on_record=on_record, progress=_progress_bar(args.quiet),
+        result = (run if lesson is None else lesson)(
+                     params, on_record=on_record, progress=_progress_bar(args.quiet),
                      stop_on_interrupt=True, trace=Trace(keep=False, sinks=sinks),
                      max_samples=budget)
     except BaseException as exc:
@@ -390,8 +396,31 @@ def _run_headless(args: argparse.Namespace, stop: _StopOnSignal) -> int:
               "outputs written and marked incomplete", file=sys.stderr)
         return 130
     if not args.quiet:
-        print(summary(m))
+        print(summary(m) if lesson is None else _lessons().summary(lesson, summary(m)))
     return 0
+
+
+def _lessons() -> Any:
+    from . import lessons
+
+    return lessons
+
+
+def _lesson(name: str | None, params: Params) -> Any:
+    """A headless runner for ``name`` if it is a lesson (on the overridden ``params``)."""
+    if name is None:
+        return None
+    try:
+        lesson = _lessons().load(name)
+        return None if lesson is None else _lessons().HeadlessRunner(lesson.with_params(params))
+    except ParamError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _hook_lesson(lesson: Any, recorder: _FileRecorder | None) -> None:
+    """Each new run of a lesson (a reset) continues the recording as a new run."""
+    if lesson is not None and recorder is not None:
+        lesson.on_new_run = lambda p: recorder.recorder and recorder.recorder.new_run(p)
 
 
 def _write_outputs(outs: dict[str, _Output], m: dict[str, Any], writer: Any,
@@ -484,9 +513,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def cmd_presets(_args: argparse.Namespace) -> int:
     names = presets.builtin_names()
     width = max(len(n) for n in names)
+    from . import lessons
+
     for name in names:
         p = presets.load(name)
-        print(f"{name:<{width}}  {p['controller']:<8}  {p['description']}")
+        lesson = lessons.load(name)
+        about = p["description"] if lesson is None else f"lesson: {lesson.title}"
+        print(f"{name:<{width}}  {p['controller']:<8}  {about}")
     user = presets.user_names()
     if user:
         print(f"\nuser presets in {presets.user_dir()}: {', '.join(user)}")
@@ -505,6 +538,12 @@ def error_line(message: object, limit: int = MAX_ERROR_CHARS) -> str:
     return text if len(text) <= limit and len(raw) <= limit else text[:limit - 1] + "…"
 
 
+def _cmd_figures(args: argparse.Namespace) -> int:
+    from .figures import main as figures_main
+
+    return figures_main(args)
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from .sweep.cli import main as sweep_main
 
@@ -515,7 +554,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         handler = {"run": cmd_run, "serve": cmd_serve, "presets": cmd_presets,
-                   "sweep": _cmd_sweep}[args.command]
+                   "sweep": _cmd_sweep, "figures": _cmd_figures}[args.command]
         return handler(args)
     except (UserError, ParamError) as exc:
         print(error_line(exc), file=sys.stderr)

@@ -496,6 +496,36 @@ def run(lesson: Lesson, on_record: RecordCallback | None = None,
     return LessonRun(lesson, segments, checkpoints, interrupted)
 
 
+class HeadlessRunner:
+    """:func:`clmpc_app.core.closed_loop.run`'s signature for a lesson (``clmpc run LESSON``).
+
+    Calling it plays the lesson with :func:`run` (the ``params`` argument is ignored: the
+    lesson carries its own) and returns the last run's result, the one ``--metrics`` and
+    ``--export`` describe; the whole :class:`LessonRun` is kept in :attr:`played`.
+
+    Parameters
+    ----------
+    lesson
+        The lesson, with any ``--set`` / ``--duration`` already applied (``with_params``).
+    on_new_run
+        Called with the parameters of each run after the first (e.g. ``Recorder.new_run``).
+    """
+
+    def __init__(self, lesson: Lesson,
+                 on_new_run: Callable[[Params], None] | None = None) -> None:
+        self.lesson = lesson
+        self.on_new_run = on_new_run
+        self.played: LessonRun | None = None
+
+    def __call__(self, params: Params | None = None, on_record: RecordCallback | None = None,
+                 progress: Callable[[int, int], None] | None = None,
+                 stop_on_interrupt: bool = False, trace: Trace | None = None,
+                 max_samples: int | None = None) -> RunResult:
+        self.played = run(self.lesson, on_record, self.on_new_run, progress, stop_on_interrupt,
+                          trace, max_samples)
+        return self.played.result
+
+
 def _play(seg: _Segment, step: Step, segment: int,
           on_record: RecordCallback | None) -> Checkpoint:
     """Advance until the step's checkpoint (or the end of the run)."""
@@ -526,3 +556,10 @@ def describe_run(run_: LessonRun) -> str:
         lines.append(f"  step {cp.step}: until {cp.until}: {state} at {where}"
                      + (f" (run {cp.segment + 1})" if len(run_.segments) > 1 else ""))
     return "\n".join(lines)
+
+
+def summary(runner: HeadlessRunner, run_summary: str) -> str:
+    """``clmpc run LESSON``'s summary: the checkpoints, then the last run's summary."""
+    if runner.played is None:
+        return run_summary
+    return f"{describe_run(runner.played)}\nlast run: {run_summary}"
