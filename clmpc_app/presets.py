@@ -42,8 +42,9 @@ MAX_DEPTH = 16
 #: Longest bare token (number, key, word) in a preset or a value, in characters: Python
 #: refuses to convert integers of more than 4300 digits, and no valid value needs 30.
 MAX_TOKEN = 100
-#: Largest preset file, and longest value text, accepted.
-MAX_PRESET_BYTES = 1 << 20
+#: Largest preset file accepted (a schedule of 50 000 plant changes takes about 5 MiB), and
+#: the longest value text (``--set``, a dashboard field).
+MAX_PRESET_BYTES = 16 << 20
 MAX_VALUE_CHARS = 100_000
 
 _SPECIAL = re.compile(r"[\[\]{}\"'#\n]")
@@ -186,7 +187,7 @@ def read_preset_file(path: Path, source: str) -> str:
         with path.open("rb") as fh:
             data = fh.read(MAX_PRESET_BYTES + 1)
         if len(data) > MAX_PRESET_BYTES:
-            raise ParamError(f"{source} is larger than {MAX_PRESET_BYTES // 1024} KiB")
+            raise ParamError(f"{source} is larger than {MAX_PRESET_BYTES >> 20} MiB")
         return data.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ParamError(f"{source} cannot be read: {exc}") from None

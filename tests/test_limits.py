@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import bench_module
 
 from clmpc_app import metrics, presets
 from clmpc_app.cli import DEFAULT_MAX_SAMPLES, main
@@ -199,8 +200,36 @@ def test_preset_files_that_are_not_small_regular_files_are_refused(tmp_path, cap
     big = tmp_path / "big.toml"
     big.write_text("# " + "x" * (presets.MAX_PRESET_BYTES) + "\n")
     assert main(["run", str(big)]) == 2
-    assert "larger than 1024 KiB" in one_error_line(capsys.readouterr().err)
+    assert "larger than 16 MiB" in one_error_line(capsys.readouterr().err)
     fifo = tmp_path / "fifo.toml"
     os.mkfifo(fifo)                  # reading it would block forever
     assert main(["run", str(fifo)]) == 2
     assert "is not a regular file" in one_error_line(capsys.readouterr().err)
+
+
+# ---------------------------------------------------------------------------- plant changes
+def test_a_schedule_of_2000_changes_is_validated_once(tmp_path, monkeypatch):
+    """Loading validates the schedule once; applying each change in the loop validates
+    nothing (the time of 2000 and 50 000 changes is bench/bench_changes.py's figure)."""
+    import clmpc_app.core.params as params_module
+
+    bench_changes = bench_module("bench_changes")
+    calls = {"changes": 0, "coerce": 0}
+    real_changes, real_coerce = params_module._changes, params_module.coerce
+
+    def counting_changes(*a):
+        calls["changes"] += 1
+        return real_changes(*a)
+
+    def counting_coerce(*a):
+        calls["coerce"] += 1
+        return real_coerce(*a)
+
+    monkeypatch.setattr(params_module, "_changes", counting_changes)
+    p = presets.load(str(bench_changes.schedule_file(tmp_path, 2000, 5.0)))
+    assert calls["changes"] == 1 and len(p["plant.changes"]) == 2000
+    monkeypatch.setattr(params_module, "coerce", counting_coerce)
+    result = run(p)
+    assert sum(e.kind == "plant_change" for e in result.trace.events) == 2000
+    assert calls == {"changes": 1, "coerce": 0}
+    assert result.params["plant.W"] == p["plant.changes"][-1][1]
