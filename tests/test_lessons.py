@@ -438,3 +438,32 @@ def test_presets_lists_lessons_with_their_titles():
     for name in LESSONS:
         line = next(x for x in out.stdout.splitlines() if x.startswith(name))
         assert lessons.load(name).title in line
+
+
+# ---------------------------------------------------------------------- generated docs
+def _gen_lessons():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "gen_lessons.py"
+    spec = importlib.util.spec_from_file_location("gen_lessons", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_lesson_pages_are_the_generated_text():
+    gen = _gen_lessons()
+    files = gen.render()
+    assert sorted(files) == sorted([f"{n}.md" for n in LESSONS] + ["index.md"])
+    committed = {p.name: p.read_text(encoding="utf-8") for p in gen.TARGET.glob("*.md")}
+    stale = [n for n in files if committed.get(n) != files[n]]
+    assert not stale and set(committed) == set(files), (
+        f"docs/lessons/ is out of date ({stale or sorted(set(committed) - set(files))}); run "
+        "python tools/gen_lessons.py")
+    for name in LESSONS:
+        lesson = lessons.load(name)
+        page = files[f"{name}.md"]
+        assert page.startswith(f"# {lesson.title}\n")
+        assert all(_norm(s.text.splitlines()[-2]) in _norm(page) for s in lesson.steps)
+        assert f"({name}.md)" in files["index.md"]
