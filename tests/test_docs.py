@@ -26,13 +26,13 @@ from clmpc_app.recording import layout
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = sorted((ROOT / "docs").glob("*.md"))
-PAGES = [ROOT / "README.md", *DOCS]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 
 #: Top-level entries of the repository a path in the docs may start with.
 REPO_DIRS = ("clmpc_app", "tests", "bench", "tools", "presets", "static", "docs", "examples",
              ".ci")
 PATH_RE = re.compile(r"(?<![\w./~$-])((?:\.\./|\./)*(?:" + "|".join(re.escape(d) for d in REPO_DIRS)
-                     + r")/[\w./-]*)")
+                     + r")/[\w./*-]*)")
 LINK_RE = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 CODE_SPAN_RE = re.compile(r"`([^`\n]+)`")
 MODULE_FILE_RE = re.compile(r"^[a-z_][a-z0-9_]*\.py$")
@@ -123,9 +123,14 @@ def path_problems(page: Path, text: str | None = None) -> list[str]:
     text = page.read_text(encoding="utf-8") if text is None else text
     for raw in PATH_RE.findall(text):
         path = raw.rstrip(".,;:")
+        if re.search(r"(?<![a-z])[A-Z]{3,}(?![a-z])", path):  # a placeholder: lesson_NAME.toml
+            continue
         base = page.parent if path.startswith(("../", "./")) else ROOT
         dest = (base / path).resolve()
-        if not dest.is_relative_to(ROOT):
+        if "*" in path:  # a pattern such as presets/lesson_*.toml must match something
+            if not any(base.glob(path)):
+                problems.append(f"{page.relative_to(ROOT)}: {path} matches no file")
+        elif not dest.is_relative_to(ROOT):
             problems.append(f"{page.relative_to(ROOT)}: {path} points outside the repository")
         elif not dest.exists():
             problems.append(f"{page.relative_to(ROOT)}: {path} does not exist")
@@ -167,8 +172,8 @@ def test_the_link_checks_catch_bad_links():
     text = ("# Probe\n\n[web](https://example.org) [gone](missing.md) "
             "[anchor](contracts.md#no-such-heading) [ok](contracts.md#presets) "
             "[up](../../elsewhere/x.md) [self](#probe) [code](../clmpc_app/core/plant.py)\n\n"
-            "See `clmpc_app/simulation.py`, `learning_gone.py`, `plant.py` and "
-            "tools/gen_docs.py.\n")
+            "See `clmpc_app/simulation.py`, `learning_gone.py`, `plant.py`, presets/*.toml, "
+            "presets/nothing_*.toml, presets/lesson_NAME.toml and tools/gen_docs.py.\n")
     links = link_problems(page, text)
     paths = path_problems(page, text)
     assert len(links) == 4, links
@@ -176,7 +181,8 @@ def test_the_link_checks_catch_bad_links():
     assert any("does not exist" in p for p in links)
     assert any("no heading #no-such-heading" in p for p in links)
     assert any("outside the repository" in p for p in links)
-    assert len(paths) == 2, paths
+    assert len(paths) == 3, paths
+    assert any("presets/nothing_*.toml matches no file" in p for p in paths)
     assert any("clmpc_app/simulation.py does not exist" in p for p in paths)
     assert any("`learning_gone.py`" in p for p in paths)
 
