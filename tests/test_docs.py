@@ -303,6 +303,21 @@ def test_architecture_names_every_core_module():
     assert [m for m in modules if f"`{m}`" not in text] == []
 
 
+def test_architecture_names_every_application_module():
+    """A newcomer finds every module of the application in the architecture page (the
+    sweep package's own modules are described in the package)."""
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    app = ROOT / "clmpc_app"
+    modules = [p for p in (*app.glob("*.py"), *app.glob("dashboard/*.py"),
+                           *app.glob("recording/*.py")) if p.name != "__init__.py"]
+    missing = [str(p.relative_to(app)) for p in modules
+               if not re.search(r"(?<![\w/])" + re.escape(p.name), text)]
+    missing += [d.name for d in app.iterdir()
+                if (d / "__init__.py").is_file() and d.name != "core"
+                and f"`{d.name}/`" not in text]
+    assert missing == []
+
+
 def test_contracts_example_preset_loads():
     text = (ROOT / "docs" / "contracts.md").read_text(encoding="utf-8")
     section = text.split("\n## Presets", 1)[1].split("\n## ", 1)[0]
