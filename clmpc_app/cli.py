@@ -74,19 +74,32 @@ def _check_output(path: str | None, flag: str, suffixes: tuple[str, ...]) -> Pat
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise UserError(f"{flag} {path}: the file must end in {' or '.join(suffixes)}")
+    try:
+        _check_writable(p, flag)
+    except OSError as exc:     # e.g. ENAMETOOLONG
+        raise UserError(f"{flag} {shown(path)}: {exc.strerror or exc}") from None
+    return p
+
+
+def shown(text: object, limit: int = 120) -> str:
+    """``text`` for a message: a long one keeps its start and end around "…"."""
+    s = str(text)
+    return s if len(s) <= limit else f"{s[:limit * 2 // 3]}…{s[-(limit // 3):]}"
+
+
+def _check_writable(p: Path, flag: str) -> None:
     target = resolve(p)
-    via = f" (a link to '{target}')" if p.is_symlink() else ""
+    via = f" (a link to '{shown(target)}')" if p.is_symlink() else ""
     parent = target.parent
     if not parent.is_dir():
-        raise UserError(f"{flag} {path}{via}: folder '{parent}' does not exist")
+        raise UserError(f"{flag} {shown(p)}{via}: folder '{shown(parent)}' does not exist")
     if target.is_dir():
-        raise UserError(f"{flag} {path}{via}: is a folder")
+        raise UserError(f"{flag} {shown(p)}{via}: is a folder")
     if not os.access(parent, os.W_OK):
-        raise UserError(f"{flag} {path}{via}: folder '{parent}' is not writable "
+        raise UserError(f"{flag} {shown(p)}{via}: folder '{shown(parent)}' is not writable "
                         f"({_why_unwritable(parent)})")
     if target.exists() and not os.access(target, os.W_OK):
-        raise UserError(f"{flag} {path}{via}: the file is not writable (no permission)")
-    return p
+        raise UserError(f"{flag} {shown(p)}{via}: the file is not writable (no permission)")
 
 
 def _why_unwritable(folder: Path) -> str:
@@ -268,7 +281,7 @@ class OutputError(UserError):
         else:
             why = str(exc) or type(exc).__name__
         kept = "the previous file is unchanged" if self.existed else "no file was written"
-        return f"{self.flag} {self.path}: cannot write: {why}; {kept}"
+        return f"{self.flag} {shown(self.path)}: cannot write: {why}; {kept}"
 
 
 class _Output:

@@ -205,11 +205,14 @@ def test_a_failed_export_leaves_no_temporary_files_and_the_old_export(tmp_path):
     assert target.read_bytes() == b"old" and list(tmp_path.iterdir()) == [target]
 
 
-def test_sigkill_mid_run_leaves_the_previous_export_and_metrics(tmp_path):
+@pytest.mark.parametrize("suffix, partial", [(".csv", ".tmp"), (".npz", ".parts")])
+def test_sigkill_mid_run_leaves_the_previous_export_and_metrics(suffix, partial, tmp_path):
+    """The partial export stays beside the target: ``.e.csv.XXXXXXXX.tmp``, or for an npz
+    the folder of its column files, ``.e.npz.XXXXXXXX.parts``."""
     import signal
     import time
 
-    m, e = tmp_path / "m.json", tmp_path / "e.csv"
+    m, e = tmp_path / "m.json", tmp_path / f"e{suffix}"
     m.write_text("old metrics")
     e.write_text("old export")
     proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "run", "paper", "--duration",
@@ -218,8 +221,9 @@ def test_sigkill_mid_run_leaves_the_previous_export_and_metrics(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert m.read_text() == "old metrics" and e.read_text() == "old export"
-    partial = [p for p in tmp_path.iterdir() if p not in (m, e)]
-    assert [p.name.startswith(".e.csv.") and p.name.endswith(".tmp") for p in partial] == [True]
+    left = [p for p in tmp_path.iterdir() if p not in (m, e)]
+    assert [p.name.startswith(f".e{suffix}.") and p.name.endswith(partial) for p in left] \
+        == [True]
 
 
 def test_streamed_exports_equal_a_single_write(tmp_path):
@@ -301,3 +305,11 @@ def test_save_user_refuses_a_name_with_a_trailing_newline(tmp_path, monkeypatch)
             presets.save_user(Params(), bad)
     assert list(tmp_path.iterdir()) == []
     assert presets.save_user(Params(), "mine").name == "mine.toml"
+
+
+def test_a_name_too_long_is_an_error_line_that_shows_the_reason(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    for path in ("a" * 300 + ".json", "a/" * 3000 + "m.json"):
+        assert main(["run", "paper", "--metrics", path]) == 2
+        line = one_error_line(capsys.readouterr().err)
+        assert line.endswith(".json: File name too long") and len(line) < MAX_ERROR_CHARS
