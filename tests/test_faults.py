@@ -76,9 +76,11 @@ def test_sigterm_during_setup_acts_within_one_second(tmp_path):
     import signal
     import time
 
-    m = tmp_path / "m.json"
+    m, r = tmp_path / "m.json", tmp_path / "r.rrd"
+    r.write_bytes(b"an older recording")
     proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "run", "paper", "--set",
-                             "sim.dt=1e-4", "--duration", "900", "--metrics", str(m)],
+                             "sim.dt=1e-4", "--duration", "900", "--metrics", str(m),
+                             "--record", str(r)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(1.5)
     assert proc.poll() is None
@@ -89,7 +91,8 @@ def test_sigterm_during_setup_acts_within_one_second(tmp_path):
     assert proc.returncode == 130, err
     assert "SIGTERM during setup; nothing written" in err and "Traceback" not in err
     assert waited < 1.0, f"took {waited:.2f} s"
-    assert not m.exists()
+    assert not m.exists() and r.read_bytes() == b"an older recording"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.rrd"]
 
 
 def test_more_signals_during_shutdown_do_not_lose_the_outputs(tmp_path):

@@ -122,15 +122,24 @@ def test_streamed_metrics_equal_the_batch_metrics_at_any_chunk_size():
             assert full["diverged"]
 
 
-def test_a_streaming_trace_keeps_no_columns_and_a_bounded_number_of_events():
-    seen = []
-    trace = Trace(keep=False, sinks=[lambda cols, ev: seen.append(len(cols["t"])), ],
-                  chunk_rows=1000)
-    result = run(presets.load("paper").replace({"sim.duration": 25.0}), trace=trace)
-    assert seen == [1000] * 2 + [501] and len(result.trace) == 2501
+def test_a_streaming_trace_keeps_no_columns_and_a_bounded_number_of_events(monkeypatch):
+    import clmpc_app.core.records as records
+
+    monkeypatch.setattr(records, "MAX_STREAM_EVENTS", 2)
+    sizes, events = [], []
+
+    def sink(cols, ev):
+        sizes.append(len(cols["t"]))
+        events.extend(ev)
+
+    trace = Trace(keep=False, sinks=[sink], chunk_rows=1000)
+    result = run(presets.load("plant_change").replace({"sim.duration": 70.0}), trace=trace)
+    assert sizes == [1000] * 7 + [1] and len(result.trace) == 7001
     with pytest.raises(ValueError, match="streamed"):
         result.columns  # noqa: B018
-    assert MAX_STREAM_EVENTS >= 1000 and len(trace.events) <= MAX_STREAM_EVENTS
+    assert len(events) > 3                                  # the sinks see every event
+    assert trace.events == events[:2] and trace.events_dropped == len(events) - 2
+    assert MAX_STREAM_EVENTS == 10_000
 
 
 # ---------------------------------------------------------------------------- parsing limits

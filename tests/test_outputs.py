@@ -257,6 +257,13 @@ def test_new_files_follow_the_umask_and_replaced_files_keep_their_mode(tmp_path)
         kept.chmod(0o604)
         export.write_columns(kept, {c: np.zeros(2) for c in export.COLUMNS})
         assert stat.S_IMODE(kept.stat().st_mode) == 0o604 and kept.read_text() != "x"
+        private = tmp_path / "private.json"
+        private.write_text("secret")
+        private.chmod(0o600)
+        f = atomic.AtomicFile(private)          # the new content, while it is written
+        assert stat.S_IMODE(f.tmp.stat().st_mode) == 0o600
+        f.write(b"new secret")
+        assert stat.S_IMODE(f.commit().stat().st_mode) == 0o600
         npz = tmp_path / "e.npz"
         export.write_columns(npz, {c: np.zeros(2) for c in export.COLUMNS})
         assert stat.S_IMODE(npz.stat().st_mode) == 0o640
