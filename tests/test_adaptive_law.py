@@ -1,11 +1,15 @@
 """The adaptive law (eqs. 9, 10, 18) against a direct numpy statement of the equations.
 
 For random weights, regressors, tracking errors and stacks, in every mode (adaptive with and
-without σ-modification, MPC; empty, partial and full stack; with and without stored data),
-one step of :class:`AdaptiveLaw` must equal W + Δt Ẇ with Ẇ written out here from the paper:
+without σ-modification, MPC; empty, partial and full stack; with and without stored data;
+stored-data term averaged or summed), one step of :class:`AdaptiveLaw` must equal W + Δt Ẇ
+with Ẇ written out here from the paper:
 
-    adaptive: Ẇ = −Γ_W φ(x) eᵀPB − (Γ_Wb/p) Σ_j φ(x_j) ε_j − [until full rank] Γ_W κ W
-    MPC:      Ẇ = −(Γ/p) Σ_j φ(x_j) ε_j,        ε_j = Wᵀφ(x_j) − Δ̂_j.
+    adaptive: Ẇ = −Γ_W φ(x) eᵀPB − (Γ_Wb/c) Σ_j φ(x_j) ε_j − [until full rank] Γ_W κ W
+    MPC:      Ẇ = −(Γ/c) Σ_j φ(x_j) ε_j,        ε_j = Wᵀφ(x_j) − Δ̂_j,
+
+with c = p (``adaptive.stack_average = true``, eq. 10 as read here) or c = 1 (false, the sum
+of Chowdhary and Johnson's CL-MRAC).
 """
 
 import itertools
@@ -32,8 +36,16 @@ def stack_with(n_offers: int, seed: int) -> HistoryStack:
     return stack
 
 
+def stored_sum(z, dhat, w):
+    """Σ_j φ(x_j) ε_j with ε_j = Wᵀφ(x_j) − Δ̂_j, one stored point at a time."""
+    total = np.zeros(z.shape[0])
+    for j in range(z.shape[1]):
+        total += z[:, j] * (float(w @ z[:, j]) - dhat[j])
+    return total
+
+
 def expected_step(w, phi_x, e, stack, *, dt, k, q, gamma_w, gamma_wb, kappa, gamma_mpc,
-                  stored_data, mpc_mode):
+                  stored_data, mpc_mode, average=True):
     """W + Δt Ẇ from the equations, with P from scipy's Lyapunov solver."""
     a = np.array([[0.0, 1.0], [-k[0], -k[1]]])
     p_mat = scipy.linalg.solve_continuous_lyapunov(a.T, -np.diag(q))   # AᵀP + PA = −Q
@@ -41,7 +53,11 @@ def expected_step(w, phi_x, e, stack, *, dt, k, q, gamma_w, gamma_wb, kappa, gam
     z, dhat = stack.z[:, : stack.count], stack.dhat[: stack.count]
     rate = np.zeros(6)
     if stored_data:
-        rate -= (gamma_mpc if mpc_mode else gamma_wb) * cl_gradient(z, dhat, w)
+        gain = gamma_mpc if mpc_mode else gamma_wb
+        if average:
+            rate -= gain * cl_gradient(z, dhat, w)
+        else:
+            rate -= gain * stored_sum(z, dhat, w)
     if not mpc_mode:
         rate -= gamma_w * phi_x * (e @ pb)
         if stack.rank < 6:
@@ -54,11 +70,12 @@ CASES = list(itertools.product(
     (False, True),            # MPC mode
     (True, False),            # stored data (clmpc/clmrac) or not (mrac)
     (0.0, 0.05),              # κ: σ-modification off / on
+    (True, False),            # stored-data term averaged (1/p) or summed
 ))
 
 
-@pytest.mark.parametrize(("offers", "mpc_mode", "stored", "kappa"), CASES)
-def test_one_step_equals_the_equations(offers, mpc_mode, stored, kappa):
+@pytest.mark.parametrize(("offers", "mpc_mode", "stored", "kappa", "average"), CASES)
+def test_one_step_equals_the_equations(offers, mpc_mode, stored, kappa, average):
     rng = np.random.default_rng(offers * 7 + 3 * mpc_mode + stored)
     stack = stack_with(offers, seed=offers)
     if offers == 400:
@@ -69,7 +86,7 @@ def test_one_step_equals_the_equations(offers, mpc_mode, stored, kappa):
     params = Params({"controller": controller, "adaptive.K": (3.0, 1.5),
                      "adaptive.Q": (2.0, 0.5), "adaptive.gamma_w": 5.0,
                      "adaptive.gamma_wb": 7.0, "adaptive.kappa": kappa, "mpc.gamma": 4.0,
-                     "sim.dt": 0.02, "mpc.dt": 0.04})
+                     "adaptive.stack_average": average, "sim.dt": 0.02, "mpc.dt": 0.04})
     gains = AdaptiveGains.from_params(params)
     law = AdaptiveLaw(gains)
     for _ in range(5):
@@ -80,7 +97,8 @@ def test_one_step_equals_the_equations(offers, mpc_mode, stored, kappa):
                        stack, mpc_mode)
         want = expected_step(w, phi_x, e, stack, dt=0.02, k=(3.0, 1.5), q=(2.0, 0.5),
                              gamma_w=5.0, gamma_wb=7.0, kappa=kappa, gamma_mpc=4.0,
-                             stored_data=stored and offers > 0, mpc_mode=mpc_mode)
+                             stored_data=stored and offers > 0, mpc_mode=mpc_mode,
+                             average=average)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
         plain = w + 0.02 * weight_rate(gains, w, phi_x, e, stack, mpc_mode)
         np.testing.assert_allclose(got, plain, rtol=1e-12, atol=1e-12)
@@ -97,7 +115,8 @@ def test_the_stored_data_term_is_tested_with_weight():
 
 
 def test_the_map_follows_the_stack_the_mode_and_the_gains():
-    """The cached [M | c] is rebuilt when the stack's data, the mode or the gains change."""
+    """The cached [M | c] is rebuilt when the stack's data, the mode or the gains (the
+    averaging included) change."""
     params = Params({"controller": "clmrac"})
     law = AdaptiveLaw(AdaptiveGains.from_params(params))
     stack = stack_with(3, seed=1)
@@ -120,6 +139,10 @@ def test_the_map_follows_the_stack_the_mode_and_the_gains():
     check(True)
     law.retune(AdaptiveGains.from_params(params.replace({"mpc.gamma": 2.0})))
     check(True, gamma_mpc=2.0)
+    law.retune(AdaptiveGains.from_params(params.replace({"mpc.gamma": 2.0,
+                                                         "adaptive.stack_average": False})))
+    check(True, gamma_mpc=2.0, average=False)
+    check(False, average=False)
     stack.purge()
     check(False)
 

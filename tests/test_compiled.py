@@ -26,7 +26,8 @@ pytestmark = pytest.mark.slow
 
 #: The core's tests, run unchanged against the compiled build, except those marked
 #: ``patches_core`` (methods of compiled classes cannot be replaced).
-CORE_TESTS = ["test_plant.py", "test_learning.py", "test_supervisor.py", "test_simulation.py",
+CORE_TESTS = ["test_plant.py", "test_learning.py", "test_estimator.py", "test_adaptive_law.py",
+              "test_supervisor.py", "test_simulation.py",
               "test_reference.py", "test_runner.py", "test_recording.py"]
 
 PROBE = """

@@ -1,10 +1,10 @@
-"""History stack (rank growth, novelty, σ_min-maximizing replacement, purge) and smoother."""
+"""History stack: rank growth, novelty, σ_min-maximizing replacement, purge (the derivative
+estimators are tested in tests/test_estimator.py)."""
 
 import numpy as np
 import pytest
 from oracles import basis, cl_gradient
 
-from clmpc_app.core.estimator import FixedLagSmoother, savgol_derivative
 from clmpc_app.core.history_stack import HistoryStack
 
 
@@ -146,46 +146,3 @@ def test_running_sums_equal_the_stored_data():
 def test_rejects_capacity_below_basis_size():
     with pytest.raises(ValueError):
         HistoryStack(5)
-
-
-@pytest.mark.parametrize("degree", [0, 1, 2, 3, 4])
-def test_smoother_is_exact_on_polynomials_up_to_degree_4(degree):
-    """Cubic Savitzky–Golay on a symmetric window: exact derivative up to degree 4."""
-    dt, h = 0.01, 10
-    rng = np.random.default_rng(degree)
-    coef = rng.normal(size=degree + 1)
-    poly = np.polynomial.Polynomial(coef)
-    sm = FixedLagSmoother(h, dt)
-    t = np.arange(60) * dt
-    for k, tk in enumerate(t):
-        out = sm.push(poly(tk))
-        if k < 2 * h:
-            assert out is None
-        else:
-            # The estimate at step k is the derivative at the sample `lag` steps back.
-            assert out == pytest.approx(poly.deriv()(t[k - sm.lag]), abs=1e-8)
-
-
-def test_smoother_is_not_exact_beyond_its_order():
-    dt, h = 0.01, 10
-    sm = FixedLagSmoother(h, dt)
-    outs = [sm.push((k * dt) ** 6) for k in range(2 * h + 1)]
-    true = 6 * (h * dt) ** 5
-    assert abs(outs[-1] - true) > 1e-6
-
-
-def test_smoother_lag_is_half_width():
-    sm = FixedLagSmoother(7, 0.01)
-    assert sm.lag == 7
-    # A ramp that starts at sample 30 gives a derivative estimate that reaches the slope
-    # exactly `lag` samples after the window has fully passed the corner.
-    ys = [max(0.0, (k - 30) * 0.01) for k in range(80)]
-    outs = [sm.push(y) for y in ys]
-    k_full = next(k for k, o in enumerate(outs) if o is not None and abs(o - 1.0) < 1e-9)
-    assert k_full - sm.lag == 30 + sm.lag  # centre sample 30 + h is the first fully on the ramp
-
-
-def test_savgol_coefficients_sum_to_zero_and_are_antisymmetric():
-    c = savgol_derivative(10, 0.01)
-    assert abs(c.sum()) < 1e-9
-    np.testing.assert_allclose(c, -c[::-1], atol=1e-9)

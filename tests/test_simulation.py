@@ -98,6 +98,38 @@ def test_exact_derivative_option_runs_and_switches():
     assert m["switch_times"] and not m["diverged"]
 
 
+@pytest.mark.parametrize("derivative", ["smoother", "kalman"])
+def test_noise_free_paper_behaviour_with_either_smoother(derivative):
+    """Full rank at about 6 s and one switch in 20–35 s, as the paper describes."""
+    m = metrics.compute(run(presets.load("paper").replace({"adaptive.derivative": derivative})))
+    assert 4.0 <= m["t_full_rank"] <= 9.0
+    assert len(m["switch_times"]) == 1 and 20.0 <= m["switch_times"][0] <= 35.0
+
+
+def test_noisy_preset_switches_at_the_papers_eps_tol_and_holds_the_bound():
+    p = presets.load("noisy")
+    assert p["switch.eps_tol"] == 0.03 and p["plant.noise"] == (0.05, 0.2)
+    m = metrics.compute(run(p))
+    assert len(m["switch_times"]) == 1 and m["switch_back_times"] == []
+    assert m["p_excess_max"] <= 0.5 and m["delta_excess_max_mpc"] <= 1e-9
+
+
+def test_classic_clmrac_converges_as_published():
+    """Chowdhary's classic CL-MRAC example: ‖W − W*‖ below 1e-3 at 40 s (published: about
+    0.6 at 5 s, 0.16 at 10 s, 0.02 at 20 s), with the summed stored-data term."""
+    p = presets.load("classic_clmrac")
+    assert p["adaptive.stack_average"] is False and p["controller"] == "clmrac"
+    c = run(p).columns
+    w_err = np.linalg.norm(np.column_stack([c[f"W{j}"] - c[f"Wtrue{j}"] for j in range(6)]),
+                           axis=1)
+    at = {t: w_err[round(t / 0.01)] for t in (5, 10, 20, 40)}
+    assert at[40] < 1e-3
+    assert 0.4 < at[5] < 1.0 and 0.1 < at[10] < 0.35 and at[20] < 0.05
+    # with the 1/p the same example converges far more slowly
+    c = run(p.replace({"adaptive.stack_average": True})).columns
+    assert np.linalg.norm([c[f"W{j}"][-1] - c[f"Wtrue{j}"][-1] for j in range(6)]) > 0.05
+
+
 def test_baseline_does_not_learn_and_mrac_keeps_no_data():
     base = run(presets.load("baseline").replace({"sim.duration": 5.0})).columns
     np.testing.assert_array_equal(base["W1"], 6.0)

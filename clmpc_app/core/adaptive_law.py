@@ -8,7 +8,8 @@ with the σ-modification term −Γ_W κ W only until the history stack has full
 stored-data term only for the controllers that keep a stack (``clmpc``, ``clmrac``; plain
 ``mrac`` has eq. 9 alone). In MPC mode (Lemma 1, eq. 18) learning continues on stored data
 only: Ẇ = −(Γ / p) Σ_j φ(x_j) ε_j. p is the number of stored points (the paper's eq. 10 as
-read here; eq. 18 omits the 1/p, a typo).
+read here; eq. 18 omits the 1/p, a typo). With ``adaptive.stack_average = false`` both
+stored-data terms are sums without the 1/p, as in Chowdhary and Johnson's CL-MRAC.
 
 :func:`weight_rate` is the plain numpy form of these equations. :class:`AdaptiveLaw` takes
 the explicit-Euler step W(k+1) = W(k) + Δt Ẇ the closed loop uses, in an equivalent written-out
@@ -60,6 +61,8 @@ class AdaptiveGains:
         Γ of eq. (18), the stored-data rate in MPC mode.
     stored_data
         True if the stored-data terms apply (a controller that keeps a history stack).
+    stack_average
+        True: the stored-data terms carry the 1/p (an average over the stack); False: a sum.
     """
 
     dt: float
@@ -69,6 +72,7 @@ class AdaptiveGains:
     kappa: float = 0.01
     gamma_mpc: float = 6.0
     stored_data: bool = True
+    stack_average: bool = True
 
     @classmethod
     def from_params(cls, params: Params) -> AdaptiveGains:
@@ -78,7 +82,13 @@ class AdaptiveGains:
         return cls(dt=params["sim.dt"], pb=(float(pb[0]), float(pb[1])),
                    gamma_w=params["adaptive.gamma_w"], gamma_wb=params["adaptive.gamma_wb"],
                    kappa=params["adaptive.kappa"], gamma_mpc=params["mpc.gamma"],
-                   stored_data=params["controller"] in STACK_CONTROLLERS)
+                   stored_data=params["controller"] in STACK_CONTROLLERS,
+                   stack_average=params["adaptive.stack_average"])
+
+    def stored_scale(self, mpc_mode: bool, count: int) -> float:
+        """Factor of Σ_j φ(x_j) ε_j in Ẇ: Γ_Wb (adaptive) or Γ (MPC), over p if averaging."""
+        gain = self.gamma_mpc if mpc_mode else self.gamma_wb
+        return gain / count if self.stack_average else gain
 
 
 def weight_rate(gains: AdaptiveGains, w: np.ndarray, phi_x: np.ndarray, e: np.ndarray,
@@ -108,10 +118,9 @@ def weight_rate(gains: AdaptiveGains, w: np.ndarray, phi_x: np.ndarray, e: np.nd
     p = stack.count
     z, dhat = stack.z[:, :p], stack.dhat[:p]
     rate = np.zeros(N_BASIS)
-    gain = gains.gamma_mpc if mpc_mode else gains.gamma_wb
     if gains.stored_data and p:
         eps = z.T @ w - dhat
-        rate -= (gain / p) * (z @ eps)
+        rate -= gains.stored_scale(mpc_mode, p) * (z @ eps)
     if not mpc_mode:
         rate -= gains.gamma_w * phi_x * float(e @ np.asarray(gains.pb))
         if not stack.full_rank:
@@ -128,7 +137,9 @@ class AdaptiveLaw:
 
     - adaptive mode: M = I − Δt Γ_Wb/p Σ z_j z_jᵀ − Δt Γ_W κ I (the last term until full
       rank), c = Δt Γ_Wb/p Σ z_j Δ̂_j;
-    - MPC mode: M = I − Δt Γ/p Σ z_j z_jᵀ, c = Δt Γ/p Σ z_j Δ̂_j.
+    - MPC mode: M = I − Δt Γ/p Σ z_j z_jᵀ, c = Δt Γ/p Σ z_j Δ̂_j;
+
+    without the 1/p when ``gains.stack_average`` is False.
 
     Parameters
     ----------
@@ -181,10 +192,10 @@ class AdaptiveLaw:
         dt, p = gn.dt, stack.count
         mat = np.zeros((N_BASIS, N_BASIS + 1))
         mat[:, :N_BASIS] = np.eye(N_BASIS)
-        gain = gn.gamma_mpc if mpc_mode else gn.gamma_wb
         if gn.stored_data and p:
-            mat[:, :N_BASIS] -= (dt * gain / p) * stack.gram
-            mat[:, N_BASIS] = (dt * gain / p) * stack.zd
+            scale = dt * gn.stored_scale(mpc_mode, p)
+            mat[:, :N_BASIS] -= scale * stack.gram
+            mat[:, N_BASIS] = scale * stack.zd
         if not mpc_mode and not stack.full_rank:
             mat[:, :N_BASIS] -= (dt * gn.gamma_w * gn.kappa) * np.eye(N_BASIS)
         self._rows = rows = tuple(mat.ravel().tolist())

@@ -8,9 +8,9 @@ is in radians; records are in the user's units (degrees, see docs/paper-reading.
 Per step k (t = k·dt):
 
 1. scheduled true-plant changes; measurement x̃ = x + noise (:mod:`.plant`);
-2. derivative estimate Δ̂ for the sample ``lag`` steps back (:mod:`.estimator`); its switch
-   residual Wᵀφ(x_j) − Δ̂_j goes to the supervisor and the point is offered to the history
-   stack (:mod:`.history_stack`);
+2. derivative estimate Δ̂ and smoothed state x̂_j for the sample j ``lag`` steps back
+   (:mod:`.estimator`); its switch residual Wᵀφ(x̂_j) − Δ̂_j goes to the supervisor and the
+   point (φ(x̂_j), Δ̂_j) is offered to the history stack (:mod:`.history_stack`);
 3. the controller (:mod:`.controller`): switch decision with bumpless transfer, and δ_cmd by
    eq. (6) or eq. (12) with the MPC (:mod:`.mpc`);
 4. the record; then the adaptive law (:mod:`.adaptive_law`), the plant (RK4, δ held), the
@@ -44,6 +44,8 @@ RAD = math.pi / 180.0
 #: Weights beyond this magnitude mean the learning law itself diverged (explicit Euler is
 #: unstable once dt·Γ·λ_max(Σ z zᵀ)/p > 2, e.g. far outside the flight envelope).
 W_LIMIT = 1e6
+
+_NO_TRUTH = (0.0, 0.0, 0.0)   # what an estimator that does not need the truth is given
 
 
 class SimulationError(Exception):
@@ -244,10 +246,12 @@ class Simulation:
             self.plant.set_true_weights(w_new)
 
     def _observe(self, phi: float, p: float, phi_m: float, p_m: float) -> None:
-        """Derivative estimate of the lagged sample j; its residual and stack offer."""
+        """Derivative estimate Δ̂_j and smoothed state x̂_j of the lagged sample j; the switch
+        residual Wᵀφ(x̂_j) − Δ̂_j and the stack offer (φ(x̂_j), Δ̂_j)."""
         est = self.estimator
-        truth = uncertainty(phi, p, self.plant.settings.w_true) if est.needs_truth else 0.0
-        sample = est.push(phi_m, p_m, p_m - self._integral, truth)
+        truth = ((phi, p, uncertainty(phi, p, self.plant.settings.w_true)) if est.needs_truth
+                 else _NO_TRUTH)
+        sample = est.push(phi_m, p_m, p_m - self._integral, self.control.w, truth)
         if sample is None:
             return
         dhat, phj, pj = sample
