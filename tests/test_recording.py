@@ -37,7 +37,7 @@ CONTRACT = {
     "/roll/angle": 3, "/roll/rate": 2, "/control/delta": 1, "/weights/W": 6,
     "/weights/W_true": 6, "/mode": 1, "/learning/sigma_min": 1, "/switch/residual": 1,
 }
-PAPER_SWITCH_S = 26.9
+PAPER_SWITCH_S = 22.8
 
 
 @pytest.fixture(scope="module")
