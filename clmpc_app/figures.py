@@ -153,25 +153,37 @@ def read_npz(path: Path) -> tuple[dict[str, np.ndarray], bool]:
     return cols, complete
 
 
-def from_npz(path: Path, params: Params, controller: str | None = None) -> FigureRun:
-    """An exported run; limits (and ``sim.dt`` for the metrics) come from ``params``."""
+def from_columns(columns: Mapping[str, np.ndarray], params: Params, label: str,
+                 controller: str | None, events: Sequence[Event] | None = None,
+                 complete: bool = True) -> FigureRun:
+    """A run given by its columns (an export, or what the dashboard collected).
+
+    The metrics come from the columns (:class:`clmpc_app.metrics.Online`), with the switch
+    events of ``events`` or, if None, recovered from the ``mode`` column; limits and
+    ``sim.dt`` from ``params``.
+    """
     from . import metrics as metrics_mod
     from .core.closed_loop import RunResult
 
+    online = metrics_mod.Online(params)
+    online.add(columns, mode_events(columns) if events is None else events)
+    qp = columns["qp_us"]
+    result = RunResult(params.replace({"name": label}), Trace(), False, 0.0,
+                       int(np.count_nonzero(qp > 0)), 0, interrupted=not complete)
+    m = online.finish(result)
+    m["controller"] = controller
+    return FigureRun(label, controller, columns, params["limits.p_max"],
+                     params["limits.delta_min"], params["limits.delta_max"], m)
+
+
+def from_npz(path: Path, params: Params, controller: str | None = None) -> FigureRun:
+    """An exported run; limits (and ``sim.dt`` for the metrics) come from ``params``."""
     cols, complete = read_npz(path)
     t = cols["t"]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else params["sim.dt"]
     if math.isfinite(dt) and dt > 0 and not math.isclose(dt, params["sim.dt"], rel_tol=1e-6):
         params = params.replace({"sim.dt": round(dt, 9)})
-    online = metrics_mod.Online(params)
-    online.add(cols, mode_events(cols))
-    qp = cols["qp_us"]
-    result = RunResult(params.replace({"name": path.stem}), Trace(), False, 0.0,
-                       int(np.count_nonzero(qp > 0)), 0, interrupted=not complete)
-    m = online.finish(result)
-    m["controller"] = controller
-    return FigureRun(path.stem, controller, cols, params["limits.p_max"],
-                     params["limits.delta_min"], params["limits.delta_max"], m)
+    return from_columns(cols, params, path.stem, controller, complete=complete)
 
 
 # ---------------------------------------------------------------------- drawing

@@ -120,9 +120,9 @@ class Lesson:
 
     name: str
     title: str
-    summary: str
-    params: Params
-    steps: tuple[Step, ...]
+    summary: str = field(repr=False)
+    params: Params = field(repr=False)
+    steps: tuple[Step, ...] = field(repr=False)
     table: Mapping[str, Any] = field(repr=False, compare=False, default_factory=dict)
 
     def with_params(self, params: Params, source: str | None = None) -> Lesson:

@@ -27,7 +27,9 @@ from ..core.records import Event, StepRecord
 from ..runner import ParamsChanged, Rebuilt, Runner
 from . import recorder_link
 from .controls import Controls
+from .figures_button import FiguresButton
 from .guard import OriginPolicy, UpdateGuard, parse_origin, start_server
+from .lesson_panel import LessonPanel, LessonPlayer, open_lesson_if_named
 from .panel import Panel
 from .plots import Charts, Trace
 from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
@@ -108,6 +110,9 @@ class Dashboard:
         self._recorders: list[RunRecorder] = []
         self.panel = Panel(server, runner, self.session, self.attach_recorder, record_path,
                            record_dir, recorder_factory)
+        self.lesson = LessonPlayer(runner)
+        self.lesson_panel = LessonPanel(gui, self.lesson)   # at the top of the side panel
+        self.figures = FiguresButton(gui, runner, self.panel.show_message)
         self.controls = Controls(gui, runner, self.panel.show_message, self.guard.expect)
         charts_panel = gui.add_panel()
         with charts_panel.add_tab("Plots"):
@@ -121,6 +126,7 @@ class Dashboard:
             runner.rebuilds.subscribe(self._on_rebuild),
             runner.param_changes.subscribe(self._on_params),
         )
+        open_lesson_if_named(self.lesson, runner.params)
         self._stop = threading.Event()
         self.ui_errors = 0
         self._thread = threading.Thread(target=self._ui_loop, name="clmpc-ui", daemon=True)
@@ -159,6 +165,8 @@ class Dashboard:
         self._thread.join(5.0)
         for unsubscribe in self._unsubscribe:
             unsubscribe()
+        self.lesson.stop()
+        self.figures.close()
         self.panel.stop_recording()
         self.server.stop()
 
@@ -211,6 +219,7 @@ class Dashboard:
                             recorder.flush()
                     was_playing = snap.playing
                     self.panel.update(snap)
+                    self.panel.follow_recording()
                     self.charts.update(self.slow_every)
             except Exception as exc:  # keep the UI alive, but say so
                 self.ui_errors += 1
