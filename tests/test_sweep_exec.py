@@ -21,24 +21,24 @@ import pytest
 from clmpc_app import presets
 from clmpc_app.cli import main
 from clmpc_app.sweep import worker
-from clmpc_app.sweep.backends import Batch, LocalBackend
-from clmpc_app.sweep.engine import StopFlag, execute
+from clmpc_app.sweep.backends import LocalBackend
+from clmpc_app.sweep.engine import StopFlag, Work, execute
 
 TIMING = {"wall_s", "realtime_factor", "qp_us_p50", "qp_us_p99"}
 
-#: 40 runs of 30 s each (about 0.1 s of CPU each): long enough to be interrupted midway.
+#: 30 runs of 20 s each (about 0.07 s of CPU each): long enough to be interrupted midway.
 LONG = """\
 name = "long"
 base = "paper"
 [set]
-"sim.duration" = 30.0
+"sim.duration" = 20.0
 "plant.noise" = [0.01, 0.05]
 [grid]
 "sim.seed" = [{seeds}]
 """
 
 
-def sweep_file(tmp_path: Path, n: int = 40) -> Path:
+def sweep_file(tmp_path: Path, n: int = 30) -> Path:
     f = tmp_path / "long.toml"
     f.write_text(LONG.format(seeds=", ".join(str(i) for i in range(n))))
     return f
@@ -88,22 +88,22 @@ def test_sigterm_to_the_client_then_the_same_command_resumes(tmp_path):
     _, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive, "worker processes outlived the client"
     first = part_runs(out)
-    assert 3 <= len(first) < 40 and len(set(first)) == len(first)
+    assert 3 <= len(first) < 30 and len(set(first)) == len(first)
     assert not (out / "results.parquet").exists()
     kept = {p.name: p.read_bytes() for p in (out / "parts").iterdir()}
 
     proc = start(file, out, "--workers", "2")
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
-    assert f"resuming {out}: {len(first)} of 40 runs already done" in err
+    assert f"resuming {out}: {len(first)} of 30 runs already done" in err
     for name, data in kept.items():          # the first session's parts are untouched
         assert (out / "parts" / name).read_bytes() == data
     runs = part_runs(out)
-    assert sorted(runs) == list(range(40))    # no gaps, and no run written twice
+    assert sorted(runs) == list(range(30))    # no gaps, and no run written twice
     table = pq.read_table(out / "results.parquet")
-    assert table["run"].to_pylist() == list(range(40))
+    assert table["run"].to_pylist() == list(range(30))
     assert set(table["status"].to_pylist()) == {"ok"}
-    assert table["sim.seed"].to_pylist() == list(range(40))
+    assert table["sim.seed"].to_pylist() == list(range(30))
 
 
 def test_a_killed_worker_is_replaced_and_its_runs_are_redone(tmp_path):
@@ -115,7 +115,7 @@ def test_a_killed_worker_is_replaced_and_its_runs_are_redone(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert "lost with a dead worker; trying again" in err
-    assert sorted(part_runs(out)) == list(range(40))
+    assert sorted(part_runs(out)) == list(range(30))
     table = pq.read_table(out / "results.parquet")
     assert set(table["status"].to_pylist()) == {"ok"}
 
@@ -130,7 +130,6 @@ def _dies_on_run_3(start, items):
 def test_a_run_that_kills_its_worker_is_isolated_and_recorded_as_failed():
     start = presets.load("paper").replace({"sim.duration": 1.0}).as_dict()
     items = [(i, {"sim.seed": i}) for i in range(8)]
-    batches = [Batch(items[i:i + 2]) for i in range(0, 8, 2)]
     got: dict[int, dict] = {}
     seen: list[int] = []
 
@@ -143,7 +142,7 @@ def test_a_run_that_kills_its_worker_is_isolated_and_recorded_as_failed():
     backend = LocalBackend(2, start, fn=_dies_on_run_3)
     try:
         with StopFlag() as stop:
-            execute(batches, backend, on_rows, stop, warnings.append, poll=0.05)
+            execute(Work(items, size=2), backend, on_rows, stop, warnings.append, poll=0.05)
     finally:
         backend.close()
     assert sorted(seen) == list(range(8))      # each run reported exactly once
@@ -188,5 +187,6 @@ def test_dask_and_local_workers_give_the_same_table_row_for_row(tmp_path, capsys
     b = pq.read_table(tmp_path / "dask" / "results.parquet")
     assert a.column_names == b.column_names and a.num_rows == b.num_rows == 6
     keep = [c for c in a.column_names if c not in TIMING]
-    assert a.select(keep).to_pylist() == b.select(keep).to_pylist()
+    for x, y in zip(a.select(keep).to_pylist(), b.select(keep).to_pylist(), strict=True):
+        assert x == y, {k: (x[k], y[k]) for k in x if x[k] != y[k]}
     assert (tmp_path / "dask" / "summary" / "index.html").exists()

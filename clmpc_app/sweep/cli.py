@@ -107,7 +107,7 @@ def summary_main(folder: Path, quiet: bool, ran: int | None = None) -> int:
     from . import summary
     from .store import RESULTS
 
-    result, index = summary.write(folder)
+    result, index = summary.write(folder, reuse=ran == 0)
     if not quiet:
         print(summary.text(result))
         head = f"{ran} runs this time; " if ran is not None else ""

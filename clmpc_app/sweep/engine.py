@@ -27,6 +27,7 @@ from .expand import RunSpec, expand
 from .progress import Progress
 from .spec import Sweep, SweepError
 from .store import SweepFolder
+from .worker import Item
 
 #: Largest batch: a dead worker loses at most this many runs.
 MAX_BATCH = 20
@@ -94,36 +95,73 @@ class SweepOutcome:
     statuses: dict[str, int] = field(default_factory=dict)
 
 
-def batch_size(remaining: int, slots: int) -> int:
-    """About eight batches per worker slot, between 1 and :data:`MAX_BATCH` runs each."""
-    return max(1, min(MAX_BATCH, math.ceil(remaining / (max(slots, 1) * 8))))
+def guided_size(remaining: int, slots: int) -> int:
+    """Runs in the next batch: a quarter of a fair share of what is left, 1 … :data:`MAX_BATCH`.
+
+    Batches shrink as the sweep ends (guided self-scheduling), so no worker is left idle
+    while another finishes a long last batch, and early tasks are few and large.
+    """
+    return max(1, min(MAX_BATCH, math.ceil(remaining / (4 * max(slots, 1)))))
 
 
-def make_batches(specs: Sequence[RunSpec], size: int) -> list[Batch]:
-    items = [(s.run, dict(s.values)) for s in specs]
-    return [Batch(items[i:i + size]) for i in range(0, len(items), size)]
+class Work:
+    """What is left to submit.
+
+    ``fresh`` runs are cut into batches as they go out (``size`` runs each, or
+    :func:`guided_size`); ``retry`` holds batches lost with a dead worker; ``suspects`` hold
+    runs to be tried one at a time with nothing else in flight.
+    """
+
+    def __init__(self, items: Sequence[Item], size: int | None = None, slots: int = 1) -> None:
+        self.fresh: deque[Item] = deque(items)
+        self.size = size
+        self.slots = slots
+        self.retry: deque[Batch] = deque()
+        self.suspects: deque[Batch] = deque()
+
+    def __bool__(self) -> bool:
+        return bool(self.fresh or self.retry or self.suspects)
+
+    def take(self) -> Batch:
+        if self.retry:
+            return self.retry.popleft()
+        n = self.size or guided_size(len(self.fresh), self.slots)
+        return Batch([self.fresh.popleft() for _ in range(min(n, len(self.fresh)))])
+
+    def lost(self, batch: Batch, lost: WorkerLost, on_rows: Callable[[Batch, Rows], None]
+             ) -> None:
+        """Where a batch lost with a dead worker goes next."""
+        batch.attempts += 1
+        if lost.attributed or batch.alone:
+            if len(batch.items) == 1:
+                why = f"the worker died running this run by itself ({lost})"
+                on_rows(batch, [_failed_row(batch.runs[0], why)])
+            else:  # the backend already retried it: retry its runs one by one
+                self.retry.extendleft(reversed(batch.singles()))
+        elif batch.attempts >= 2:
+            self.suspects.extend(batch.singles())
+        else:
+            self.retry.appendleft(batch)
 
 
 def _failed_row(run: int, why: str) -> dict[str, Any]:
     return {"run": run, "status": "failed", "error": f"WorkerLost: {why}"}
 
 
-def execute(batches: Sequence[Batch], backend: Backend, on_rows: Callable[[Batch, Rows], None],
+def execute(work: Work, backend: Backend, on_rows: Callable[[Batch, Rows], None],
             stop: StopFlag, warn: Callable[[str], None], poll: float = 0.2) -> None:
-    """Run ``batches`` on ``backend`` until all are done or ``stop`` is requested."""
-    queue: deque[Batch] = deque(batches)
-    suspects: deque[Batch] = deque()
+    """Run ``work`` on ``backend`` until all is done or ``stop`` is requested."""
     in_flight = 0
     alone = False
-    while (queue or suspects or in_flight) and not stop.requested:
+    while (work or in_flight) and not stop.requested:
         while not alone:
-            if suspects:
+            if work.suspects:
                 if in_flight:
                     break
-                batch = suspects.popleft()
+                batch = work.suspects.popleft()
                 batch.alone = alone = True
-            elif queue and in_flight < backend.capacity:
-                batch = queue.popleft()
+            elif (work.fresh or work.retry) and in_flight < backend.capacity:
+                batch = work.take()
             else:
                 break
             backend.submit(batch)
@@ -136,7 +174,7 @@ def execute(batches: Sequence[Batch], backend: Backend, on_rows: Callable[[Batch
                 on_rows(batch, outcome)
             elif isinstance(outcome, WorkerLost):
                 lost += batch.runs
-                _requeue(batch, outcome, queue, suspects, on_rows)
+                work.lost(batch, outcome, on_rows)
             else:
                 raise BackendError(f"a task failed outside its runs (runs {batch.runs[0]}…): "
                                    f"{type(outcome).__name__}: {outcome}") from outcome
@@ -148,22 +186,6 @@ def outcome_text(runs: list[int]) -> str:
     runs = sorted(runs)
     shown = ", ".join(map(str, runs[:8])) + (" …" if len(runs) > 8 else "")
     return f"run{'s' if len(runs) != 1 else ''} {shown}"
-
-
-def _requeue(batch: Batch, lost: WorkerLost, queue: deque[Batch], suspects: deque[Batch],
-             on_rows: Callable[[Batch, Rows], None]) -> None:
-    """Where a batch lost with a dead worker goes next."""
-    batch.attempts += 1
-    if lost.attributed or batch.alone:
-        if len(batch.items) == 1:
-            why = f"the worker died running this run by itself ({lost})"
-            on_rows(batch, [_failed_row(batch.runs[0], why)])
-        else:  # the backend already retried it: retry its runs one by one
-            queue.extendleft(reversed(batch.singles()))
-    elif batch.attempts >= 2:
-        suspects.extend(batch.singles())
-    else:
-        queue.appendleft(batch)
 
 
 def run_sweep(sweep: Sweep, out: Path, backend_factory: Callable[[dict[str, Any]], Backend],
@@ -179,7 +201,7 @@ def run_sweep(sweep: Sweep, out: Path, backend_factory: Callable[[dict[str, Any]
     progress_stream
         Where the progress bar goes (None: no bar).
     size
-        Runs per batch (default: :func:`batch_size`).
+        Runs per batch (default: :func:`guided_size`).
     note
         Called with one-line messages about the session (resuming, where it runs).
     """
@@ -223,9 +245,9 @@ def _run(sweep: Sweep, folder: SweepFolder, todo: list[RunSpec], result: SweepOu
         try:
             if note:
                 note(f"{len(todo)} runs on {backend.describe()}")
-            n = size or batch_size(len(todo), backend.capacity // 2)
+            items = [(r.run, dict(r.values)) for r in todo]
             progress.start()
-            execute(make_batches(todo, n), backend, on_rows, stop, warn)
+            execute(Work(items, size, backend.capacity // 2), backend, on_rows, stop, warn)
             cancel = stop.requested
         finally:
             backend.close(cancel=cancel)

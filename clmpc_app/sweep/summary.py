@@ -221,6 +221,7 @@ def _safe(key: str) -> str:
 
 
 def _save(fig: Any, path: Path) -> None:
+    fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     write_bytes_atomic(path, buf.getvalue())
@@ -229,7 +230,7 @@ def _save(fig: Any, path: Path) -> None:
 def _figure(ncols: int = 1, width: float = 5.0) -> Any:
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width * ncols, 3.6), layout="constrained")
+    fig = Figure(figsize=(width * ncols, 3.6))
     return fig, fig.subplots(1, ncols, squeeze=False)[0]
 
 
@@ -365,11 +366,19 @@ def page(summary: Mapping[str, Any], manifest: Mapping[str, Any], images: Sequen
     return "\n".join(parts)
 
 
-def write(folder: Path | str) -> tuple[dict[str, Any], Path]:
-    """Summarise a sweep folder into ``folder/summary/``; return the summary and the page."""
-    from .store import read_results
+def write(folder: Path | str, reuse: bool = False) -> tuple[dict[str, Any], Path]:
+    """Summarise a sweep folder into ``folder/summary/``; return the summary and the page.
+
+    ``reuse``: keep a summary already written after the last ``results.parquet``.
+    """
+    from .store import RESULTS, read_results
 
     folder = Path(folder)
+    old, index, results = folder / "summary" / "summary.json", folder / "summary" / \
+        "index.html", folder / RESULTS
+    if reuse and index.exists() and old.exists() and results.exists() and \
+            old.stat().st_mtime >= results.stat().st_mtime:
+        return json.loads(old.read_text(encoding="utf-8")), index
     table, manifest, _complete = read_results(folder)
     summary = compute(table, manifest)
     out = folder / "summary"
