@@ -235,8 +235,8 @@ class FixedLagGains:
     filter_gains
         K_{0,m} for m < settled, then (last entry) the steady gain; each 8 floats, row-major.
     weights
-        For output sample j < settled, then (last entry) steady: three tuples of 2(L+1) floats,
-        the rows for φ, p and Δ of [K_{0,j} | K_{1,j+1} | … | K_{L,j+L}], interleaved per
+        For output sample j < settled, then (last entry) steady: a 3 × 2(L+1) array, the rows
+        for φ, p and Δ of [K_{0,j} | K_{1,j+1} | … | K_{L,j+L}], columns interleaved per
         innovation (ν_φ, ν_p) oldest first.
     smoothed_cov
         Steady covariance of x_j − x̂_{j|j+L}, 4 × 4.
@@ -245,7 +245,7 @@ class FixedLagGains:
     """
 
     filter_gains: list[tuple[float, ...]]
-    weights: list[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]]
+    weights: list[np.ndarray]
     settled: int
     smoothed_cov: np.ndarray
     filtered_cov: np.ndarray
@@ -298,8 +298,7 @@ def compute_fixed_lag_gains(s: KalmanSettings, max_steps: int = 20000, tol: floa
     for j in range(settled + 1):
         block = np.stack([gain(i, j + i) for i in range(lag + 1)])    # (L+1, n, 2)
         rows = block.transpose(1, 0, 2).reshape(n, 2 * (lag + 1))
-        weights.append((tuple(rows[0].tolist()), tuple(rows[1].tolist()),
-                        tuple(rows[2].tolist())))
+        weights.append(np.ascontiguousarray(rows[:3]))
     # Steady smoothed covariance: P − Σ_i K_i S Kᵢᵀ (each innovation removes its share).
     s_mat = h @ p @ h.T + r
     smoothed = p.copy()
@@ -318,7 +317,7 @@ class KalmanEstimator:
     and β̂ = W₂ + W₃|φ̂| + 2W₄|p̂| (∂(Wᵀφ)/∂p at the filtered state), update with (φ̃, p̃),
     keep the innovation; L samples late return Δ̂, φ̂, p̂ of sample j = k − L by the sums of
     :class:`FixedLagGains`. The gains come precomputed, so a sample costs a few dozen products
-    on floats and three dot products of 2(L+1) terms. The first estimate is of sample L (as
+    on floats and one 3 × 2(L+1) matrix-vector product. The first estimate is of sample L (as
     the Savitzky–Golay window, with data on both sides).
 
     Parameters
@@ -343,8 +342,11 @@ class KalmanEstimator:
         self._integral = 0.0                 # ∫δ dt at the last sample
         self._k = 0
         self._first = 2 * lag                # k of the first estimate (sample j = L)
-        size = 2 * (lag + 1)
-        self._innov: deque[float] = deque([0.0] * size, maxlen=size)
+        # the last 2(L + 1) innovations, oldest first, are _innov[_head : _head + 2(L + 1)]:
+        # every value is written twice, so the window is always one contiguous slice
+        self._size = size = 2 * (lag + 1)
+        self._innov = np.zeros(2 * size)
+        self._head = 0
         # x̂_{j|j−1} (φ, p, Δ) of the last L + 1 samples; [0] is sample k − L
         self._pred: deque[tuple[float, float, float]] = deque([(0.0, 0.0, 0.0)] * (lag + 1),
                                                                maxlen=lag + 1)
@@ -381,21 +383,24 @@ class KalmanEstimator:
         g0, g1, g2, g3, g4, g5, g6, g7 = self._filter_gains[k if k < settled else settled]
         self._x = (a0 + g0 * n0 + g1 * n1, a1 + g2 * n0 + g3 * n1,
                    a2 + g4 * n0 + g5 * n1, a3 + g6 * n0 + g7 * n1)
-        innov = self._innov
-        innov.append(n0)
-        innov.append(n1)
+        innov, head, size = self._innov, self._head, self._size
+        innov[head] = innov[head + size] = n0
+        innov[head + 1] = innov[head + 1 + size] = n1
+        head += 2
+        if head == size:
+            head = 0
+        self._head = head
         pred = self._pred
         pred.append((a0, a1, a2))
         self._k = k + 1
         if k < self._first:    # as the Savitzky–Golay window: data on both sides of j
             return None
         j = k - self.lag
-        w_phi, w_p, w_d = self._weights[j if j < settled else settled]
+        # one 3 × 2(L+1) product: at this size numpy beats three Python sums
+        c_phi, c_p, c_d = (self._weights[j if j < settled else settled]
+                           @ innov[head:head + size]).tolist()
         phi_j, p_j, d_j = pred[0]
-        # fsum: faster than sum() on 22 products, and exactly rounded
-        return (d_j + math.fsum(map(operator.mul, w_d, innov)),
-                phi_j + math.fsum(map(operator.mul, w_phi, innov)),
-                p_j + math.fsum(map(operator.mul, w_p, innov)))
+        return d_j + c_d, phi_j + c_phi, p_j + c_p
 
 
 # ---------------------------------------------------------------------- exact
