@@ -127,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--metrics", metavar="FILE.json", help="write the metrics JSON")
     run.add_argument("--export", metavar="FILE.npz|FILE.csv", help="write one row per sample")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    run.add_argument("--compare", metavar="CTRL[,CTRL...]",
+                     help="also run these controllers on the same plant, command, initial "
+                          "state and noise, and print a comparison table")
 
     serve = sub.add_parser("serve", help="start the live dashboard (viser)")
     serve.add_argument("preset", nargs="?", default="paper", help="preset to open (paper)")
@@ -139,6 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--rerun-port", type=int, metavar="N",
                        help="serve a live rerun gRPC stream on 127.0.0.1:N")
     serve.add_argument("--paused", action="store_true", help="start paused")
+    serve.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                       help="also accept browsers on this web origin, e.g. "
+                            "https://proxy.example (repeatable; default: same origin only)")
 
     sub.add_parser("presets", help="list the built-in presets")
     from .sweep.cli import add_parser as add_sweep_parser
@@ -338,6 +344,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     stop = _StopOnSignal()
     with stop:
         try:
+            if args.compare is not None:
+                return _run_compare(args, stop)
             return _run_headless(args, stop)
         except KeyboardInterrupt:
             if stop.started:
@@ -345,6 +353,129 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"{stop.reason or 'interrupted'} during setup; nothing written",
                   file=sys.stderr)
             return 130
+
+
+def _compared_path(path: Path, controller: str) -> Path:
+    """``F.npz`` → ``F.<controller>.npz`` (the export of a compared run)."""
+    return path.with_name(f"{path.stem}.{controller}{path.suffix}")
+
+
+def _run_compare(args: argparse.Namespace, stop: _StopOnSignal) -> int:
+    """``clmpc run PRESET --compare CTRL,...``: the preset's controller and each listed one.
+
+    Every run keeps its columns (the comparison needs them after the split), so the sample
+    budget covers all runs together.
+    """
+    from . import compare
+
+    params = apply_overrides(_run_base(args), args.set, args.duration)
+    try:
+        others = compare.parse_controllers(args.compare, params["controller"])
+    except ParamError as exc:
+        raise UserError(str(exc)) from None
+    check_sample_budget(params, runs=1 + len(others))
+    outs = _outputs(args)
+    if "--record" in outs:
+        os.environ.setdefault("RUST_LOG", "off")
+    recorder = _CompareRecorder(outs["--record"], params) if "--record" in outs else None
+
+    def on_record(controller: str, rec: Any) -> None:
+        stop.running()
+        if recorder is not None:
+            recorder.log(controller, rec)
+        stop.check()
+
+    try:
+        comparison = compare.run_comparison(params, others, on_record, stop_on_interrupt=True)
+    except BaseException:
+        stop.shutdown()
+        if recorder is not None:
+            with contextlib.suppress(OutputError):
+                recorder.close("run failed")
+        raise
+    stop.shutdown()
+    interrupted = any(r.result.interrupted for r in comparison.runs)
+    failures = _write_compare_outputs(outs, comparison, params["controller"], recorder,
+                                      interrupted, stop.reason)
+    if failures:
+        raise UserError(str(failures[0]))
+    if interrupted:
+        print(f"\ninterrupted ({stop.reason or 'Ctrl-C'}); outputs written and marked "
+              "incomplete", file=sys.stderr)
+        return 130
+    if not args.quiet:
+        print(comparison.table())
+    return 0
+
+
+def _write_compare_outputs(outs: dict[str, _Output], comparison: Any, main: str,
+                           recorder: _CompareRecorder | None, interrupted: bool,
+                           reason: str | None) -> list[OutputError]:
+    """Metrics document, one export per controller, then the end of the recording."""
+    from . import export
+
+    failures: list[OutputError] = []
+    if "--metrics" in outs:
+        try:
+            export.write_text_atomic(outs["--metrics"].path,
+                                     json.dumps(comparison.document(), indent=2) + "\n")
+        except OSError as exc:
+            failures.append(outs["--metrics"].error(exc))
+    if "--export" in outs:
+        out = outs["--export"]
+        for run_ in comparison.runs:
+            path = out.path if run_.controller == main else \
+                _compared_path(out.path, run_.controller)
+            try:
+                export.write_columns(path, run_.result.columns,
+                                     complete=not (run_.result.diverged or interrupted))
+            except OSError as exc:
+                failures.append(_Output(out.flag, path).error(exc))
+    if recorder is not None:
+        try:
+            recorder.finish(comparison, reason)
+        except OutputError as exc:
+            failures.append(exc)
+    return failures
+
+
+class _CompareRecorder:
+    """``--record`` of a comparison: the main run as usual, the compared runs under
+    ``/compare/<controller>/``, the table rows as ``/events`` at the end."""
+
+    def __init__(self, out: _Output, params: Params) -> None:
+        self.out, self.params = out, params
+        self.recorder: Any = None
+
+    def log(self, controller: str, rec: Any) -> None:
+        try:
+            if self.recorder is None:
+                from .recording import Recorder
+
+                self.recorder = Recorder.to_file(self.out.path, self.params)
+            if controller == self.params["controller"]:
+                self.recorder.log(rec)
+            else:
+                self.recorder.log_compared(controller, rec)
+        except (OSError, RuntimeError) as exc:
+            raise self.out.error(exc) from None
+
+    def finish(self, comparison: Any, reason: str | None) -> None:
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.log_comparison_table(comparison.table().splitlines(),
+                                               comparison.t_split)
+            self.recorder.close(reason)
+        except (OSError, RuntimeError) as exc:
+            raise self.out.error(exc) from None
+
+    def close(self, reason: str | None) -> None:
+        if self.recorder is not None:
+            try:
+                self.recorder.close(reason)
+            except (OSError, RuntimeError) as exc:
+                raise self.out.error(exc) from None
 
 
 def _run_headless(args: argparse.Namespace, stop: _StopOnSignal) -> int:
@@ -520,7 +651,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from .dashboard import serve
 
     return serve(params, host=args.host, port=args.port, record=record,
-                 rerun_port=args.rerun_port, paused=args.paused)
+                 rerun_port=args.rerun_port, paused=args.paused,
+                 allow_origins=args.allow_origin)
 
 
 def cmd_presets(_args: argparse.Namespace) -> int:

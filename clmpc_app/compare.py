@@ -138,21 +138,24 @@ class Comparison:
         """The comparison as a plain-text table (one row per controller)."""
         since = f"t >= {self.t_split:.2f} s" if self.t_split is not None else "whole run"
         head = ("controller", "RMS(phi-r) deg", "within 2 deg", "p excess deg/s",
-                "delta excess", "|W-W*|")
+                "delta excess", "|W-W*|", "")
         rows = [head]
         for run_ in self.runs:
             row = run_.table
             rows.append((
                 run_.controller, _num(row["rms"]), _pct(row["within"]),
                 _num(row["p_excess_max_after"]), _num(row["delta_excess_max_after"]),
-                _num(row["w_err_final"], 3)))
+                _num(row["w_err_final"], 3),
+                f"diverged at {run_.metrics['duration_s']:.2f} s" if run_.result.diverged
+                else ""))
         widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
         lines = [f"comparison since the split ({since}, the main run's first switch to MPC)"
                  if self.t_split is not None else
                  "comparison over the whole run (the main run never switches to MPC)"]
         for i, row in enumerate(rows):
-            lines.append("  ".join(c.ljust(w) if j == 0 else c.rjust(w)
-                                   for j, (c, w) in enumerate(zip(row, widths, strict=True))))
+            lines.append("  ".join(c.ljust(w) if j in (0, len(row) - 1) else c.rjust(w)
+                                   for j, (c, w) in enumerate(zip(row, widths, strict=True)))
+                         .rstrip())
             if i == 0:
                 lines.append("  ".join("-" * w for w in widths))
         return "\n".join(lines)

@@ -1,5 +1,7 @@
 """Controllers side by side (clmpc_app.compare): same plant, command, state and noise."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -112,3 +114,57 @@ def test_live_changes_reach_only_the_controllers_they_mean_something_for(noisy_p
     assert lock.sims["clmpc"].params["mpc.q_phi"] == 2.0
     assert lock.sims["mrac"].params["mpc.q_phi"] == 1.0
     assert all(sim.params["limits.p_max"] == 70.0 for sim in lock.sims.values())
+
+
+# --------------------------------------------------------------------------- the CLI
+
+
+def _main(*argv):
+    from clmpc_app.cli import main
+
+    return main(list(argv))
+
+
+TIMING = {"wall_s", "realtime_factor", "qp_us_p50", "qp_us_p99"}
+
+
+def test_cli_compare_writes_one_document_and_one_export_per_controller(tmp_path, capsys):
+    metrics_path, export_path = tmp_path / "m.json", tmp_path / "run.npz"
+    rc = _main("run", "paper", "--duration", "30", "--compare", "clmrac,mrac",
+               "--metrics", str(metrics_path), "--export", str(export_path), "--quiet")
+    assert rc == 0
+    doc = json.loads(metrics_path.read_text())
+    assert set(doc) == {"t_split", "runs"}
+    assert [r["controller"] for r in doc["runs"]] == ["clmpc", "clmrac", "mrac"]
+    assert doc["t_split"] == doc["runs"][0]["switch_times"][0]
+    for ctrl, path in (("clmrac", tmp_path / "run.clmrac.npz"),
+                       ("mrac", tmp_path / "run.mrac.npz")):
+        single_m, single_x = tmp_path / f"{ctrl}.json", tmp_path / f"{ctrl}.npz"
+        assert _main("run", "paper", "--duration", "30", "--set", f"controller={ctrl}",
+                     "--metrics", str(single_m), "--export", str(single_x), "--quiet") == 0
+        single = json.loads(single_m.read_text())
+        compared = next(r for r in doc["runs"] if r["controller"] == ctrl)
+        assert {k: v for k, v in compared.items() if k not in TIMING | {
+            "rms_cmd_after", "frac_within_2deg_after"}} == \
+            {k: v for k, v in single.items() if k not in TIMING}
+        a, b = np.load(path), np.load(single_x)
+        for name in a.files:
+            if name != "qp_us":
+                np.testing.assert_array_equal(a[name], b[name], err_msg=f"{ctrl}: {name}")
+        assert compared["rms_cmd_after"] is not None
+    assert export_path.exists()
+
+
+def test_cli_compare_prints_the_table(capsys):
+    assert _main("run", "paper", "--duration", "30", "--compare", "clmrac") == 0
+    out = capsys.readouterr().out
+    assert "comparison since the split" in out
+    assert any(line.startswith("clmrac") for line in out.splitlines())
+
+
+@pytest.mark.parametrize(("arg", "why"), [("clmpc", "own controller"), ("mrac,mrac", "twice"),
+                                          ("pid", "unknown controller")])
+def test_cli_compare_user_errors(arg, why, capsys):
+    assert _main("run", "paper", "--compare", arg) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and why in err and len(err.splitlines()) == 1
