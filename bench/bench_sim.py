@@ -148,6 +148,12 @@ def main() -> None:
               f"{best / samples * 1e6:11.1f}{pure_best / best:8.2f}x")
     if why is not None:
         print(f"mypyc-compiled build not timed: {why}")
+    if args.baseline:
+        base = walls[builds[-1][0]]
+        print(f"pure Python against {args.baseline}: "
+              f"{pure_best / min(base):.2f}x the time (best), "
+              f"{statistics.median(walls['pure Python']) / statistics.median(base):.2f}x "
+              "(median)")
     totals, wall, build = instrumented_run(params)
     print(f"\nbreakdown of the pure build (instrumented run, loop {wall:.3f} s):")
     print(f"{'part':34}{'s':>10}{'share':>10}")
