@@ -14,6 +14,10 @@ with noise seeds 0 … N−1 and reports, as the median over the seeds:
 - ``switch``: the first switch to MPC (median of the seeds that switched, and how many did);
 - ``‖W − W*‖``: at the end of the run.
 
+The row "kalman, σ = the sensor's" is the Kalman smoother told the true noise
+(``adaptive.kalman_sigma_phi``/``_p`` = ``plant.noise``), as a user would set it from the
+sensors' specifications.
+
 Then the targets: at 2× noise (the paper preset's own seed 0) the default estimator's floor over
 t ≥ 30 s ≤ 0.04 rad/s² and its Δ̂ errors at least 2× below the cubic Savitzky–Golay smoother's;
 the ``noisy`` preset switches with ε_tol = 0.03 and holds the roll-rate bound; the noise-free
@@ -39,6 +43,8 @@ from clmpc_app.core.closed_loop import Simulation, run  # noqa: E402
 from clmpc_app.core.params import Params  # noqa: E402
 from clmpc_app.core.plant import uncertainty  # noqa: E402
 
+#: The Kalman smoother told the true sensor noise (kalman_sigma_* = plant.noise; not at 0×).
+MATCHED = "kalman, σ = the sensor's"
 #: The estimators compared; the first is the estimator before the Kalman smoother existed.
 ESTIMATORS: dict[str, dict[str, object]] = {
     "smoother (cubic SG, ±10)": {"adaptive.derivative": "smoother"},
@@ -46,6 +52,7 @@ ESTIMATORS: dict[str, dict[str, object]] = {
     "kalman, no input gain": {"adaptive.derivative": "kalman",
                               "adaptive.kalman_input_gain": False},
     "kalman": {"adaptive.derivative": "kalman"},
+    MATCHED: {"adaptive.derivative": "kalman"},
     "exact": {"adaptive.derivative": "exact"},
 }
 LEVELS = (0, 1, 2, 4)
@@ -115,6 +122,11 @@ def table(seeds: int) -> dict[tuple[str, int], list[dict[str, float | None]]]:
     for level in LEVELS:
         noise = (noisy[0] * level, noisy[1] * level)
         for name, over in ESTIMATORS.items():
+            if name == MATCHED:
+                if not level:
+                    continue
+                over = {**over, "adaptive.kalman_sigma_phi": noise[0],
+                        "adaptive.kalman_sigma_p": noise[1]}
             runs = []
             for seed in range(seeds if level else 1):
                 runs.append(measure(base.replace({**over, "plant.noise": noise,
@@ -135,6 +147,8 @@ def print_table(results, seeds: int, default: str) -> None:
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for level in LEVELS:
         for name in ESTIMATORS:
+            if (name, level) not in results:
+                continue
             runs = results[(name, level)]
             sw = [r["switch"] for r in runs if r["switch"] is not None]
             switch = f"{statistics.median(sw):.1f} ({len(sw)}/{len(runs)})" if sw else \
@@ -151,7 +165,7 @@ def print_table(results, seeds: int, default: str) -> None:
 def default_name() -> str:
     """The row whose settings are the spec's defaults."""
     for name, over in ESTIMATORS.items():
-        if Params().replace(over) == Params():
+        if name != MATCHED and Params().replace(over) == Params():
             return name
     return Params()["adaptive.derivative"]
 
