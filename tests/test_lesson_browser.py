@@ -227,11 +227,13 @@ def test_preset_dropdown_opens_and_closes_a_lesson_and_figures_download(browser,
     runner, dash = served
     tab = Tab(browser, dash.url)
     try:
-        title = lessons.load("lesson_3_switch").title
+        lesson = lessons.load("lesson_3_switch")
+        title = lesson.title
         tab.choose("Preset", "lesson_3_switch")
         tab.page.locator("h3", has_text=title).first.wait_for(timeout=15_000)
-        tab.progress("Step 1 of 5").wait_for(timeout=10_000)
-        assert wait_for(lambda: runner.params["switch.eps_tol"] == 0.002, 5.0)
+        tab.progress(f"Step 1 of {len(lesson.steps)}").wait_for(timeout=10_000)
+        eps = lesson.steps[0].params["switch.eps_tol"]
+        assert wait_for(lambda: runner.params["switch.eps_tol"] == eps, 5.0)
         if tab.button("Play").count():      # a preset load keeps the play state
             tab.button("Play").click()
         tab.progress("at t = 40.00 s").wait_for(timeout=60_000)     # step 1: until t >= 40
