@@ -35,6 +35,8 @@ from .plots import Charts, Trace
 from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
 from .scene import Scene
 from .session import Session
+from .sweep_browser import SweepCatalog
+from .sweep_browser import attach as attach_sweep
 
 if TYPE_CHECKING:
     from ..recording import Recorder
@@ -263,7 +265,8 @@ def exposure_warning(host: str) -> str | None:
 
 def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
           record: Path | None = None, rerun_port: int | None = None,
-          paused: bool = False, allow_origins: Iterable[str] = ()) -> int:
+          paused: bool = False, allow_origins: Iterable[str] = (),
+          sweep: SweepCatalog | None = None) -> int:
     """Run the dashboard until SIGINT or SIGTERM (``clmpc serve``).
 
     Parameters
@@ -282,6 +285,8 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         Start paused instead of playing at 1×.
     allow_origins
         Web origins allowed besides the dashboard's own (``--allow-origin``).
+    sweep
+        A sweep whose runs the Sweep folder lists and replays (``--sweep DIR``).
 
     Returns
     -------
@@ -312,6 +317,8 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         raise
     if live is not None:
         dashboard.attach_recorder(live)
+    if sweep is not None:  # clmpc serve --sweep DIR (docs/sweeps.md)
+        attach_sweep(dashboard, sweep)
     with _until_signal() as stop:
         try:
             runner.start()
