@@ -143,8 +143,9 @@ def test_collector_keeps_the_current_run_and_makes_the_figures():
 def served() -> Iterator[tuple[Runner, Dashboard]]:
     if not CHROMIUM.exists():
         _unavailable(f"{CHROMIUM} not found (Debian package 'chromium'; never downloaded)")
-    runner = Runner(presets.load(LESSON), playing=True, speed=SPEED_FASTEST).start()
-    dash = Dashboard(runner, port=free_port())
+    runner = Runner(presets.load(LESSON), playing=False, speed=SPEED_FASTEST).start()
+    dash = Dashboard(runner, port=free_port())     # opens the lesson at t = 0
+    runner.play()
     yield runner, dash
     runner.stop()
     dash.stop()

@@ -86,7 +86,7 @@ def until_text(step: Step) -> str:
     if step.until is None:
         return "the end of the run"
     if step.until.kind == "time":
-        return f"t = {step.until.t:g} s"
+        return f"t = {step.until.t:.2f} s"
     return _UNTIL[step.until.kind]
 
 
@@ -97,7 +97,9 @@ def progress_text(view: LessonView) -> str:
         return ""
     head = f"**Step {view.number} of {view.n}**"
     if view.status == "reached":
-        where = f" at t = {view.t_reached:.2f} s" if view.t_reached is not None else ""
+        timed = step.until is not None and step.until.kind == "time"
+        where = f" at t = {view.t_reached:.2f} s" if view.t_reached is not None and not \
+            timed else ""
         last = view.number == view.n
         then = "end of the lesson" if last else "press **Next** for the next step"
         return f"{head} · paused at {until_text(step)}{where}: {then}"
