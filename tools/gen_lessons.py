@@ -32,6 +32,26 @@ UNTIL_TEXT = {
     "plant_change": "the true plant changes",
 }
 
+PANEL = """\
+## In the dashboard
+
+![The Lesson panel paused at the switch to MPC](lesson_panel.png)
+
+- The simulation plays until the step's checkpoint and pauses on that very sample, the one
+  where `clmpc run LESSON` reaches it. **Next** applies the next step's values and plays.
+- **Back** replays the previous step from its start: its run is rebuilt at t = 0 and
+  fast-forwarded (as fast as possible, each earlier step of that run applied at its
+  checkpoint) to where the step begins; then it plays at the speed set before.
+- Every browser shows the same step; Next and Back in any of them move all of them.
+- Play after a pause goes on past the checkpoint (Next then applies the next step where the
+  run is). Reset restarts the run at t = 0 with the current values and keeps the step; Back
+  replays a step exactly.
+- Choosing another preset in the Preset dropdown closes the lesson; choosing a lesson opens
+  it at step 1 (keeping the play state, as any preset load does).
+- The **Figures** button ([figures](../figures.md)) downloads the figures of the run on screen.
+
+"""
+
 FORMAT = """\
 ## The lesson file format
 
@@ -156,7 +176,7 @@ def index(all_lessons: list[lessons.Lesson]) -> str:
         "browser follows the same step. Every number a lesson quotes is checked against a "
         "headless run by `tests/test_lessons.py`.", "",
         "| # | lesson | preset | steps |", "|---|---|---|---|", *rows, "",
-        FORMAT]).rstrip("\n") + "\n"
+        PANEL, FORMAT]).rstrip("\n") + "\n"
 
 
 def render() -> dict[str, str]:
