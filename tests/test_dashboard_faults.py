@@ -201,8 +201,11 @@ def test_divergence_pauses_visibly_is_recorded_and_reset_recovers(serve) -> None
 
 
 def test_failed_qps_are_counted_logged_recorded_and_the_run_continues(serve) -> None:
-    # 10 ADMM iterations are too few: once in MPC mode (switch at 22.78 s) QPs fail
-    s = serve(presets.load("paper").replace({"mpc.max_iter": 10, "sim.duration": 40.0}))
+    # 10 ADMM iterations are too few: once in MPC mode (switch at 26.93 s) QPs fail. The
+    # Savitzky-Golay estimator pins that timing: with the Kalman smoother's earlier switch
+    # (22.78 s) the held inputs let this scenario diverge at 29 s.
+    s = serve(presets.load("paper").replace({"mpc.max_iter": 10, "sim.duration": 40.0,
+                                             "adaptive.derivative": "smoother"}))
     s.runner.play()
     assert wait_for(lambda: s.runner.snapshot().t > 32.0, 30.0)
     s.runner.pause()

@@ -12,7 +12,10 @@ from clmpc_app.core.params import Params
 
 
 def test_failed_qps_fall_back_to_the_last_input_and_are_counted_and_logged():
-    p = presets.load("paper").replace({"mpc.max_iter": 10, "sim.duration": 40.0})
+    # the Savitzky-Golay estimator pins the switch at 26.93 s; with the Kalman smoother's
+    # earlier switch (22.78 s) the held inputs let this scenario diverge at 29 s
+    p = presets.load("paper").replace({"mpc.max_iter": 10, "sim.duration": 40.0,
+                                       "adaptive.derivative": "smoother"})
     result = run(p)
     m = metrics.compute(result)
     assert m["switch_times"], "the run must reach MPC for this test to mean anything"
