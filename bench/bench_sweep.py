@@ -49,36 +49,61 @@ def sweep_text(runs: int, duration: float) -> str:
             f'[grid]\n"switch.eps_tol" = [{tols}]\n')
 
 
-def bare(text: str, n: int) -> float:
-    """Seconds per run of run + metrics, in this process, over the first ``n`` runs."""
+def bare(text: str, n: int) -> tuple[float, float]:
+    """Wall and CPU seconds per run of run + metrics in this process (first ``n`` runs)."""
     sweep = parse(text)
     specs = expand(sweep)[:n]
     run(sweep.start.replace(specs[0].values))  # warm
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for s in specs:
         metrics.compute(run(sweep.start.replace(s.values)))
-    return (time.perf_counter() - t0) / len(specs)
+    return (time.perf_counter() - t0) / len(specs), (time.process_time() - c0) / len(specs)
 
 
-def timed_sweep(text: str, folder: Path, backend) -> float:
+def _children_cpu() -> float:
+    t = os.times()
+    return t.children_user + t.children_system
+
+
+def _tree_cpu() -> float:
+    """CPU seconds of the live processes below this one (Dask's nannies and workers)."""
+    import psutil
+
+    total = 0.0
+    for p in psutil.Process().children(recursive=True):
+        try:
+            c = p.cpu_times()
+            total += c.user + c.system
+        except psutil.Error:
+            pass
+    return total
+
+
+def timed_sweep(text: str, folder: Path, backend, cpu=_children_cpu) -> tuple[float, float]:
+    """Wall seconds of a sweep, and its CPU seconds (client + workers) per run."""
     sweep = parse(text)
-    t0 = time.perf_counter()
+    t0, c0, w0 = time.perf_counter(), time.process_time(), cpu()
     outcome = run_sweep(sweep, folder, backend, warn=print)
     wall = time.perf_counter() - t0
+    used = time.process_time() - c0 + cpu() - w0
     assert outcome.complete and outcome.ran == sweep.n_runs, outcome
-    return wall
+    return wall, used / sweep.n_runs
 
 
-def dask_sweep(text: str, folder: Path) -> tuple[float, float]:
+def dask_sweep(text: str, folder: Path) -> tuple[float, float, float]:
+    import dask
     import distributed
 
     t0 = time.perf_counter()
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
+    # the workers' statistical profiler samples every thread every 10 ms: off for runs
+    with dask.config.set({"distributed.worker.profile.enabled": False}), \
+            distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                     dashboard_address=None) as cluster:
         started = time.perf_counter() - t0
-        wall = timed_sweep(text, folder,
-                           lambda start: DaskBackend(cluster.scheduler_address, start))
-    return wall, started
+        wall, cpu = timed_sweep(text, folder,
+                                lambda start: DaskBackend(cluster.scheduler_address, start),
+                                cpu=_tree_cpu)
+    return wall, cpu, started
 
 
 def breakdown(text: str, tmp: Path) -> dict[str, float]:
@@ -163,34 +188,36 @@ def main() -> None:
     n = args.runs
     with tempfile.TemporaryDirectory() as tmp_:
         tmp = Path(tmp_)
-        per_run = bare(text, min(n, 30))
-        w1 = timed_sweep(text, tmp / "w1", lambda s: LocalBackend(1, s))
-        w2 = timed_sweep(text, tmp / "w2", lambda s: LocalBackend(2, s))
+        per_run, per_run_cpu = bare(text, min(n, 30))
+        w1, c1 = timed_sweep(text, tmp / "w1", lambda s: LocalBackend(1, s))
+        w2, c2 = timed_sweep(text, tmp / "w2", lambda s: LocalBackend(2, s))
         if args.json:
             import clmpc_app.core.closed_loop as cl
 
-            print(json.dumps({"bare": per_run, "rate1": n / w1, "rate2": n / w2,
-                              "module": Path(cl.__file__).name}))
+            print(json.dumps({"bare": per_run, "bare_cpu": per_run_cpu, "rate1": n / w1,
+                              "rate2": n / w2, "cpu1": c1, "module": Path(cl.__file__).name}))
             return
         dask = None if args.no_dask else dask_sweep(text, tmp / "dask")
         parts = breakdown(text, tmp)
         target = None
         if args.target:
             big = sweep_text(200, 60.0)
-            target = timed_sweep(big, tmp / "target", lambda s: LocalBackend(2, s))
+            target = timed_sweep(big, tmp / "target", lambda s: LocalBackend(2, s))[0]
     load = os.getloadavg()[0]
     print(f"paper sweep, {n} runs of {args.duration:g} s, {os.cpu_count()} cores "
           f"(load average {load:.2f} at the end)")
-    print(f"{'':28}{'wall s':>9}{'runs/s':>9}")
-    print(f"{'bare run + metrics, 1 core':28}{per_run * n:9.2f}{1 / per_run:9.2f}")
-    print(f"{'1 local worker':28}{w1:9.2f}{n / w1:9.2f}")
-    print(f"{'2 local workers':28}{w2:9.2f}{n / w2:9.2f}")
+    print(f"{'':28}{'wall s':>9}{'runs/s':>9}{'CPU ms/run':>12}")
+    print(f"{'bare run + metrics, 1 core':28}{per_run * n:9.2f}{1 / per_run:9.2f}"
+          f"{per_run_cpu * 1e3:12.1f}")
+    print(f"{'1 local worker':28}{w1:9.2f}{n / w1:9.2f}{c1 * 1e3:12.1f}")
+    print(f"{'2 local workers':28}{w2:9.2f}{n / w2:9.2f}{c2 * 1e3:12.1f}")
     if dask is not None:
         print(f"{'Dask LocalCluster, 2 workers':28}{dask[0]:9.2f}{n / dask[0]:9.2f}"
-              f"   (cluster start {dask[1]:.1f} s, not counted)")
+              f"{dask[1] * 1e3:12.1f}   (cluster start {dask[2]:.1f} s, not counted)")
     overhead = w1 / (per_run * n) - 1
-    print(f"\noverhead per run, 1 worker over bare: {100 * overhead:+.1f} % "
-          f"({(w1 / n - per_run) * 1e3:+.1f} ms/run)")
+    print(f"\noverhead per run, 1 worker over bare: {100 * overhead:+.1f} % wall "
+          f"({(w1 / n - per_run) * 1e3:+.1f} ms/run), {100 * (c1 / per_run_cpu - 1):+.1f} % "
+          "CPU (client + worker; robust to other load)")
     print(f"2-worker speedup over 1: {w1 / w2:.2f}x")
     if dask is not None:
         print(f"Dask 2 workers over local 2: {w2 / dask[0]:.2f}x the local rate")

@@ -106,6 +106,24 @@ def test_sigterm_to_the_client_then_the_same_command_resumes(tmp_path):
     assert table["sim.seed"].to_pylist() == list(range(30))
 
 
+def test_sigkill_to_the_client_takes_its_workers_and_its_lock_along(tmp_path):
+    file, out = sweep_file(tmp_path, n=16), tmp_path / "out"
+    proc = start(file, out, "--workers", "2")
+    wait_for_parts(out, 2, proc)
+    workers = workers_of(proc)
+    proc.kill()
+    proc.communicate(timeout=30)
+    _, alive = psutil.wait_procs(workers, timeout=5)
+    assert not alive, "orphaned workers"
+    first = part_runs(out)
+    proc = start(file, out, "--workers", "2")   # the lock went with the dead client
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    runs = part_runs(out)
+    assert set(first) <= set(runs) and sorted(runs) == list(range(16))  # none twice, none lost
+    assert f"resuming {out}: {len(first)} of 16 runs already done" in err
+
+
 def test_a_killed_worker_is_replaced_and_its_runs_are_redone(tmp_path):
     file, out = sweep_file(tmp_path), tmp_path / "out"
     proc = start(file, out, "--workers", "2")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import os
 import queue
 import sys
 import uuid
@@ -96,7 +97,8 @@ class LocalBackend:
     def submit(self, batch: Batch) -> None:
         if self._pool is None:
             self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=self._ctx,
-                                                initializer=worker.init_local_worker)
+                                                initializer=worker.init_local_worker,
+                                                initargs=(os.getpid(),))
         self._futures[self._pool.submit(self._fn, self._start, batch.items)] = batch
 
     def wait(self, timeout: float) -> list[Outcome]:
@@ -167,7 +169,7 @@ class DaskBackend:
     """Batches on a Dask cluster, through ``distributed.Client(address)``."""
 
     def __init__(self, address: str, start: Mapping[str, Any],
-                 fn: BatchFn = worker.run_batch, timeout: float = 30.0,
+                 fn: BatchFn = worker.run_batch, timeout: float = 10.0,
                  warn: Callable[[str], None] | None = None) -> None:
         try:
             import distributed

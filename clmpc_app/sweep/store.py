@@ -199,14 +199,18 @@ class SweepFolder:
 
 
 def _lock(path: Path) -> Any:
-    """An exclusive lock on ``path/.lock`` held by the returned open file."""
+    """An exclusive lock on ``path/.lock`` held by the returned open file.
+
+    A POSIX record lock (``lockf``): it belongs to this process alone, so forked workers do
+    not hold it, and it goes when the process dies, even by SIGKILL.
+    """
     fh = open(path / ".lock", "a+")  # noqa: SIM115 - held until SweepFolder.close
     try:
         import fcntl
     except ImportError:  # pragma: no cover - no advisory locks (Windows)
         return fh
     try:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.lockf(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         fh.seek(0)
         holder = fh.read().strip() or "?"

@@ -8,7 +8,12 @@ does stops the batch.
 
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
+import sys
+import threading
+import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -49,7 +54,34 @@ def probe() -> dict[str, str]:
             "osqp": getattr(osqp, "__version__", "?")}
 
 
-def init_local_worker() -> None:
-    """Initializer of a local worker process: Ctrl-C is the client's to handle."""
+def init_local_worker(client: int) -> None:
+    """Initializer of a local worker process (``client``: the client's pid).
+
+    Ctrl-C is the client's to handle; and a worker never outlives its client, even one that
+    was SIGKILLed (on Linux the kernel kills it, elsewhere a watchdog thread notices).
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        except (OSError, AttributeError):
+            _watch(client)
+    else:
+        _watch(client)
+    if os.getppid() != client:  # the client died before the line above took effect
+        os._exit(1)
+
+
+#: prctl(2) option: the signal a process gets when its parent dies.
+PR_SET_PDEATHSIG = 1
+
+
+def _watch(client: int, every: float = 1.0) -> None:
+    def watch() -> None:
+        while True:
+            time.sleep(every)
+            if os.getppid() != client:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="clmpc-client-watch", daemon=True).start()
