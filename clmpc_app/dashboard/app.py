@@ -39,6 +39,7 @@ from .sweep_browser import SweepCatalog
 from .sweep_browser import attach as attach_sweep
 
 if TYPE_CHECKING:
+    from ..lessons import Lesson
     from ..recording import Recorder
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -266,7 +267,7 @@ def exposure_warning(host: str) -> str | None:
 def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
           record: Path | None = None, rerun_port: int | None = None,
           paused: bool = False, allow_origins: Iterable[str] = (),
-          sweep: SweepCatalog | None = None) -> int:
+          sweep: SweepCatalog | None = None, lesson: Lesson | None = None) -> int:
     """Run the dashboard until SIGINT or SIGTERM (``clmpc serve``).
 
     Parameters
@@ -287,6 +288,9 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         Web origins allowed besides the dashboard's own (``--allow-origin``).
     sweep
         A sweep whose runs the Sweep folder lists and replays (``--sweep DIR``).
+    lesson
+        The lesson to open in the Lesson panel (``clmpc serve LESSON``, also a file); a
+        built-in or saved lesson named by ``params`` opens without it.
 
     Returns
     -------
@@ -319,6 +323,8 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         dashboard.attach_recorder(live)
     if sweep is not None:  # clmpc serve --sweep DIR (docs/sweeps.md)
         attach_sweep(dashboard, sweep)
+    if lesson is not None and dashboard.lesson.view.lesson != lesson:
+        dashboard.lesson.open(lesson)
     with _until_signal() as stop:
         try:
             runner.start()
