@@ -650,9 +650,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     record = _check_output(args.record, "--record", (".rrd",))
     from .dashboard import serve
 
+    lesson = getattr(_lesson(args.preset, params), "lesson", None)   # clmpc serve LESSON
     return serve(params, host=args.host, port=args.port, record=record,
                  rerun_port=args.rerun_port, paused=args.paused,
-                 allow_origins=args.allow_origin)
+                 allow_origins=args.allow_origin, lesson=lesson)
 
 
 def cmd_presets(_args: argparse.Namespace) -> int:

@@ -255,3 +255,37 @@ def test_preset_dropdown_opens_and_closes_a_lesson_and_figures_download(browser,
         tab.page.locator("h3", has_text=title).first.wait_for(state="hidden", timeout=10_000)
     finally:
         tab.close()
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_clmpc_serve_opens_a_lesson_file(browser, tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    source = (presets._builtin_root() / "lesson_5_plant_change.toml").read_text()
+    mine = tmp_path / "my_lesson.toml"
+    mine.write_text(source.replace('name = "lesson_5_plant_change"', 'name = "my_lesson"')
+                    .replace('title = "A plant change in flight and the switch back"',
+                             'title = "My own plant-change lesson"'))
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "serve", str(mine), "--port",
+                             str(port), "--paused"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        line = ""
+        while "clmpc dashboard:" not in line and proc.poll() is None:
+            line = proc.stdout.readline()
+        assert f":{port}/" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
+        tab = Tab(browser, f"http://127.0.0.1:{port}/")
+        try:
+            tab.page.locator("h3", has_text="My own plant-change lesson").first.wait_for(
+                timeout=15_000)
+            tab.progress("Step 1 of 6").wait_for(timeout=10_000)
+            assert tab.button("Play").count() == 1          # --paused is kept
+        finally:
+            tab.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(20) == 0
