@@ -142,6 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--rerun-port", type=int, metavar="N",
                        help="serve a live rerun gRPC stream on 127.0.0.1:N")
     serve.add_argument("--paused", action="store_true", help="start paused")
+    serve.add_argument("--sweep", metavar="DIR",
+                       help="list the runs of the sweep in DIR and replay one (docs/sweeps.md)")
     serve.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
                        help="also accept browsers on this web origin, e.g. "
                             "https://proxy.example (repeatable; default: same origin only)")
@@ -649,11 +651,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     params = apply_overrides(_load(args.preset), args.set, None)
     record = _check_output(args.record, "--record", (".rrd",))
     from .dashboard import serve
+    from .dashboard.sweep_browser import SweepCatalog
 
+    sweep = SweepCatalog(args.sweep) if args.sweep else None   # a bad DIR: an error line
     lesson = getattr(_lesson(args.preset, params), "lesson", None)   # clmpc serve LESSON
     return serve(params, host=args.host, port=args.port, record=record,
                  rerun_port=args.rerun_port, paused=args.paused,
-                 allow_origins=args.allow_origin, lesson=lesson)
+                 allow_origins=args.allow_origin, sweep=sweep, lesson=lesson)
 
 
 def cmd_presets(_args: argparse.Namespace) -> int:
