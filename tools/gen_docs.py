@@ -96,7 +96,12 @@ def allowed(spec: ParamSpec) -> str:
     integer = spec.kind == "int"
     rng = f"{number(spec.lo, integer)} … {number(spec.hi, integer)}"
     if spec.kind in ("float", "int"):
-        return f"{'an integer' if integer else 'a number'} in {rng}"
+        practical = ""
+        if spec.slider is not None:
+            lo, hi = spec.slider
+            practical = (f"; dashboard slider {number(lo, integer)} … {number(hi, integer)}"
+                         + (" (log)" if spec.log else ""))
+        return f"{'an integer' if integer else 'a number'} in {rng}{practical}"
     if spec.kind == "vector":
         return f"{spec.length} numbers, each in {rng}"
     return spec.allowed()

@@ -89,6 +89,12 @@ class ParamSpec:
         Number of elements of a ``vector``.
     choices
         Allowed strings of a ``choice``.
+    slider
+        The practical range ``(lo, hi)`` of the dashboard's slider for a number, narrower
+        than the bounds ``lo … hi`` that validation allows (the number box next to it takes
+        any valid value); None: no separate practical range.
+    log
+        The practical range spans decades: the slider moves on log₁₀ of the value.
     """
 
     key: str
@@ -105,6 +111,8 @@ class ParamSpec:
     step: float | None = None
     length: int | None = None
     choices: tuple[str, ...] | None = None
+    slider: tuple[float, float] | None = None
+    log: bool = False
 
     @property
     def section(self) -> str | None:
@@ -157,7 +165,7 @@ SPECS: tuple[ParamSpec, ...] = (
        "baseline: PD + inversion, fixed W(0).", _SIM, choices=CONTROLLERS),
     # --- simulation
     _p("sim.duration", 60.0, "float", "s", "T", "Simulated time.", _SIM,
-       lo=0.01, hi=3600.0, step=1.0),
+       lo=0.01, hi=3600.0, step=1.0, slider=(10.0, 300.0)),
     _p("sim.dt", 0.01, "float", "s", "Δt", "Simulation step; the plant is integrated with RK4.",
        _SIM, lo=1e-4, hi=0.1, step=0.001),
     _p("sim.x0", (0.0, 0.0), "vector", "deg, deg/s", "x(0)", "Initial roll angle and rate.",
@@ -194,19 +202,19 @@ SPECS: tuple[ParamSpec, ...] = (
        lo=0.0, hi=3600.0, step=1.0),
     # --- limits
     _p("limits.p_max", 80.0, "float", "deg/s", "p_max", "Roll-rate bound enforced by the MPC.",
-       _LIM, live=True, retunes=("control",), lo=1.0, hi=1000.0, step=1.0),
+       _LIM, live=True, retunes=("control",), lo=1.0, hi=1000.0, step=1.0, slider=(10.0, 200.0)),
     _p("limits.delta_min", -600.0, "float", "deg/s²", "δ_min", "Lower actuator limit.", _LIM,
-       live=True, retunes=("control",), lo=-10000.0, hi=0.0, step=10.0),
+       live=True, retunes=("control",), lo=-10000.0, hi=0.0, step=10.0, slider=(-1500.0, 0.0)),
     _p("limits.delta_max", 600.0, "float", "deg/s²", "δ_max", "Upper actuator limit.", _LIM,
-       live=True, retunes=("control",), lo=0.0, hi=10000.0, step=10.0),
+       live=True, retunes=("control",), lo=0.0, hi=10000.0, step=10.0, slider=(0.0, 1500.0)),
     _p("limits.saturate", True, "bool", "", "saturate",
        "Clip the commanded δ to its limits before it reaches the plant.", _LIM,
        live=True, retunes=("control",)),
     # --- feedback and reference model
     _p("reference_model.wn", 2.0, "float", "rad/s", "ω_n", "Reference-model natural frequency.",
-       _FB, live=True, retunes=("reference_model",), lo=0.1, hi=20.0, step=0.1),
+       _FB, live=True, retunes=("reference_model",), lo=0.1, hi=20.0, step=0.1, slider=(0.2, 10.0)),
     _p("reference_model.zeta", 0.5, "float", "", "ζ", "Reference-model damping ratio.", _FB,
-       live=True, retunes=("reference_model",), lo=0.05, hi=5.0, step=0.05),
+       live=True, retunes=("reference_model",), lo=0.05, hi=5.0, step=0.05, slider=(0.1, 2.0)),
     _p("adaptive.K", (4.0, 2.0), "vector", "1/s², 1/s", "K",
        "Linear feedback ν_pd = K e on [φ error, p error] (eq. 6).", _FB,
        live=True, retunes=("control", "adaptive_law"), lo=0.01, hi=100.0, step=0.1, length=2),
@@ -221,11 +229,12 @@ SPECS: tuple[ParamSpec, ...] = (
        live=True, retunes=("adaptive_law",), lo=0.0, hi=100.0, step=0.1),
     _p("adaptive.kappa", 0.01, "float", "", "κ",
        "σ-modification gain, active until the history stack has full rank.", _LE,
-       live=True, retunes=("adaptive_law",), lo=0.0, hi=10.0, step=0.001),
+       live=True, retunes=("adaptive_law",), lo=0.0, hi=10.0, step=0.001,
+       slider=(0.001, 1.0), log=True),
     _p("adaptive.w0", (0.0,) * 6, "vector", "", "W(0)", "Initial weight estimate.", _LE,
        lo=-100.0, hi=100.0, step=0.01, length=6),
     _p("adaptive.stack_size", 10, "int", "", "p̄", "Capacity of the history stack.", _LE,
-       lo=6, hi=200, step=1),
+       lo=6, hi=200, step=1, slider=(6.0, 50.0)),
     _p("adaptive.rank_tol", 0.1, "float", "", "tol_rank",
        "Before full rank, store a point only if this fraction of its norm is new.", _LE,
        live=True, retunes=("history_stack",), lo=1e-4, hi=0.5, step=0.01),
@@ -251,7 +260,7 @@ SPECS: tuple[ParamSpec, ...] = (
        lo=1, hi=4, step=1),
     _p("adaptive.kalman_lag", 10, "int", "samples", "L",
        "Lag of the Kalman smoother; stored points enter L samples late.", _LE,
-       lo=1, hi=200, step=1),
+       lo=1, hi=200, step=1, slider=(1.0, 50.0)),
     _p("adaptive.kalman_sigma_phi", 0.1, "float", "deg", "σ_φ,KF",
        "Measurement-noise std on φ that the Kalman smoother assumes (the sensor's spec).",
        _LE, lo=1e-4, hi=20.0, step=0.01),
@@ -260,7 +269,7 @@ SPECS: tuple[ParamSpec, ...] = (
        _LE, lo=1e-4, hi=100.0, step=0.05),
     _p("adaptive.kalman_q", 15.0, "float", "rad²/s⁷", "q_Δ",
        "Spectral density of the white noise driving d²Δ/dt² in the Kalman model: how fast "
-       "the model error may change.", _LE, lo=1e-6, hi=1e9, step=1.0),
+       "the model error may change.", _LE, lo=1e-6, hi=1e9, step=1.0, slider=(0.1, 1e4), log=True),
     _p("adaptive.kalman_input_gain", True, "bool", "", "β̂δ",
        "Kalman model: δ enters dΔ/dt with the gain ∂(Wᵀφ)/∂p of the current W, so that Δ̂ "
        "follows the kinks of Δ where δ jumps.", _LE),
@@ -269,20 +278,22 @@ SPECS: tuple[ParamSpec, ...] = (
        live=True, retunes=("supervisor",)),
     _p("switch.eps_tol", 0.03, "float", "rad/s²", "ε_tol",
        "Switch to MPC when the window RMS of Δ̂ − ν_ad is at most this (eq. 11).", _SW,
-       live=True, retunes=("supervisor",), lo=0.0, hi=10.0, step=0.005),
+       live=True, retunes=("supervisor",), lo=0.0, hi=10.0, step=0.005,
+       slider=(0.005, 0.2), log=True),
     _p("switch.window", 1.0, "float", "s", "T_w", "Window of the switch test.", _SW,
        lo=0.05, hi=10.0, step=0.05),
     _p("switch.x_min", 5.0, "float", "deg", "‖x‖_min",
        "Excitation gate: every sample in the window needs ‖x‖ at least this.", _SW,
-       live=True, retunes=("supervisor",), lo=0.0, hi=90.0, step=0.5),
+       live=True, retunes=("supervisor",), lo=0.0, hi=90.0, step=0.5, slider=(0.0, 30.0)),
     _p("switch.dwell", 2.0, "float", "s", "T_dwell", "Minimum time between two switches.", _SW,
-       live=True, retunes=("supervisor",), lo=0.0, hi=60.0, step=0.1),
+       live=True, retunes=("supervisor",), lo=0.0, hi=60.0, step=0.1, slider=(0.0, 10.0)),
     _p("switch.switch_back", True, "bool", "", "switch back",
        "Return to adaptive control when the residual exceeds ε_back.", _SW,
        live=True, retunes=("supervisor",)),
     _p("switch.eps_back", 0.5, "float", "rad/s²", "ε_back",
        "Residual above which the plant is taken to have changed.", _SW,
-       live=True, retunes=("supervisor",), lo=0.0, hi=100.0, step=0.05),
+       live=True, retunes=("supervisor",), lo=0.0, hi=100.0, step=0.05,
+       slider=(0.1, 2.0), log=True),
     _p("switch.purge_on_back", True, "bool", "", "purge",
        "Empty the history stack when switching back.", _SW, live=True, retunes=("control",)),
     _p("switch.bumpless_tau", 0.2, "float", "s", "τ_bump",
@@ -292,17 +303,17 @@ SPECS: tuple[ParamSpec, ...] = (
     _p("mpc.dt", 0.05, "float", "s", "Δt_MPC", "MPC sample time (a multiple of sim.dt).", _MPC,
        lo=1e-3, hi=1.0, step=0.01),
     _p("mpc.horizon", 30, "int", "", "N_p", "Prediction horizon (samples of Δt_MPC).", _MPC,
-       lo=2, hi=200, step=1),
+       lo=2, hi=200, step=1, slider=(5.0, 100.0)),
     _p("mpc.control_horizon", 10, "int", "", "N_c", "Control horizon, N_c ≤ N_p.", _MPC,
-       lo=1, hi=200, step=1),
+       lo=1, hi=200, step=1, slider=(1.0, 50.0)),
     _p("mpc.q_phi", 1.0, "float", "", "q_φ", "Weight on (r − φ)² (eq. 35).", _MPC,
-       live=True, retunes=("mpc",), lo=1e-6, hi=1e4, step=0.1),
+       live=True, retunes=("mpc",), lo=1e-6, hi=1e4, step=0.1, slider=(0.01, 100.0), log=True),
     _p("mpc.r_du", 0.01, "float", "", "r_Δu", "Weight on Δν_avail² (eq. 35).", _MPC,
-       live=True, retunes=("mpc",), lo=1e-6, hi=1e3, step=0.001),
+       live=True, retunes=("mpc",), lo=1e-6, hi=1e3, step=0.001, slider=(1e-4, 1.0), log=True),
     _p("mpc.slack_quadratic", 1e4, "float", "", "ρ", "Quadratic weight on the roll-rate slack.",
-       _MPC, live=True, retunes=("mpc",), lo=0.0, hi=1e8, step=100.0),
+       _MPC, live=True, retunes=("mpc",), lo=0.0, hi=1e8, step=100.0, slider=(10.0, 1e6), log=True),
     _p("mpc.slack_linear", 1e3, "float", "", "ρ_lin", "Linear weight on the roll-rate slack.",
-       _MPC, live=True, retunes=("mpc",), lo=0.0, hi=1e8, step=100.0),
+       _MPC, live=True, retunes=("mpc",), lo=0.0, hi=1e8, step=100.0, slider=(1.0, 1e5), log=True),
     _p("mpc.K_M", (-4.0, -2.0), "vector", "1/s², 1/s", "K_M", "MPC feedback ν_fb = K_M x (eq. 12).",
        _MPC, lo=-100.0, hi=0.0, step=0.1, length=2),
     _p("mpc.K_B", 4.0, "float", "1/s²", "K_B", "MPC feed-forward gain (eq. 12).", _MPC,
@@ -311,7 +322,7 @@ SPECS: tuple[ParamSpec, ...] = (
        "The MPC plans against (1 − back-off)·p_max.", _MPC,
        live=True, retunes=("control",), lo=0.0, hi=0.5, step=0.01),
     _p("mpc.gamma", 6.0, "float", "", "Γ", "Learning rate on stored data in MPC (Lemma 1, eq. 18).",
-       _MPC, live=True, retunes=("adaptive_law",), lo=0.0, hi=100.0, step=0.1),
+       _MPC, live=True, retunes=("adaptive_law",), lo=0.0, hi=100.0, step=0.1, slider=(0.0, 20.0)),
     _p("mpc.eps", 1e-5, "float", "", "ε_OSQP", "OSQP absolute and relative tolerance.", _MPC,
        lo=1e-10, hi=1e-2, step=1e-6),
     _p("mpc.max_iter", 4000, "int", "", "max_iter", "OSQP iteration limit.", _MPC,

@@ -168,6 +168,7 @@ class Dashboard:
         self._thread.join(5.0)
         for unsubscribe in self._unsubscribe:
             unsubscribe()
+        self.controls.close()
         self.lesson.stop()
         self.figures.close()
         self.panel.stop_recording()
@@ -237,6 +238,8 @@ class Dashboard:
                 event = self._events.get_nowait()
             except queue.Empty:
                 return
+            if event.kind == "error" and event.text.startswith("refused by the simulation"):
+                self.controls.sync(self.runner.params)  # the widgets show the values in use
             self.panel.on_event(event)
 
 

@@ -6,8 +6,12 @@ first, then those applied on Reset (labelled "(on Reset)"). The widget follows t
 ========================  ====================================================
 kind                      widget
 ========================  ====================================================
-float, int                slider (lo … hi by step), or a number input when the
-                          range has more than :data:`SLIDER_MAX_STEPS` steps
+float, int                with a practical range (``ParamSpec.slider``): a number
+                          input for any valid value and a slider over the
+                          practical range (on log₁₀ of the value for
+                          ``ParamSpec.log``); else a slider (lo … hi by step), or
+                          a number input when the range has more than
+                          :data:`SLIDER_MAX_STEPS` steps
 bool                      checkbox
 choice                    dropdown
 vector of 2               vector input
@@ -16,9 +20,16 @@ segments, changes         text input holding a TOML list
 text                      (not shown: name and description belong to presets)
 ========================  ====================================================
 
-GUI callbacks run on viser's thread pool: they only read the widget and hand the value to
-the :class:`~clmpc_app.runner.Runner`, which validates it at once against the parameter spec;
-a refused value is put back in the widget and reported through ``on_message``. Before that,
+Commit, not keystrokes: viser sends a number, vector or text widget's value on every
+keystroke, so those values go through a :class:`~clmpc_app.dashboard.commit.Settler` and are
+applied once, when the widget has been quiet for :data:`~clmpc_app.dashboard.commit.SETTLE_S`
+or at once when the user presses Enter (the controls sit in one viser form, whose submit is
+Enter); checkboxes and dropdowns apply at once. Applying reads the widget and hands the value
+to the :class:`~clmpc_app.runner.Runner`, which validates it against the parameter spec and
+the other accepted (staged) values. Afterwards every widget of the key shows the accepted
+value: a refused value is replaced by the value in use, and the message says why and, for a
+value that conflicts with another key (N_p and N_c, ε_tol and ε_back, ...), which one to change
+first. Before that,
 every value a browser sends has passed :class:`~clmpc_app.dashboard.guard.UpdateGuard` (the
 widget's type) and, for the list widgets, :func:`list_refusal` (size and nesting depth, so
 that a deep or huge TOML text is refused before it is parsed or stored).
@@ -27,8 +38,9 @@ that a deep or huge TOML text is refused before it is parsed or stored).
 from __future__ import annotations
 
 import math
+import re
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import viser
@@ -36,11 +48,16 @@ import viser
 from .. import presets
 from ..core.params import GROUPS, SPECS, ParamError, Params, ParamSpec
 from ..runner import Runner, UpdateResult
+from .commit import SETTLE_S, Settler
 from .guard import ValueCheck
 from .session import shorten
 
 #: A slider is used only when its range has at most this many steps.
 SLIDER_MAX_STEPS = 2000
+#: Step of a log-scaled slider, in decades.
+LOG_STEP = 0.01
+#: Significant digits of a value set with a log-scaled slider.
+LOG_DIGITS = 3
 #: Labels of the elements of the basis φ(x) that W multiplies (eq. 39).
 BASIS_LABELS = ("1", "φ", "p", "|φ|p", "|p|p", "φ³")
 ON_RESET = " (on Reset)"
@@ -63,9 +80,40 @@ def control_label(spec: ParamSpec) -> str:
 
 
 def uses_slider(spec: ParamSpec) -> bool:
-    if spec.lo is None or spec.hi is None or not spec.step:
+    """True if the first widget of a number is a slider over its whole valid range."""
+    if spec.slider is not None or spec.lo is None or spec.hi is None or not spec.step:
         return False
     return (spec.hi - spec.lo) / spec.step <= SLIDER_MAX_STEPS
+
+
+def practical_slider(spec: ParamSpec) -> bool:
+    """True if a number gets a number input plus a slider over its practical range."""
+    return spec.kind in ("float", "int") and spec.slider is not None
+
+
+def slider_label(spec: ParamSpec) -> str:
+    """Label of the practical-range slider: ``"ε_tol slider (log)"``, …"""
+    return (f"{spec.symbol} slider" + (" (log)" if spec.log else "")
+            + ("" if spec.live else ON_RESET))
+
+
+def log_marks(lo: float, hi: float) -> tuple[tuple[float, str], ...]:
+    """Marks of a log-scaled slider over ``lo … hi``: the ends and the powers of ten between,
+    at their log₁₀ positions, labelled with the values."""
+    values = [lo, *(10.0 ** k for k in range(math.ceil(math.log10(lo)),
+                                             math.floor(math.log10(hi)) + 1)), hi]
+    marks: dict[float, str] = {}
+    for v in values:
+        u = round(math.log10(v), 6)
+        if all(abs(u - other) > 0.15 for other in marks) or v in (lo, hi):
+            marks[u] = f"{v:g}"
+    return tuple(sorted(marks.items()))
+
+
+def _round_sig(x: float, digits: int = LOG_DIGITS) -> float:
+    if x == 0.0 or not math.isfinite(x):
+        return x
+    return round(x, digits - 1 - math.floor(math.log10(abs(x))))
 
 
 def format_list(spec: ParamSpec, value: Any) -> str:
@@ -133,10 +181,19 @@ def parse_list(spec: ParamSpec, text: str) -> Any:
 
 
 class _Control:
-    """The widget(s) of one spec and the conversions between widget and parameter values."""
+    """The widget(s) of one spec and the conversions between widget and parameter values.
+
+    Attributes
+    ----------
+    handles
+        The widgets; ``handles[0]`` takes any valid value.
+    last
+        Index of the widget the user changed last (its value is the one applied).
+    """
 
     def __init__(self, gui: viser.GuiApi, spec: ParamSpec, value: Any) -> None:
         self.spec = spec
+        self.last = 0
         label, hint = control_label(spec), spec.help
         k = spec.kind
         if k in ("float", "int"):
@@ -145,12 +202,15 @@ class _Control:
                 h: Any = gui.add_slider(label, min=cast(spec.lo), max=cast(spec.hi),
                                         step=cast(spec.step), initial_value=cast(value),
                                         hint=hint)
+                self.handles = (h,)
             else:
                 h = gui.add_number(label, initial_value=cast(value), min=_finite(spec.lo),
                                    max=_finite(spec.hi), step=spec.step, hint=hint)
                 if k == "float":
                     h.precision = 8
-            self.handles = (h,)
+                self.handles = (h,)
+                if practical_slider(spec):
+                    self.handles = (h, self._add_practical_slider(gui, value))
         elif k == "bool":
             self.handles = (gui.add_checkbox(label, initial_value=bool(value), hint=hint),)
         elif k == "choice":
@@ -175,8 +235,43 @@ class _Control:
             self.handles = (gui.add_text(label, initial_value=format_list(spec, value),
                                          hint=hint),)
 
+    # ---------------------------------------------------------------- practical slider
+    def _add_practical_slider(self, gui: viser.GuiApi, value: Any) -> Any:
+        spec = self.spec
+        lo, hi = spec.slider or (0.0, 1.0)
+        hint = spec.help  # the label says "slider"; the marks give the range
+        if spec.log:
+            a, b = round(math.log10(lo), 2), round(math.log10(hi), 2)
+            return gui.add_slider(slider_label(spec), min=a, max=b, step=LOG_STEP,
+                                  initial_value=self.slider_value(value),
+                                  marks=log_marks(lo, hi), hint=hint)
+        if spec.kind == "int":
+            return gui.add_slider(slider_label(spec), min=int(lo), max=int(hi),
+                                  step=int(spec.step or 1),
+                                  initial_value=int(self.slider_value(value)), hint=hint)
+        return gui.add_slider(slider_label(spec), min=float(lo), max=float(hi),
+                              step=float(spec.step or (hi - lo) / 100),
+                              initial_value=float(self.slider_value(value)), hint=hint)
+
+    def slider_value(self, value: float) -> float:
+        """Where the practical slider sits for ``value`` (clipped to its range)."""
+        lo, hi = self.spec.slider or (0.0, 1.0)
+        if self.spec.log:
+            a, b = round(math.log10(lo), 2), round(math.log10(hi), 2)
+            u = math.log10(value) if value > 0 else a
+            return min(max(round(u / LOG_STEP) * LOG_STEP, a), b)
+        v = min(max(value, lo), hi)
+        return int(round(v)) if self.spec.kind == "int" else float(v)
+
+    def from_slider(self, u: float) -> float | int:
+        """The parameter value the practical slider at ``u`` stands for."""
+        if self.spec.log:
+            return _round_sig(10.0 ** float(u))
+        return int(round(u)) if self.spec.kind == "int" else float(u)
+
+    # ---------------------------------------------------------------- values
     def read(self) -> Any:
-        """The widget's value as a parameter value.
+        """The value of the widget changed last, as a parameter value.
 
         Raises
         ------
@@ -196,6 +291,8 @@ class _Control:
             if len(self.handles) == 1:
                 return tuple(float(x) for x in self.handles[0].value)
             return tuple(float(h.value) for h in self.handles)
+        if practical_slider(self.spec) and self.last == 1:
+            return self.from_slider(self.handles[1].value)
         value = self.handles[0].value
         if k in ("segments", "changes"):
             return parse_list(self.spec, value)
@@ -205,18 +302,70 @@ class _Control:
             return float(value)
         return value
 
-    def write(self, value: Any) -> None:
+    def shown(self) -> tuple[Any, ...]:
+        """What each widget should show for the parameter value in use (see :meth:`write`)."""
+        return tuple(h.value for h in self.handles)
+
+    def widget_values(self, value: Any) -> tuple[Any, ...]:
+        """The value of each widget that shows the parameter ``value``."""
         k = self.spec.kind
         if k == "vector":
             if len(self.handles) == 1:
-                self.handles[0].value = tuple(float(x) for x in value)
-            else:
-                for h, v in zip(self.handles, value, strict=True):
-                    h.value = float(v)
-        elif k in ("segments", "changes"):
-            self.handles[0].value = format_list(self.spec, value)
-        else:
-            self.handles[0].value = value
+                return (tuple(float(x) for x in value),)
+            return tuple(float(v) for v in value)
+        if k in ("segments", "changes"):
+            return (format_list(self.spec, value),)
+        if practical_slider(self.spec):
+            return (value, self.slider_value(value))
+        return (value,)
+
+    def write(self, value: Any) -> None:
+        """Show the parameter ``value`` in every widget (only those that differ are sent)."""
+        for h, v in zip(self.handles, self.widget_values(value), strict=True):
+            if h.value != v:
+                h.value = v
+
+    def agrees(self, value: Any) -> bool:
+        """True if every widget shows the parameter ``value``."""
+        return all(_same(h.value, v) for h, v in
+                   zip(self.handles, self.widget_values(value), strict=True))
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, tuple | list) and isinstance(b, tuple | list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, int | float) and isinstance(b, int | float) and \
+            not isinstance(a, bool) and not isinstance(b, bool):
+        return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
+    return bool(a == b)
+
+
+def conflict_hint(key: str, message: str, params: Params,
+                  pending: Mapping[str, Any] | None = None) -> str:
+    """For a value refused because of another key: which key to change first, or "".
+
+    ``message`` is the refusal; every other spec key it names is a partner in a rule that
+    spans several keys (:func:`~clmpc_app.core.params.check_consistency`).
+    """
+    partners = [s for s in SPECS if s.key != key and re.search(
+        rf"(?<![\w.]){re.escape(s.key)}(?![\w.])", message)]
+    if not partners:
+        return ""
+    parts = []
+    for other in partners:
+        value = params[other.key]
+        staged = " (staged, applied on Reset)" if pending and other.key in pending else ""
+        parts.append(f"{other.symbol} is {_show(value)}{staged}")
+    first = " or ".join(o.symbol for o in partners)
+    return f" {'; '.join(parts)}: change {first} first."
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, tuple):
+        return "(" + ", ".join(_show(v) for v in value) + ")"
+    return str(value)
 
 
 def _list_check(spec: ParamSpec) -> ValueCheck:
@@ -228,7 +377,7 @@ def _finite(x: float | None) -> float | None:
 
 
 class Controls:
-    """All parameter widgets, in folders by group.
+    """All parameter widgets, in folders by group, inside one viser form (Enter commits).
 
     Parameters
     ----------
@@ -241,60 +390,109 @@ class Controls:
     expect
         Registers the size and depth check of the list widgets with the dashboard's
         :class:`~clmpc_app.dashboard.guard.UpdateGuard` (None: not guarded).
+    settle_s
+        Quiet time after which a typed value is applied (see :mod:`.commit`).
     """
 
     def __init__(self, gui: viser.GuiApi, runner: Runner, on_message: MessageCallback,
-                 expect: ExpectCallback | None = None) -> None:
+                 expect: ExpectCallback | None = None, settle_s: float = SETTLE_S) -> None:
         self._runner = runner
         self._on_message = on_message
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self.controls: dict[str, _Control] = {}
         self.folders: dict[str, viser.GuiFolderHandle] = {}
+        self.settler = Settler(self._commit, settle_s=settle_s)
         params = runner.params
-        for group in GROUPS:
-            specs = [s for s in SPECS if s.group == group and s.kind != "text"]
-            if not specs:
-                continue
-            specs.sort(key=lambda s: not s.live)
-            folder = gui.add_folder(group, expand_by_default=False)
-            self.folders[group] = folder
-            with folder:
-                for spec in specs:
-                    control = _Control(gui, spec, params[spec.key])
-                    for h in control.handles:
-                        h.on_update(self._callback(control))
-                    if expect is not None and spec.kind in ("segments", "changes"):
-                        expect(control.handles[0], _list_check(spec))
-                    self.controls[spec.key] = control
+        self.form = gui.add_form(None)
+        self.form.on_submit(lambda event: self.settler.flush())
+        with self.form:
+            for group in GROUPS:
+                specs = [s for s in SPECS if s.group == group and s.kind != "text"]
+                if not specs:
+                    continue
+                specs.sort(key=lambda s: not s.live)
+                folder = gui.add_folder(group, expand_by_default=False)
+                self.folders[group] = folder
+                with folder:
+                    for spec in specs:
+                        control = _Control(gui, spec, params[spec.key])
+                        for i, h in enumerate(control.handles):
+                            h.on_update(self._callback(control, i))
+                        if expect is not None and spec.kind in ("segments", "changes"):
+                            expect(control.handles[0], _list_check(spec))
+                        self.controls[spec.key] = control
 
-    def _callback(self, control: _Control) -> Callable[[viser.GuiEvent], None]:
+    def _callback(self, control: _Control, index: int) -> Callable[[viser.GuiEvent], None]:
+        immediate = control.spec.kind in ("bool", "choice")
+
         def changed(event: viser.GuiEvent) -> None:
             if event.client is None:
                 return
-            self.submit(control.spec.key, event.client)
+            control.last = index
+            if immediate:
+                self.submit(control.spec.key, event.client)
+            else:
+                self.settler.touch(control.spec.key, event.client)
 
         return changed
 
+    def _commit(self, key: str, client: Any) -> None:
+        self.submit(key, client)
+
     def submit(self, key: str, client: viser.ClientHandle | None = None) -> UpdateResult | None:
-        """Hand the widget value of ``key`` to the runner; put it back if refused.
+        """Hand the widget value of ``key`` to the runner now; show the accepted value.
 
         Reading the widget and submitting happen under one lock, so that the last value a
-        user set is the last one submitted even when callbacks run out of order.
+        user set is the last one submitted even when callbacks run out of order. Afterwards
+        every widget of ``key`` shows the accepted value (the new one, or for a refused
+        value the one in use, with the reason in the message line).
         """
         control = self.controls[key]
+        runner = self._runner
         with self._lock:
+            current = runner.params
             try:
-                result = self._runner.set_param(key, control.read(), source="dashboard")
+                value = control.read()
+                if _same(value, current[key]) and control.spec.kind != "changes":
+                    control.write(current[key])
+                    return UpdateResult((), ())
+                result = runner.set_param(key, value, source="dashboard")
             except ParamError as exc:
-                control.write(self._runner.params[key])
-                self._on_message("refused", f"refused: {exc}", client)
+                control.write(current[key])
+                listed = control.spec.kind in ("segments", "changes")
+                kept = "as it was" if listed else _show(current[key])
+                text = f"refused: {exc}; {control.spec.symbol} stays {kept}."
+                text += conflict_hint(key, str(exc), current, runner.pending)
+                self._on_message("refused", text, client)
                 return None
+            control.write(runner.params[key])
         if result.on_reset:
             self._on_message("on_reset", f"{key} is applied on Reset", client)
         return result
 
+    def settled(self, timeout: float = 5.0) -> bool:
+        """Wait until every typed value has been applied (or refused)."""
+        return self.settler.idle(timeout)
+
+    def disagreeing(self, params: Params | None = None) -> dict[str, tuple[Any, Any]]:
+        """Keys whose widgets do not show the accepted value: key -> (shown, accepted)."""
+        params = self._runner.params if params is None else params
+        with self._lock:
+            return {k: (c.shown(), params[k]) for k, c in self.controls.items()
+                    if not c.agrees(params[k])}
+
     def sync(self, params: Params) -> None:
-        """Show ``params`` in every widget (after a preset load or a plant change)."""
+        """Show ``params`` in every widget (after a preset load or a plant change).
+
+        A widget whose typed value is still waiting to be applied is left alone: it is
+        applied (or refused and restored) when it settles.
+        """
+        waiting = self.settler.waiting()
         with self._lock:
             for key, control in self.controls.items():
-                control.write(params[key])
+                if key not in waiting:
+                    control.write(params[key])
+
+    def close(self) -> None:
+        """Stop applying typed values (the dashboard is stopping)."""
+        self.settler.close()
