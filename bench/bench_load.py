@@ -27,8 +27,17 @@ Afterwards a new client must still get the whole state and a live status line.
 Usage::
 
     python bench/bench_load.py [--seconds 60] [--clients 10] [--browsers 1] [--json FILE]
+    python bench/bench_load.py --resets 200 [--toggles 100] [--live]
 
 ``tests/test_load.py`` runs a shorter version of :func:`run_load` with assertions.
+
+``--resets N`` measures something else: a recorded dashboard (file recording, and with
+``--live`` a rerun gRPC stream too) whose Reset button a websocket client presses N times,
+then whose Record toggle it switches off and on ``--toggles`` times; the server's thread
+count and RSS are sampled after a warm-up and at the end (:func:`run_resets`). It also
+measures a bare ``rr.RecordingStream`` opened and disconnected in a loop, with and without
+clmpc's :func:`clmpc_app.recording.streams.close_stream`. ``tests/test_recording_leaks.py``
+runs it with assertions.
 """
 
 from __future__ import annotations
@@ -199,6 +208,17 @@ class WireClient:
                 self._apply(message)
         return True
 
+    def drain(self) -> None:
+        """Read every frame already received (a client that only sends must still read)."""
+        while True:
+            try:
+                frame = self.ws.recv(timeout=0)
+            except TimeoutError:
+                return
+            self.frames += 1
+            for message in decode_frame(frame):  # type: ignore[arg-type]
+                self._apply(message)
+
     def find(self, kind: str, label: str) -> str:
         """The uuid of the element of message type ``kind`` labelled ``label``."""
         for uuid, props in self.props.items():
@@ -274,6 +294,33 @@ class ClientStats:
     errors: list[str] = field(default_factory=list)
 
 
+def _count_live(stats: ClientStats, message: dict[str, Any], last_t: float,
+                replayed: bool) -> float:
+    """Count a notification, and a status line after the replay; return the last status t."""
+    if message["type"] == "NotificationShowMessage":
+        stats.notifications_received += 1
+    text = status_of(message)
+    if text is None or not replayed:
+        return last_t
+    t = float(STATUS_RE.match(text).group(1))  # type: ignore[union-attr]
+    stats.status_updates += 1
+    # a status time that goes back (without a Reset) would be a bug
+    stats.status_regressions += t < last_t
+    stats.last_status_t = max(stats.last_status_t, t)
+    return t
+
+
+async def _leave(ws: Any, how: str, stats: ClientStats) -> None:
+    """Close the session ``how`` says: drop the TCP connection, or close cleanly."""
+    if how == "drop":
+        ws.transport.abort()
+        stats.dropped += 1
+    else:
+        await ws.close()
+        stats.clean_closes += how == "clean"
+        stats.early_closes += how == "early"
+
+
 async def _clients(url: str, n: int, seconds: float, seed: int) -> ClientStats:
     stats = ClientStats(clients=n)
     deadline = time.monotonic() + seconds
@@ -317,27 +364,12 @@ async def _clients(url: str, n: int, seconds: float, seed: int) -> ClientStats:
                             await asyncio.wait_for(barrier.wait(), timeout=30.0)
                             stats.held_together = True
                         end = time.monotonic() + hold
-                    if message["type"] == "NotificationShowMessage":
-                        stats.notifications_received += 1
-                    text = status_of(message)
-                    if text is not None and replayed:
-                        t = float(STATUS_RE.match(text).group(1))  # type: ignore[union-attr]
-                        stats.status_updates += 1
-                        # a status time that goes back (without a Reset) would be a bug
-                        stats.status_regressions += t < last_t
-                        last_t = t
-                        stats.last_status_t = max(stats.last_status_t, t)
+                    last_t = _count_live(stats, message, last_t, replayed)
         except Exception as exc:
             stats.errors.append(f"session: {type(exc).__name__}: {exc}")
         finally:
             held -= 1
-            if how == "drop":
-                ws.transport.abort()
-                stats.dropped += 1
-            else:
-                await ws.close()
-                stats.clean_closes += how == "clean"
-                stats.early_closes += how == "early"
+            await _leave(ws, how, stats)
 
     async def client(i: int) -> None:
         rng = random.Random(seed * 1000 + i)
@@ -771,6 +803,152 @@ def table(r: LoadResult) -> str:
     return "\n".join(f"{k.ljust(width)} | {v}" for k, v in rows)
 
 
+@dataclass
+class ResetResult:
+    """Figures of :func:`run_resets`: thread counts and RSS of this (the server) process."""
+
+    resets: int
+    toggles: int
+    live: bool
+    files: int
+    threads_start: int
+    threads_before: int
+    threads_after_resets: int
+    threads_after: int
+    rss_before_mb: float
+    rss_after_resets_mb: float
+    rss_after_mb: float
+    runner_error: str | None
+    unanswered: int
+    bare_threads_per_stream: float
+    released_threads_per_stream: float
+
+    @property
+    def thread_growth(self) -> int:
+        return self.threads_after - self.threads_before
+
+    @property
+    def rss_growth_mb(self) -> float:
+        return self.rss_after_mb - self.rss_before_mb
+
+
+def _threads() -> int:
+    import psutil
+
+    return psutil.Process().num_threads()
+
+
+def bare_stream_threads(n: int, release: bool, folder: Path) -> float:
+    """Threads left per ``rr.RecordingStream`` opened on a file, flushed and disconnected."""
+    import rerun as rr
+
+    from clmpc_app.recording.streams import close_stream
+
+    gc.collect()
+    before = _threads()
+    for i in range(n):
+        stream = rr.RecordingStream("clmpc_bench", recording_id=f"bare-{release}-{i}")
+        stream.set_sinks(rr.FileSink(folder / f"bare-{i}.rrd"))
+        stream.log("/x", rr.Scalars([float(i)]))
+        if release:
+            close_stream([stream])
+        else:
+            stream.flush()
+            stream.disconnect()
+        del stream
+        gc.collect()
+    return (_threads() - before) / n
+
+
+def run_resets(resets: int = 100, toggles: int = 50, live: bool = False,
+               warmup: int = 10) -> ResetResult:
+    """Press Reset ``resets`` times and Record off/on ``toggles`` times on a recorded dashboard.
+
+    The presses come from a websocket client, as from a browser; the dashboard records to a
+    file in a temporary folder (and with ``live`` serves a rerun gRPC stream). "Before"
+    figures are taken after ``warmup`` Resets.
+    """
+    import tempfile
+
+    from clmpc_app import presets
+    from clmpc_app.dashboard import Dashboard
+    from clmpc_app.recording import Recorder
+    from clmpc_app.runner import Runner
+
+    threads_start = _threads()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        runner = Runner(presets.load("paper"), playing=True, speed=5.0).start()
+        dash = Dashboard(runner, port=_free_port(), record_dir=folder)
+        stream = Recorder.serve_grpc(0, runner.params) if live else None
+        if stream is not None:
+            dash.attach_recorder(stream)
+        try:
+            assert dash.panel.start_recording("session.rrd")
+            with WireClient(f"ws://127.0.0.1:{dash.port}") as client:
+                reset, record = client.button("Reset"), client.find("GuiCheckboxMessage",
+                                                                    "Record")
+
+                unanswered = 0
+
+                def press_reset() -> None:
+                    nonlocal unanswered
+                    generation = runner.snapshot().generation
+                    client.click(reset)
+                    unanswered += not _wait(
+                        lambda: runner.snapshot().generation > generation, 10.0)
+                    time.sleep(0.01)  # a few samples of the new run
+                    client.drain()
+
+                for _ in range(warmup):
+                    press_reset()
+                gc.collect()
+                threads_before, rss_before = _threads(), _rss_mb()
+                for _ in range(resets):
+                    press_reset()
+                gc.collect()
+                threads_resets, rss_resets = _threads(), _rss_mb()
+                for _ in range(toggles):
+                    for on in (False, True):
+                        client.send("GuiUpdateMessage", uuid=record, updates={"value": on})
+                        unanswered += not _wait(
+                            lambda on=on: (dash.panel.recorder is not None) is on, 10.0)
+                        client.drain()
+                gc.collect()
+                threads_after, rss_after = _threads(), _rss_mb()
+            error = runner.snapshot().error
+        finally:
+            runner.stop()
+            dash.stop()
+            if stream is not None:
+                stream.close()
+        files = len(list(folder.glob("*.rrd")))
+        released = bare_stream_threads(20, True, folder)
+        bare = bare_stream_threads(20, False, folder)
+    return ResetResult(resets, toggles, live, files, threads_start, threads_before,
+                       threads_resets, threads_after, rss_before, rss_resets, rss_after, error,
+                       unanswered, bare, released)
+
+
+def reset_table(r: ResetResult) -> str:
+    rows = [
+        ("load", f"{r.resets} Resets, then {r.toggles} Record off/on toggles, recording to a "
+                 f"file{' and a live gRPC stream' if r.live else ''}; {r.files} .rrd files"),
+        ("threads", f"{r.threads_start} at start, {r.threads_before} after warm-up, "
+                    f"{r.threads_after_resets} after the Resets, {r.threads_after} after the "
+                    f"toggles ({r.thread_growth:+d})"),
+        ("RSS", f"{r.rss_before_mb:.1f} MB after warm-up, {r.rss_after_resets_mb:.1f} MB after "
+                f"the Resets, {r.rss_after_mb:.1f} MB after the toggles "
+                f"({r.rss_growth_mb:+.1f} MB)"),
+        ("bare rr.RecordingStream", f"{r.bare_threads_per_stream:+.1f} threads per stream "
+                                    "after flush() + disconnect(); "
+                                    f"{r.released_threads_per_stream:+.1f} with close_stream"),
+        ("runner error", f"{r.runner_error}; {r.unanswered} presses not answered in 10 s"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k.ljust(width)} | {v}" for k, v in rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the load")
@@ -782,7 +960,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--browser-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--url", help=argparse.SUPPRESS)
+    ap.add_argument("--resets", type=int, default=0,
+                    help="instead: press Reset N times on a recorded dashboard (run_resets)")
+    ap.add_argument("--toggles", type=int, default=50, help="with --resets: Record toggles")
+    ap.add_argument("--live", action="store_true", help="with --resets: also a gRPC stream")
     args = ap.parse_args(argv)
+    if args.resets:
+        resets = run_resets(args.resets, args.toggles, args.live)
+        print(f"clmpc recorded dashboard, Resets and Record toggles ({os.cpu_count()} CPUs)")
+        print(reset_table(resets))
+        if args.json:
+            args.json.write_text(json.dumps(asdict(resets), indent=2) + "\n")
+        return 0 if resets.runner_error is None else 1
     if args.worker:
         return worker_main(args.url, args.clients, args.seconds, args.seed)
     if args.browser_worker:

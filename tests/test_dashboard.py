@@ -323,6 +323,7 @@ class FakeRecorder:
 
     def __init__(self, path: Path, params: Params) -> None:
         self.path: Path | None = path
+        self.files = [path]
         self.params = params
         self.records: list[StepRecord] = []
         self.events: list[Event] = []
@@ -432,12 +433,24 @@ def test_record_toggle_with_the_rerun_recorder(fresh: Dashboard, tmp_path: Path,
     runner.reset()
     runner.step(20)
     assert runner.wait_applied()
+    # the UI says plainly where the new run goes (the UI thread follows at 10 Hz)
+    deadline = time.monotonic() + 5.0
+    while not panel.record_file.value.endswith("session-run2.rrd") and \
+            time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert panel.record_file.value == str(tmp_path / "session-run2.rrd")
+    assert "new run: recording to session-run2.rrd" in panel.message.content
     panel.stop_recording()
+    assert "session.rrd and 1 run files up to session-run2.rrd" in panel.message.content
+    assert panel.record_file.value == str(path)
     assert runner.error is None
     files = sorted(tmp_path.glob("session*.rrd"))
     assert [f.name for f in files] == ["session-run2.rrd", "session.rrd"]
     assert "/roll/angle" in recording.load_recording(path).entities
     assert panel.start_recording(path)
+    assert panel.record_file.value.endswith("session-2.rrd")  # never overwritten
     panel.stop_recording()
-    assert (tmp_path / "session-2.rrd").is_file() and panel.record_file.value.endswith(
-        "session-2.rrd")
+    assert (tmp_path / "session-2.rrd").is_file()
+    assert panel.start_recording(panel.record_file.value)
+    assert panel.record_file.value.endswith("session-3.rrd")
+    panel.stop_recording()

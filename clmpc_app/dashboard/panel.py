@@ -179,8 +179,10 @@ class Panel:
                                                 "appear here", _LEVEL_COLORS["INFO"]))
         self._log: deque[Event] = deque(maxlen=8)
         self._recorder: RunRecorder | None = None
+        # the name asked for, the first file written, the file shown (a run's)
+        self._record_request = self._record_base = self._record_shown = default
         self._detach: Callable[[], None] | None = None
-        self._record_lock = threading.Lock()
+        self._record_lock = threading.RLock()
         self._last_toast: dict[str, float] = {}
         self._wire()
 
@@ -207,12 +209,8 @@ class Panel:
 
         @self.record.on_update
         def _(event: viser.GuiEvent) -> None:
-            if event.client is None:
-                return
-            if self.record.value:
-                self.start_recording(self.record_file.value, event.client)
-            else:
-                self.stop_recording()
+            if event.client is not None:
+                self.follow_toggle(event.client)
 
     def toggle_play(self, client: viser.ClientHandle | None = None) -> bool:
         """The Play/Pause button: toggle the play state; return it."""
@@ -270,6 +268,19 @@ class Panel:
         return path
 
     # ------------------------------------------------------------------ recording
+    def follow_toggle(self, client: viser.ClientHandle | None = None) -> None:
+        """Start or stop recording as the Record checkbox says *now*.
+
+        viser runs callbacks on a thread pool, so an off and an on in quick succession may
+        run in either order; each acts on the checkbox's latest value, so the last one
+        leaves the recording as the checkbox shows it.
+        """
+        with self._record_lock:
+            if self.record.value and self._recorder is None:
+                self.start_recording(self.record_file.value, client)
+            elif not self.record.value and self._recorder is not None:
+                self.stop_recording(uncheck=False)  # a later "on" may have come meanwhile
+
     def start_recording(self, path: Path | str,
                         client: viser.ClientHandle | None = None) -> bool:
         """Record every following step to ``path`` (rerun .rrd); False if refused.
@@ -284,11 +295,11 @@ class Panel:
             try:
                 target = recording_target(str(path), self.record_dir)
                 self.record_dir.mkdir(parents=True, exist_ok=True)
+                path = unused_path(target)
             except (ParamError, OSError) as exc:
                 self.show_message("refused", f"{exc}", client)
                 self.record.value = False
                 return False
-            path = unused_path(target)
             try:
                 rec = self.recorder_factory(path, self.runner.params)
             except Exception as exc:  # missing module, rerun or disk errors
@@ -297,23 +308,42 @@ class Panel:
                 self.record.value = False
                 return False
             self.adopt_recording(rec, path, client)
+            self._record_request = target  # the next recording is numbered from this name
             return True
 
     def adopt_recording(self, rec: RunRecorder, path: Path,
                         client: viser.ClientHandle | None = None) -> None:
         """Make the running file recorder ``rec`` (writing ``path``) the Record toggle's."""
         self._recorder = rec
+        self._record_request = self._record_base = self._record_shown = path
         self._detach = self._attach(rec)
         self.record.value = True
         self.record_file.value = str(path)
         self.show_message("info", f"recording to {path}", client)
+
+    def follow_recording(self) -> None:
+        """Show the file a new run is recorded to (UI thread; after a Reset or preset load)."""
+        with self._record_lock:  # not while the recording starts or stops
+            rec = self._recorder
+            path = rec.path if rec is not None else None
+            if path is None or path == self._record_shown:
+                return
+            self._record_shown = path
+            self.record_file.value = str(path)
+            self.show_message("info", f"new run: recording to {path.name} (each Reset or "
+                              f"preset load starts a new file next to "
+                              f"{self._record_base.name})", None)
 
     @property
     def recorder(self) -> RunRecorder | None:
         """The Record toggle's recorder, or None."""
         return self._recorder
 
-    def stop_recording(self) -> None:
+    def stop_recording(self, uncheck: bool = True) -> None:
+        """Close the Record toggle's recording (every file gets its footer).
+
+        ``uncheck``: also clear the Record checkbox (not when the checkbox asked for it).
+        """
         with self._record_lock:
             rec, self._recorder = self._recorder, None
             if self._detach is not None:
@@ -321,8 +351,14 @@ class Panel:
                 self._detach = None
             if rec is not None:
                 rec.close()
-                self.show_message("info", f"recording saved to {self.record_file.value}", None)
-            self.record.value = False
+                files = list(rec.files)
+                more = f" and {len(files) - 1} run files up to {files[-1].name}" \
+                    if len(files) > 1 else ""
+                self.show_message("info", f"recording saved to {self._record_base}{more}",
+                                  None)
+                self.record_file.value = str(self._record_request)
+            if uncheck:
+                self.record.value = False
 
     # ------------------------------------------------------------------ display
     def show_message(self, kind: str, text: str, client: viser.ClientHandle | None) -> None:

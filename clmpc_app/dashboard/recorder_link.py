@@ -25,6 +25,11 @@ class RunRecorder(Protocol):
         """The file being written now, or None (a live stream only)."""
         ...
 
+    @property
+    def files(self) -> list[Path]:
+        """Every file written so far, in order (one per run)."""
+        ...
+
     def log(self, rec: StepRecord) -> None:
         """One sample, on the simulation thread."""
         ...

@@ -24,6 +24,9 @@ PRESET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 
 #: Where the Record toggle writes when ``clmpc serve`` was given no ``--record`` file.
 DEFAULT_RECORDINGS = "recordings"
+#: Longest recording file name (bytes): room for "-runN-M" and the partial suffix within the
+#: 255 bytes a file name may have.
+MAX_NAME = 160
 #: Suffix of the file a recording is written to until it is closed (clmpc_app.recording).
 PARTIAL_SUFFIX = ".partial.rrd"
 
@@ -47,8 +50,9 @@ def recording_target(text: str, folder: Path) -> Path:
     if not path.is_absolute():
         path = folder / path
     base = path.name
-    if not base.lower().endswith(".rrd") or base.startswith(".") or \
-            base.lower().endswith(PARTIAL_SUFFIX):
+    lower = base.lower()
+    if not lower.endswith(".rrd") or lower.endswith(PARTIAL_SUFFIX) or base.startswith(".") \
+            or len(base.encode()) > MAX_NAME:
         raise ParamError(f"cannot record to {shorten(name)}: {where}")
     if path.is_symlink() or path.parent.resolve() != folder.resolve():
         raise ParamError(f"cannot record to {shorten(name)}: {where}")

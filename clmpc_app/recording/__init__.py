@@ -33,8 +33,11 @@ API
     ``rec.path`` is the file being written, ``rec.files`` every file this recorder wrote.
 ``rec.new_run(params)``
     After a dashboard Reset / preset load (t restarts at 0): the live stream continues as a
-    new recording in the same viewer, a file continues in ``NAME-run2.rrd``, … so runs never
-    overlay on the timeline. Each run opens with a "preset load: …" event at step 0.
+    new recording in the same viewer, a file continues in ``NAME-run2.rrd``, … (never
+    replacing an existing file: :func:`~clmpc_app.recording.recorder.run_file`) so runs
+    never overlay on the timeline. Each run opens with a "preset load: …" event at step 0.
+    The previous run's streams are closed and their threads freed
+    (:mod:`clmpc_app.recording.streams`: rerun 0.46 keeps them otherwise).
 ``rec.set_params(params)``
     Live parameter changes that the plots show (switch thresholds ε_tol, ε_back).
 ``rec.flush()``

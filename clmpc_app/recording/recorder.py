@@ -18,6 +18,7 @@ import rerun as rr
 from ..core.records import Event, StepRecord
 from .batch import SampleBuffer, send_batch, send_events
 from .layout import APPLICATION_ID, PARAMS_DOC, blueprint, params_document, static_styling
+from .streams import close_stream, open_stream
 
 #: Address the live stream binds; never anything else (docs/contracts.md).
 LOOPBACK = "127.0.0.1"
@@ -36,13 +37,37 @@ class _Sink:
     """
 
     kind: Literal["file", "grpc"]
-    stream: rr.RecordingStream
+    stream: rr.RecordingStream | None
     target: str
     announced: bool = False
 
+    @property
+    def active(self) -> rr.RecordingStream:
+        """The stream, while the sink is open."""
+        if self.stream is None:
+            raise RecorderError(f"the stream to {self.target} is closed")
+        return self.stream
+
     def close(self) -> None:
-        self.stream.flush()
-        self.stream.disconnect()
+        """Flush, disconnect (a file gets its footer) and free the stream's threads."""
+        if self.stream is not None:
+            holder = [self.stream]
+            self.stream = None
+            close_stream(holder)
+
+
+def run_file(base: Path, run: int) -> Path:
+    """The file of run ``run`` (2, 3, …) of a recording started as ``base``.
+
+    ``NAME-runN.rrd``, or if that exists already (from another session), the first free
+    ``NAME-runN-2.rrd``, ``NAME-runN-3.rrd``, …: an existing file is never replaced.
+    """
+    first = base.with_name(f"{base.stem}-run{run}{base.suffix}")
+    candidate, n = first, 1
+    while candidate.exists():
+        n += 1
+        candidate = first.with_name(f"{first.stem}-{n}{first.suffix}")
+    return candidate
 
 
 def _free_port() -> int:
@@ -142,8 +167,8 @@ class Recorder:
         rec._start_server(port)
         return rec
 
-    def _new_stream(self) -> rr.RecordingStream:
-        return rr.RecordingStream(APPLICATION_ID, recording_id=self._run_id)
+    def _new_stream(self, sink: Any) -> rr.RecordingStream:
+        return open_stream(APPLICATION_ID, self._run_id, [sink], self._blueprint())
 
     def _blueprint(self) -> Any:
         p = self._params
@@ -158,25 +183,23 @@ class Recorder:
     def _start_server(self, port: int) -> None:
         port = _free_port() if port == 0 else int(port)
         _check_port_free(port)
-        stream = self._new_stream()
-        stream.set_sinks(rr.GrpcServerSink(bind_ip=LOOPBACK, port=port),
-                         default_blueprint=self._blueprint())
+        sink = _Sink("grpc", self._new_stream(rr.GrpcServerSink(bind_ip=LOOPBACK, port=port)),
+                     f"rerun+http://{LOOPBACK}:{port}/proxy")
         try:
             _wait_listening(port)
         except RecorderError:
-            stream.disconnect()
+            sink.close()
             raise
-        self._init_stream(stream)
+        self._init_stream(sink.active)
         self._port = port
-        self._server = self._live = _Sink("grpc", stream, self.url or "")
+        self._server = self._live = sink
         self.connect_hint = f"rerun --connect {self.url}"
 
     def _open_file(self, path: Path) -> _Sink:
-        stream = self._new_stream()
-        stream.set_sinks(rr.FileSink(path), default_blueprint=self._blueprint())
-        self._init_stream(stream)
+        sink = _Sink("file", self._new_stream(rr.FileSink(path)), str(path))
+        self._init_stream(sink.active)
         self.files.append(path)
-        return _Sink("file", stream, str(path))
+        return sink
 
     # ------------------------------------------------------------------ properties
     @property
@@ -261,7 +284,7 @@ class Recorder:
                 return
             self._external.add(event)
             for sink in self._sinks():
-                send_events(sink.stream, [event])
+                send_events(sink.active, [event])
 
     def log_events(self, events: Iterable[Event]) -> None:
         """:meth:`log_event` for each of ``events``."""
@@ -287,7 +310,8 @@ class Recorder:
 
         The live stream continues as a new recording in the same viewer (the run's data
         never overlay the previous run's on the timeline); a file continues in a numbered
-        sibling (``name-run2.rrd``, …), listed in :attr:`files`.
+        sibling (``NAME-run2.rrd``, … see :func:`run_file`), listed in :attr:`files`. The
+        streams of the previous run are closed and their threads freed.
         """
         with self._lock:
             self._check_open()
@@ -304,16 +328,14 @@ class Recorder:
                 old, self._file = self._file, None
                 old.close()
                 base = self._file_base or Path(old.target)
-                self._file = self._open_file(
-                    base.with_name(f"{base.stem}-run{self._run}{base.suffix}"))
+                self._file = self._open_file(run_file(base, self._run))
 
     def _next_live_run(self) -> None:
         if self._live is not None and self._live is not self._server:
             self._live.close()
-        stream = self._new_stream()
-        stream.set_sinks(rr.GrpcSink(self.url), default_blueprint=self._blueprint())
-        self._init_stream(stream)
-        self._live = _Sink("grpc", stream, self.url or "")
+        sink = _Sink("grpc", self._new_stream(rr.GrpcSink(self.url)), self.url or "")
+        self._init_stream(sink.active)
+        self._live = sink
 
     # ------------------------------------------------------------------ flushing
     def _sinks(self) -> list[_Sink]:
@@ -346,7 +368,7 @@ class Recorder:
             else:
                 text = f"recording starts at t = {t:.2f} s (preset {p['name']})"
                 kind = "info"
-            send_events(sink.stream, [Event(t, step, kind, text)])  # type: ignore[arg-type]
+            send_events(sink.active, [Event(t, step, kind, text)])  # type: ignore[arg-type]
 
     def _flush_locked(self) -> None:
         self._last_flush = time.perf_counter()
@@ -355,7 +377,7 @@ class Recorder:
         buf = self._buf.take()
         if buf.records:
             self._opening_events(buf)
-        send_batch([s.stream for s in self._sinks()], buf, self._thresholds)
+        send_batch([s.active for s in self._sinks()], buf, self._thresholds)
 
     def flush(self) -> None:
         """Send everything buffered now (e.g. when the dashboard pauses)."""
