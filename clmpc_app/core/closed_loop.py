@@ -35,7 +35,7 @@ from .history_stack import HistoryStack, StackSettings
 from .mpc import IncrementalMPC
 from .params import SPEC_BY_KEY, ParamError, Params
 from .plant import N_BASIS, PlantSettings, WingRockPlant, basis_tuple, dot6, uncertainty
-from .records import Event, EventKind, StepRecord, Trace
+from .records import Event, EventKind, StackView, StepRecord, Trace
 from .supervisor import Supervisor
 
 DEG = 180.0 / math.pi
@@ -107,6 +107,7 @@ class Simulation:
         self._records = params["controller"] in STACK_CONTROLLERS
         self.control = Controller(params, self.stack, x0_rad)
         self._integral = 0.0                 # ∫δ dt of the applied input, rad/s
+        self._stack_version = -1             # stack version the last StackView showed
 
     # ------------------------------------------------------------------ views
     @property
@@ -225,6 +226,7 @@ class Simulation:
             plant.settings.w_true, control.mode, stack.rank, stack.sigma_min,
             control.supervisor.rms, qp_us, cs.d_min * DEG, cs.d_max * DEG, cs.p_max * DEG,
             stack.count, tuple(events) if events else (), prediction,
+            self._stack_view() if stack.version != self._stack_version else None,
         )
         control.learn()
         plant.advance(delta, dt)
@@ -236,6 +238,16 @@ class Simulation:
         self._check_divergence(rec, t, k)
         self.wall_s += time.perf_counter() - t0
         return rec
+
+    def _stack_view(self) -> StackView:
+        """The stack as recorded, after a change (deg)."""
+        stack = self.stack
+        self._stack_version = stack.version
+        n = stack.count
+        return StackView(tuple((stack.z[1, :n] * DEG).tolist()),
+                         tuple((stack.z[2, :n] * DEG).tolist()),
+                         stack.newest if n else -1, stack.replaced and n > 0,
+                         stack.gram_lambda_min())
 
     def _plant_changes(self, t: float, k: int, events: list[Event]) -> None:
         """Apply the scheduled true-plant changes due at ``t``."""

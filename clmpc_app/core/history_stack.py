@@ -88,6 +88,8 @@ class HistoryStack:
         self._omega = np.zeros((self.m, self.m))  # Σ zn_j zn_jᵀ
         self.gram = np.zeros((self.m, self.m))    # Σ z_j z_jᵀ (raw), for eq. (10)
         self.zd = np.zeros(self.m)                # Σ z_j Δ̂_j
+        self.newest = -1                          # slot of the last stored point
+        self.replaced = False                     # True if it overwrote an older point
         # Ω = Q diag(λ) Qᵀ, λ ascending, and the stored columns in that basis (Qᵀ zn_j), as
         # floats for the per-sample replacement tests.
         self._lam: tuple[float, ...] = (0.0,) * self.m
@@ -155,6 +157,7 @@ class HistoryStack:
         return True
 
     def _store(self, slot: int, x: np.ndarray, v: np.ndarray, dhat: float) -> None:
+        self.newest, self.replaced = slot, slot < self.count
         self.z[:, slot] = x
         self.zn[:, slot] = v
         self.dhat[slot] = dhat
@@ -272,6 +275,14 @@ class HistoryStack:
         self._store(slots[best], x, v, dhat)
         self._update_sigma()
         return True
+
+    def gram_lambda_min(self) -> float:
+        """λ_min(Σ_j φ(x_j) φ(x_j)ᵀ) of the raw stored regressors (0 below full rank): the
+        rate of the stored-data term of eq. (10), Γ_Wb λ_min / p, bounds the decay of
+        ‖W − W*‖ it alone would give."""
+        if self.rank < self.m:
+            return 0.0
+        return max(float(np.linalg.eigvalsh(self.gram)[0]), 0.0)
 
     def sigma_min_of_z(self) -> float:
         """σ_min of the judged Z computed from scratch by SVD (for checks)."""

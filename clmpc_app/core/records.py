@@ -146,6 +146,29 @@ def materialize(plans: Sequence[Prediction]) -> None:
             plan._source = None
 
 
+@dataclass(frozen=True, slots=True)
+class StackView:
+    """The history stack right after it changed (a point stored or replaced, or a purge).
+
+    Attributes
+    ----------
+    phi, p
+        Stored states (φ_j deg, p_j deg/s), in slot order.
+    newest
+        Slot of the point stored last (−1 after a purge).
+    replaced
+        True if that point replaced an older one (the stack was full).
+    lambda_min
+        λ_min(Σ_j φ(x_j) φ(x_j)ᵀ) of the stored regressors (0 below full rank).
+    """
+
+    phi: tuple[float, ...]
+    p: tuple[float, ...]
+    newest: int
+    replaced: bool
+    lambda_min: float
+
+
 @dataclass(slots=True)
 class StepRecord:
     """State of the closed loop at one sample ``t = step · dt``.
@@ -180,6 +203,8 @@ class StepRecord:
     stack_points: int
     events: tuple[Event, ...] = ()
     prediction: Prediction | None = None
+    #: Set on the samples where the history stack changed, else None.
+    stack: StackView | None = None
     _row: tuple[float, ...] | None = field(default=None, init=False, repr=False, compare=False)
 
     def row(self) -> tuple[float, ...]:
