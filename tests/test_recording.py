@@ -31,6 +31,7 @@ from clmpc_app.recording import (
     load_recording,
 )
 from clmpc_app.recording.layout import COLUMN_ENTITY, SERIES
+from clmpc_app.recording.recorder import partial_path
 
 #: The entities of docs/contracts.md (contract) with their series count.
 CONTRACT = {
@@ -261,9 +262,11 @@ def test_record_toggle_mid_run(tmp_path: Path) -> None:
 
 
 def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 30.0) -> None:
+    """Wait until the recording to ``path`` (written as its partial file) holds data."""
+    partial = partial_path(path)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if path.exists() and path.stat().st_size > 200_000:
+        if partial.exists() and partial.stat().st_size > 200_000:
             return
         if proc.poll() is not None:
             pytest.fail(f"clmpc run ended early: {proc.communicate()}")
@@ -281,10 +284,12 @@ def test_interrupted_recording_is_readable(tmp_path: Path, sig: signal.Signals) 
          "--record", str(path), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for_data(path, proc)
+    assert not path.exists()  # written under the partial name until it is closed
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
+    assert not partial_path(path).exists()  # renamed onto the target on the signal
     loaded = load_recording(path)
     steps = loaded.scalars("/roll/angle").step
     n = len(steps)

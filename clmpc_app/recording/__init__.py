@@ -59,10 +59,13 @@ Cost (``bench/bench_recording.py``, paper run; figures in the README, "Benchmark
 deliberately absent: the trace does not keep the MPC plans, an interrupted run has no
 ``RunResult``, and it would only save the per-sample field extraction (about 2 µs).
 
-Interruption: everything sent is on disk in order, so a file cut short (even by SIGKILL) is
-readable up to its last batch (``load_recording`` reads files without footer); ``clmpc run``
-turns SIGINT / SIGTERM into a stop at the next sample and closes the file properly, with a
-"recording stopped: interrupted by SIGTERM" event.
+Atomic files: a recording to ``NAME.rrd`` is written to ``NAME.partial.rrd`` beside it and
+renamed onto ``NAME.rrd`` when it is closed (:func:`~clmpc_app.recording.recorder.publish`:
+synced first; a replaced file keeps its mode; a symbolic link is followed). ``clmpc run`` and
+``clmpc serve`` close their recordings on SIGINT / SIGTERM, with a "recording stopped:
+interrupted by SIGTERM" event. After a SIGKILL or a crash, ``NAME.rrd`` is the previous
+recording, untouched, and ``NAME.partial.rrd`` holds the killed run up to its last batch:
+everything sent is on disk in order, and ``load_recording`` reads files without footer.
 """
 
 from .layout import APPLICATION_ID, SERIES, TIMELINE_STEP, TIMELINE_TIME, blueprint

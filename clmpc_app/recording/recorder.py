@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import os
 import socket
+import stat
 import threading
 import time
 import uuid
@@ -15,6 +18,7 @@ from typing import Any, Literal
 
 import rerun as rr
 
+from ..atomic import resolve
 from ..core.records import Event, StepRecord
 from .batch import SampleBuffer, send_batch, send_events
 from .layout import APPLICATION_ID, PARAMS_DOC, blueprint, params_document, static_styling
@@ -34,12 +38,15 @@ class _Sink:
 
     ``announced`` is False until the sink has received its first sample of the current run
     (then it gets the run's opening event: the preset load, or "recording starts" mid-run).
+    A file sink writes ``partial`` and renames it onto ``final`` when it is closed.
     """
 
     kind: Literal["file", "grpc"]
     stream: rr.RecordingStream | None
     target: str
     announced: bool = False
+    partial: Path | None = None
+    final: Path | None = None
 
     @property
     def active(self) -> rr.RecordingStream:
@@ -49,11 +56,47 @@ class _Sink:
         return self.stream
 
     def close(self) -> None:
-        """Flush, disconnect (a file gets its footer) and free the stream's threads."""
-        if self.stream is not None:
-            holder = [self.stream]
-            self.stream = None
-            close_stream(holder)
+        """Flush, disconnect (a file gets its footer) and free the stream's threads; a file
+        is then renamed from its partial name onto its own."""
+        if self.stream is None:
+            return
+        holder = [self.stream]
+        self.stream = None
+        close_stream(holder)
+        if self.partial is not None and self.final is not None:
+            publish(self.partial, self.final)
+
+
+def partial_path(target: Path) -> Path:
+    """Where a recording to ``target`` is written until it is closed: ``NAME.partial.rrd``.
+
+    After a SIGKILL (or a crash) this file holds the recording up to its last batch and is
+    readable (:func:`~clmpc_app.recording.load_recording` reads files without footer); the
+    file ``target`` is as it was before the run. The next recording to ``target`` replaces it.
+    """
+    return target.with_name(f"{target.stem}.partial{target.suffix}")
+
+
+def publish(partial: Path, target: Path) -> None:
+    """Rename the finished ``partial`` onto ``target`` atomically.
+
+    The data are synced to disk first; a file that is replaced keeps its mode, a new one has
+    the mode the umask gives.
+    """
+    fd = os.open(partial, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    with contextlib.suppress(FileNotFoundError):
+        os.chmod(partial, stat.S_IMODE(os.stat(target).st_mode))
+    os.replace(partial, target)
+    with contextlib.suppress(OSError):  # the rename itself on disk (not on every system)
+        dir_fd = os.open(target.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
 
 
 def run_file(base: Path, run: int) -> Path:
@@ -196,7 +239,10 @@ class Recorder:
         self.connect_hint = f"rerun --connect {self.url}"
 
     def _open_file(self, path: Path) -> _Sink:
-        sink = _Sink("file", self._new_stream(rr.FileSink(path)), str(path))
+        final = resolve(path)  # a symbolic link is followed: its file is replaced
+        partial = partial_path(final)
+        sink = _Sink("file", self._new_stream(rr.FileSink(partial)), str(path),
+                     partial=partial, final=final)
         self._init_stream(sink.active)
         self.files.append(path)
         return sink
