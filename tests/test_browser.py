@@ -2,8 +2,9 @@
 
 Never downloads a browser. Skips when Chromium or Playwright is missing, except in CI
 (``CI=true``), where that is a failure. The dashboard runs in this process, so the tests can
-compare what the browser shows with the runner's state. The last test writes the README
-screenshot ``docs/dashboard.png``.
+compare what the browser shows with the runner's state. The last test takes the README
+screenshot; it rewrites ``docs/dashboard.png`` only with ``CLMPC_UPDATE_SCREENSHOTS=1`` (tests
+never change tracked files otherwise).
 """
 
 from __future__ import annotations
@@ -256,8 +257,8 @@ def test_second_browser_sees_the_same_simulation(browser: Any, viewer: Viewer,
         other.close()
 
 
-def test_switch_is_announced_and_screenshot(viewer: Viewer,
-                                            served: tuple[Runner, Dashboard]) -> None:
+def test_switch_is_announced_and_screenshot(viewer: Viewer, served: tuple[Runner, Dashboard],
+                                            tmp_path: Path) -> None:
     runner, dash = served
     dash.session.load_preset("paper")
     runner.set_speed(SPEED_FASTEST)
@@ -274,9 +275,10 @@ def test_switch_is_announced_and_screenshot(viewer: Viewer,
         warning.first.locator("button").first.click()
     viewer.page.set_viewport_size(SCREENSHOT_VIEWPORT)
     time.sleep(2.0)
-    SCREENSHOT.parent.mkdir(exist_ok=True)
-    viewer.page.screenshot(path=str(SCREENSHOT))
-    assert SCREENSHOT.stat().st_size > 50_000
+    target = SCREENSHOT if os.environ.get("CLMPC_UPDATE_SCREENSHOTS") == "1" else \
+        tmp_path / SCREENSHOT.name
+    viewer.page.screenshot(path=str(target))
+    assert target.stat().st_size > 50_000
 
 
 def test_server_stops_cleanly_and_frees_its_port(served: tuple[Runner, Dashboard]) -> None:
