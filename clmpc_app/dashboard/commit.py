@@ -6,8 +6,8 @@ viser 1.1.1 sends a number, vector or text widget's value on every keystroke (it
 widgets a browser is editing and hands each one to ``commit`` once:
 
 - when the widget has been quiet for ``settle_s`` seconds (the debounce; the last value
-  wins), or at the latest ``max_wait_s`` after the first unapplied value (so a long slider
-  drag still shows its effect while it goes on);
+  wins; :data:`SLIDER_SETTLE_S` for a slider), or at the latest ``max_wait_s`` after the
+  first unapplied value (so a long slider drag still shows its effect while it goes on);
 - at once on :meth:`Settler.flush` — the dashboard calls it when the user presses Enter in a
   widget (viser's form submit).
 
@@ -27,6 +27,9 @@ from typing import Any
 
 #: Seconds a widget must be quiet before its value is applied.
 SETTLE_S = 0.6
+#: Quiet time of a slider: a drag or an arrow key sends values on the slider's grid, and a
+#: slider should feel live (its small number box is rarely typed into).
+SLIDER_SETTLE_S = 0.25
 #: At the latest this long after the first unapplied value, it is applied anyway.
 MAX_WAIT_S = 2.0
 
@@ -39,6 +42,7 @@ class _Edit:
     first: float
     last: float
     client: Any
+    settle: float
 
 
 class Settler:
@@ -70,15 +74,17 @@ class Settler:
         self._thread = threading.Thread(target=self._loop, name="clmpc-commit", daemon=True)
         self._thread.start()
 
-    def touch(self, key: str, client: Any = None) -> None:
-        """A new value of ``key`` arrived from ``client``: (re)start its quiet time."""
+    def touch(self, key: str, client: Any = None, settle_s: float | None = None) -> None:
+        """A new value of ``key`` arrived from ``client``: (re)start its quiet time
+        (``settle_s``, default :attr:`settle_s`)."""
         now = self._clock()
         with self._cond:
             edit = self._edits.get(key)
+            settle = -1.0 if settle_s is None else settle_s
             if edit is None:
-                self._edits[key] = _Edit(now, now, client)
+                self._edits[key] = _Edit(now, now, client, settle)
             else:
-                edit.last, edit.client = now, client
+                edit.last, edit.client, edit.settle = now, client, settle
             self._cond.notify_all()
 
     def flush(self, keys: tuple[str, ...] | None = None) -> None:
@@ -113,7 +119,8 @@ class Settler:
             self._thread.join(2.0)
 
     def _due(self, edit: _Edit) -> float:
-        return min(edit.last + self.settle_s, edit.first + self.max_wait_s)
+        settle = self.settle_s if edit.settle < 0 else min(edit.settle, self.settle_s)
+        return min(edit.last + settle, edit.first + self.max_wait_s)
 
     def _next(self) -> tuple[str, Any] | None:
         """The next key to commit (waits for it); None when closed."""

@@ -23,6 +23,7 @@ text                      (not shown: name and description belong to presets)
 Commit, not keystrokes: viser sends a number, vector or text widget's value on every
 keystroke, so those values go through a :class:`~clmpc_app.dashboard.commit.Settler` and are
 applied once, when the widget has been quiet for :data:`~clmpc_app.dashboard.commit.SETTLE_S`
+(:data:`~clmpc_app.dashboard.commit.SLIDER_SETTLE_S` for a slider, which should feel live)
 or at once when the user presses Enter (the controls sit in one viser form, whose submit is
 Enter); checkboxes and dropdowns apply at once. Applying reads the widget and hands the value
 to the :class:`~clmpc_app.runner.Runner`, which validates it against the parameter spec and
@@ -48,7 +49,7 @@ import viser
 from .. import presets
 from ..core.params import GROUPS, SPECS, ParamError, Params, ParamSpec
 from ..runner import Runner, UpdateResult
-from .commit import SETTLE_S, Settler
+from .commit import SETTLE_S, SLIDER_SETTLE_S, Settler
 from .guard import ValueCheck
 from .session import shorten
 
@@ -424,6 +425,8 @@ class Controls:
 
     def _callback(self, control: _Control, index: int) -> Callable[[viser.GuiEvent], None]:
         immediate = control.spec.kind in ("bool", "choice")
+        slider = isinstance(control.handles[index], viser.GuiSliderHandle)
+        settle = SLIDER_SETTLE_S if slider else None
 
         def changed(event: viser.GuiEvent) -> None:
             if event.client is None:
@@ -432,7 +435,7 @@ class Controls:
             if immediate:
                 self.submit(control.spec.key, event.client)
             else:
-                self.settler.touch(control.spec.key, event.client)
+                self.settler.touch(control.spec.key, event.client, settle)
 
         return changed
 

@@ -1,0 +1,156 @@
+"""Issue 12 in the system Chromium (``/usr/bin/chromium``) through Playwright: what a user
+types is applied once, with its final value, and a refused value is replaced in the widget
+by the value in use. Skips when Chromium or Playwright is missing, except in CI.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from helpers import free_port
+
+from clmpc_app import presets
+from clmpc_app.core.params import SPEC_BY_KEY
+from clmpc_app.core.records import StepRecord
+from clmpc_app.dashboard import Dashboard
+from clmpc_app.dashboard.controls import control_label
+from clmpc_app.runner import Runner
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run",
+                 "--disable-quic"]
+LAPTOP = {"width": 1366, "height": 768}
+
+
+def wait_for(pred: Callable[[], Any], timeout: float = 10.0, every: float = 0.02) -> Any:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = pred()
+        if value or time.monotonic() > deadline:
+            return value
+        time.sleep(every)
+
+
+@pytest.fixture(scope="module")
+def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
+    if not CHROMIUM.exists():
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"{CHROMIUM} not found")
+        pytest.skip(f"{CHROMIUM} not found (Debian package 'chromium'; never downloaded)")
+    runner = Runner(presets.load("paper"), playing=False).start()
+    dash = Dashboard(runner, port=free_port())
+    seen: list[StepRecord] = []
+    unsubscribe = runner.records.subscribe(seen.append)
+    yield runner, dash, seen
+    unsubscribe()
+    runner.stop()
+    dash.stop()
+
+
+@pytest.fixture(scope="module")
+def page(served: tuple[Runner, Dashboard, list[StepRecord]]) -> Iterator[Any]:
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("playwright (python) is not installed")
+        pytest.skip("playwright (python) is not installed")
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        context = browser.new_context(viewport=LAPTOP)
+        p = context.new_page()
+        p.goto(served[1].url)
+        p.get_by_text(re.compile(r"^t = \d+\.\d{2} s")).first.wait_for(timeout=30_000)
+        yield p
+        context.close()
+        browser.close()
+
+
+def number_box(page: Any, label: str) -> Any:
+    """The input of the number widget labelled ``label`` (found through its label's id)."""
+    uid = page.evaluate(
+        """(label) => {
+            for (const el of document.querySelectorAll('label')) {
+                if (el.textContent.trim() === label) return el.getAttribute('for');
+            }
+            return null;
+        }""", label)
+    assert uid, f"no label {label!r}"
+    return page.locator(f'input[id="{uid}"]')
+
+
+def open_folder(page: Any, name: str) -> None:
+    """Open a parameter folder (they sit in the controls' form; "MPC" is also a legend)."""
+    page.locator("form").get_by_text(name, exact=True).first.click()
+
+
+def shown_box(page: Any, folder: str, label: str) -> Any:
+    """The number box labelled ``label``, its folder opened if it is closed."""
+    box = number_box(page, label)
+    if not box.is_visible():
+        open_folder(page, folder)
+    box.wait_for(timeout=10_000)
+    return box
+
+
+def param_events(seen: list[StepRecord], key: str) -> list[str]:
+    return [e.text for r in seen for e in r.events
+            if e.kind == "param_change" and e.text.startswith(f"{key}:")]
+
+
+def test_typing_a_multi_digit_number_applies_only_the_final_value(
+        page: Any, served: tuple[Runner, Dashboard, list[StepRecord]]) -> None:
+    runner, dash, seen = served
+    box = shown_box(page, "Limits", control_label(SPEC_BY_KEY["limits.p_max"]))
+    arrivals: list[tuple[float, Any]] = []
+    dash.controls.controls["limits.p_max"].handles[0].on_update(
+        lambda e: arrivals.append((time.monotonic(), e.target.value)))
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially("40", delay=120)  # a user's typing pace
+    box.press("Enter")
+    assert wait_for(lambda: runner.params["limits.p_max"] == 40.0, 5.0)
+    runner.step()
+    assert runner.wait_applied()
+    time.sleep(1.0)  # a late keystroke commit would show up now
+    assert runner.params["limits.p_max"] == 40.0
+    assert param_events(seen, "limits.p_max") == ["limits.p_max: 80 -> 40 (dashboard)"], \
+        arrivals
+    assert box.input_value() == "40"
+
+
+def test_typing_without_enter_applies_after_a_pause(
+        page: Any, served: tuple[Runner, Dashboard, list[StepRecord]]) -> None:
+    runner, dash, _ = served
+    box = shown_box(page, "MPC", control_label(SPEC_BY_KEY["mpc.horizon"]))
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially("60", delay=150)  # "6" alone is below N_c = 10
+    assert wait_for(lambda: runner.params["mpc.horizon"] == 60, 5.0)
+    assert dash.controls.settled()
+    assert "refused" not in dash.panel.message.content
+    assert box.input_value() == "60"
+
+
+def test_a_refused_value_is_replaced_by_the_value_in_use(
+        page: Any, served: tuple[Runner, Dashboard, list[StepRecord]]) -> None:
+    runner, dash, _ = served
+    box = shown_box(page, "Limits", control_label(SPEC_BY_KEY["limits.p_max"]))
+    before = runner.params["limits.p_max"]
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially("2000", delay=100)
+    box.press("Enter")
+    assert wait_for(lambda: box.input_value() == f"{before:g}", 5.0), box.input_value()
+    assert runner.params["limits.p_max"] == before
+    assert dash.controls.disagreeing() == {}
+    page.get_by_text(re.compile(r"p_max stays")).first.wait_for(timeout=5_000)
