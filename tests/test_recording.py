@@ -280,7 +280,7 @@ def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 30.0) ->
 def test_interrupted_recording_is_readable(tmp_path: Path, sig: signal.Signals) -> None:
     path = tmp_path / "cut.rrd"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "clmpc_app", "run", "paper", "--duration", "600",
+        [sys.executable, "-m", "clmpc_app", "run", "paper", "--duration", "3600",
          "--record", str(path), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for_data(path, proc)
@@ -293,7 +293,7 @@ def test_interrupted_recording_is_readable(tmp_path: Path, sig: signal.Signals) 
     loaded = load_recording(path)
     steps = loaded.scalars("/roll/angle").step
     n = len(steps)
-    assert 1000 <= n < 60001, "cut mid-run, after the first batch"
+    assert 1000 <= n < 360001, "cut mid-run, after the first batch"
     np.testing.assert_array_equal(steps, np.arange(n))
     for entity in CONTRACT:
         np.testing.assert_array_equal(loaded.scalars(entity).step, np.arange(n))

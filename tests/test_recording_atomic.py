@@ -93,7 +93,7 @@ def test_sigkill_leaves_the_previous_recording_and_the_partial_one(tmp_path: Pat
     assert done.returncode == 0, done.stderr
     before = path.read_bytes()
     assert len(load_recording(path).scalars("/roll/angle").step) == 101
-    proc = subprocess.Popen([*CLMPC, "run", "paper", "--duration", "600", "--record",
+    proc = subprocess.Popen([*CLMPC, "run", "paper", "--duration", "3600", "--record",
                              str(path), "--quiet"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, cwd=ROOT)
     partial = partial_path(path)
