@@ -384,3 +384,45 @@ def test_settler_applies_during_a_long_drag() -> None:
         assert settler.idle(2.0)
     finally:
         settler.close()
+
+
+# ---------------------------------------------------------------- start, end and Reset
+def test_the_end_shows_the_last_sample_and_is_announced_to_every_browser() -> None:
+    from clmpc_app.dashboard.panel import info_text, status_text
+    from clmpc_app.runner import SPEED_FASTEST
+
+    runner = Runner(presets.load("paper").replace({"sim.duration": 0.5})).start()
+    d = Dashboard(runner, port=free_port())
+    try:
+        with bench_load.WireClient(d.url) as c:
+            runner.set_speed(SPEED_FASTEST)
+            runner.play()
+            assert wait_for(lambda: runner.snapshot().finished, 10.0)
+            snap = runner.snapshot()
+            assert snap.t == pytest.approx(0.51)  # the next sample's time ...
+            assert status_text(snap).startswith("t = 0.50 s")  # ... is not shown
+            assert "end of the run: Play restarts at t = 0" in info_text(snap)
+            assert c.pump(lambda c: any(n.get("title") == "End of the run"
+                                        for n in c.notifications), 5.0)
+            assert c.pump(lambda c: (c.status() or "").startswith("t = 0.50 s"), 5.0)
+    finally:
+        runner.stop()
+        d.stop()
+
+
+def test_reset_clears_the_events_and_puts_the_aircraft_back_at_x0(fresh: Dashboard) -> None:
+    from clmpc_app.dashboard.scene import roll_wxyz
+
+    runner = fresh.runner
+    fresh.panel.perturb_plant()
+    runner.step(300)
+    assert wait_for(lambda: runner.snapshot().step >= 300, 10.0)
+    assert wait_for(lambda: "Plant change" in fresh.panel.events.content or
+                    "plant.W" in fresh.panel.events.content, 5.0)
+    assert wait_for(lambda: abs(fresh.scene.aircraft.wxyz[1]) > 0.01, 5.0)  # it rolled
+    fresh.panel.reset_run()
+    assert runner.wait_applied()
+    assert wait_for(lambda: "plant.W" not in fresh.panel.events.content, 5.0)
+    assert wait_for(lambda: tuple(fresh.scene.aircraft.wxyz) == pytest.approx(
+        roll_wxyz(presets.load("paper")["sim.x0"][0])), 5.0)
+    fresh.panel.restore_plant()

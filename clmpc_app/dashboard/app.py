@@ -130,6 +130,8 @@ class Dashboard:
             runner.param_changes.subscribe(self._on_params),
         )
         open_lesson_if_named(self.lesson, runner.params)
+        self._new_run: Params | None = None
+        self._initial: Params | None = None
         self._stop = threading.Event()
         self.ui_errors = 0
         self._thread = threading.Thread(target=self._ui_loop, name="clmpc-ui", daemon=True)
@@ -192,6 +194,7 @@ class Dashboard:
     def _on_rebuild(self, rebuilt: Rebuilt) -> None:
         self.trace.set_thresholds(rebuilt.params)
         self.trace.clear(rebuilt.params)
+        self._new_run = rebuilt.params  # the UI thread clears the events and the 3D view
 
     def _on_params(self, change: ParamsChanged) -> None:
         params = change.params
@@ -213,6 +216,10 @@ class Dashboard:
                 if now >= next_scene:
                     next_scene = max(next_scene + 1.0 / self.scene_hz, now)
                     rec = self.trace.latest
+                    if rec is None and self._initial is not None:
+                        phi0 = float(self._initial["sim.x0"][0])
+                        self.scene.update(phi0, phi0, 0.0)  # a new run: attitude x(0)
+                        self._initial = None
                     if rec is not None:
                         self.scene.update(rec.phi, rec.phi_rm, rec.r)
                 if now >= next_plot:
@@ -233,6 +240,10 @@ class Dashboard:
             self._stop.wait(max(0.0, min(next_plot, next_scene) - clock()))
 
     def _drain_events(self) -> None:
+        new_run, self._new_run = self._new_run, None
+        if new_run is not None:  # events are per run
+            self.panel.clear_events()
+            self._initial = new_run
         for _ in range(200):
             try:
                 event = self._events.get_nowait()

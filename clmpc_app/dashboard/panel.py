@@ -63,8 +63,17 @@ def mode_name(mode: int) -> str:
 
 
 def status_text(snap: Snapshot) -> str:
-    """The status line (docs/contracts.md, "Dashboard"), e.g. ``"t = 27.74 s · MPC"``."""
-    return f"t = {snap.t:.2f} s · {mode_name(snap.mode)}"
+    """The status line (docs/contracts.md, "Dashboard"), e.g. ``"t = 27.74 s · MPC"``.
+
+    The time is the next sample's, and at the end of a run its last sample's: a 60 s run
+    ends at ``t = 60.00 s``.
+    """
+    return f"t = {shown_time(snap):.2f} s · {mode_name(snap.mode)}"
+
+
+def shown_time(snap: Snapshot) -> float:
+    """The simulated time the status shows, s: never past the run's last sample."""
+    return min(snap.t, max(snap.n_samples - 1, 0) * snap.dt)
 
 
 def mode_badge(mode: int) -> str:
@@ -81,6 +90,8 @@ def info_text(snap: Snapshot) -> str:
     line = f"{state} at {speed_label(snap.speed)}"
     if snap.playing:
         line += f" (measured {snap.measured_speed:.2f}× real time)"
+    if snap.finished and not snap.playing:
+        line += " · end of the run: Play restarts at t = 0"
     if snap.pending:
         line += " · on Reset: " + ", ".join(snap.pending)
     return line
@@ -142,7 +153,7 @@ class Panel:
         self.message = gui.add_html("")
         self._shown: dict[str, Any] = {"status": status_text(snap), "mode": snap.mode,
                                        "info": info_text(snap), "playing": snap.playing,
-                                       "error": None}
+                                       "error": None, "finished": snap.finished}
         self.play = gui.add_button("Pause" if snap.playing else "Play",
                                    hint="Play or pause the simulation (shared by all viewers).")
         self.step = gui.add_button("Step", hint="Pause and advance one sample (Δt).")
@@ -396,6 +407,12 @@ class Panel:
             _colored(f"{e.t:.2f} s  {e.text}", _LEVEL_COLORS.get(e.level, "#495057"))
             for e in log)
 
+    def clear_events(self) -> None:
+        """Start the event list of a new run (UI thread; after a Reset or preset load)."""
+        self._log.clear()
+        self.events.content = _colored("switches, plant changes and parameter changes of "
+                                       "this run appear here", _LEVEL_COLORS["INFO"])
+
     def update(self, snap: Snapshot) -> None:
         """Refresh the status line, mode badge and info line (UI thread)."""
         shown = self._shown
@@ -411,6 +428,11 @@ class Panel:
         if snap.playing != shown["playing"]:
             shown["playing"] = snap.playing
             self.play.label = "Pause" if snap.playing else "Play"
+        if snap.finished != shown["finished"]:
+            shown["finished"] = snap.finished
+            if snap.finished:
+                self.notify_all("End of the run", f"t = {shown_time(snap):.2f} s. Play "
+                                "restarts at t = 0.", "blue")
         if snap.error != shown["error"]:
             shown["error"] = snap.error
             if snap.error:
