@@ -466,8 +466,9 @@ class _CompareRecorder:
         if self.recorder is None:
             return
         try:
+            main = comparison.runs[0].metrics
             self.recorder.log_comparison_table(comparison.table().splitlines(),
-                                               comparison.t_split)
+                                               main["duration_s"], main["steps"] - 1)
             self.recorder.close(reason)
         except (OSError, RuntimeError) as exc:
             raise self.out.error(exc) from None

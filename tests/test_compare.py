@@ -168,3 +168,24 @@ def test_cli_compare_user_errors(arg, why, capsys):
     assert _main("run", "paper", "--compare", arg) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and why in err and len(err.splitlines()) == 1
+
+
+def test_cli_compare_records_the_compared_runs_under_compare(tmp_path):
+    """The compared runs land under /compare/<ctrl>/ with the main run's entity names, their
+    values equal the compared run's own export, and the table rows are /events at the end."""
+    from clmpc_app.recording import load_recording
+
+    rrd, npz = tmp_path / "cmp.rrd", tmp_path / "cmp.npz"
+    assert _main("run", "paper", "--duration", "25", "--compare", "clmrac", "--record", str(rrd),
+                 "--export", str(npz), "--quiet") == 0
+    rec = load_recording(rrd)
+    main, compared = np.load(npz), np.load(tmp_path / "cmp.clmrac.npz")
+    for entity, column in (("/roll/angle", "phi"), ("/weights/W", "W3")):
+        assert f"/compare/clmrac{entity}" in rec.entities
+        series = rec.scalars(f"/compare/clmrac{entity}")
+        np.testing.assert_allclose(series.column(column), compared[column], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(rec.scalars(entity).column(column), main[column], rtol=0,
+                                   atol=1e-9)
+    texts = [e.text for e in rec.events()]
+    rows = [t for t in texts if t.startswith("comparison: clmrac")]
+    assert len(rows) == 1 and any(t.startswith("comparison: clmpc") for t in texts)

@@ -122,15 +122,17 @@ def _index_arrays(steps: np.ndarray, times: np.ndarray) -> list[pa.Array]:
 
 
 def scalar_chunks(records: Sequence[StepRecord],
-                  thresholds: Mapping[str, float]) -> list[Chunk]:
-    """One chunk per entity of :data:`~.layout.SERIES` holding every sample of ``records``."""
+                  thresholds: Mapping[str, float], prefix: str = "") -> list[Chunk]:
+    """One chunk per entity of :data:`~.layout.SERIES` holding every sample of ``records``;
+    ``prefix`` (e.g. ``/compare/clmrac``) goes before every entity path."""
     src = source_matrix(records, thresholds)
     fields = list(_INDEX_FIELDS)
     arrays = _index_arrays(src[:, _STEP], src[:, _T])
     for s, cols in zip(SERIES, _ENTITY_COLUMNS, strict=True):
         arr = _list_column(src[:, cols])
-        meta = {**_SCALAR_META, b"rerun:entity_path": s.path.encode()}
-        fields.append(pa.field(f"{s.path}:{_SCALARS.component}", arr.type, metadata=meta))
+        path = prefix + s.path
+        meta = {**_SCALAR_META, b"rerun:entity_path": path.encode()}
+        fields.append(pa.field(f"{path}:{_SCALARS.component}", arr.type, metadata=meta))
         arrays.append(arr)
     batch = pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
     return Chunk.from_record_batch(batch, index=[TIMELINE_STEP, TIMELINE_TIME])
@@ -142,13 +144,14 @@ def _indexes(steps: Sequence[int], times: Sequence[float]) -> list[rr.TimeColumn
                           duration=_duration_ns(np.asarray(times)).astype("timedelta64[ns]"))]
 
 
-def send_events(stream: rr.RecordingStream, events: Sequence[Event]) -> None:
-    """Log ``events`` on ``/events`` as ``rr.TextLog``, each at its own simulation time."""
+def send_events(stream: rr.RecordingStream, events: Sequence[Event], prefix: str = "") -> None:
+    """Log ``events`` on ``/events`` (below ``prefix``) as ``rr.TextLog``, each at its own
+    simulation time."""
     if not events:
         return
     events = sorted(events, key=lambda e: (e.step, e.t))
     stream.send_columns(
-        EVENTS, indexes=_indexes([e.step for e in events], [e.t for e in events]),
+        prefix + EVENTS, indexes=_indexes([e.step for e in events], [e.t for e in events]),
         columns=rr.TextLog.columns(text=[e.text for e in events],
                                    level=[e.level for e in events]))
 
@@ -238,7 +241,7 @@ def _plan_columns(plans: Sequence[StepRecord]) -> tuple[pa.ListArray, pa.ListArr
             _strips_column(np.concatenate(guides), guide_lengths, 3))
 
 
-def plan_chunks(plans: Sequence[StepRecord]) -> list[Chunk]:
+def plan_chunks(plans: Sequence[StepRecord], prefix: str = "") -> list[Chunk]:
     """The chunks of ``/mpc/prediction`` and ``/mpc/prediction/guides``, one row a solve.
 
     The ν_avail strip is the planned input: move i applies from the i-th plan point on and
@@ -249,7 +252,7 @@ def plan_chunks(plans: Sequence[StepRecord]) -> list[Chunk]:
     plan_col, guide_col = _plan_columns(plans)
     fields = list(_INDEX_FIELDS)
     arrays = _index_arrays(np.array([r.step for r in plans]), np.array([r.t for r in plans]))
-    for path, col in ((PLAN, plan_col), (PLAN_GUIDES, guide_col)):
+    for path, col in ((prefix + PLAN, plan_col), (prefix + PLAN_GUIDES, guide_col)):
         meta = {**_STRIPS_META, b"rerun:entity_path": path.encode()}
         fields.append(pa.field(f"{path}:{_LINES.component}", col.type, metadata=meta))
         arrays.append(col)

@@ -57,6 +57,8 @@ TIMELINE_STEP = "step"
 APPLICATION_ID = "clmpc"
 
 EVENTS = "/events"
+#: Compared runs (``clmpc run --compare``) live below ``/compare/<controller>``.
+COMPARE = "/compare"
 PARAMS_DOC = "/params"
 PLAN = "/mpc/prediction"
 PLAN_GUIDES = "/mpc/prediction/guides"

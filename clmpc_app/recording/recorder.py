@@ -20,8 +20,15 @@ import rerun as rr
 
 from ..atomic import resolve
 from ..core.records import Event, StepRecord
-from .batch import SampleBuffer, send_batch, send_events
-from .layout import APPLICATION_ID, PARAMS_DOC, blueprint, params_document, static_styling
+from .batch import SampleBuffer, plan_chunks, scalar_chunks, send_batch, send_events
+from .layout import (
+    APPLICATION_ID,
+    COMPARE,
+    PARAMS_DOC,
+    blueprint,
+    params_document,
+    static_styling,
+)
 from .streams import close_stream, open_stream
 
 #: Address the live stream binds; never anything else (docs/contracts.md).
@@ -179,6 +186,8 @@ class Recorder:
         self._server: _Sink | None = None      # owns the gRPC server (kept until close)
         self._port: int | None = None
         self._external: set[Event] = set()
+        self._compared: dict[str, list[StepRecord]] = {}   # compared runs' unsent samples
+        self._compared_styled: set[str] = set()
         self._last: StepRecord | None = None   # the last sample logged
         self._last_flush = time.perf_counter()
         self._closed = False
@@ -318,6 +327,46 @@ class Recorder:
                     or time.perf_counter() - self._last_flush >= self._max_latency_s):
                 self._flush_locked()
 
+    def log_compared(self, controller: str, rec: StepRecord) -> None:
+        """Buffer one sample of a compared run; it is recorded under ``/compare/<controller>/``
+        with the same entity names as the main run (``clmpc run --compare``)."""
+        with self._lock:
+            if self._closed:
+                return
+            records = self._compared.setdefault(controller, [])
+            records.append(rec)
+            if len(records) >= self._batch_size:
+                self._flush_compared(controller)
+
+    def _flush_compared(self, controller: str) -> None:
+        records = self._compared.pop(controller, [])
+        if not records:
+            return
+        prefix = f"{COMPARE}/{controller}"
+        if controller not in self._compared_styled:   # series names and colours, once
+            self._compared_styled.add(controller)
+            for sink in self._sinks():
+                for path, archetype in static_styling():
+                    sink.active.log(prefix + path, archetype, static=True)
+        chunks = scalar_chunks(records, self._thresholds, prefix)
+        chunks += plan_chunks([r for r in records if r.prediction is not None], prefix)
+        events = [e for r in records for e in r.events]
+        for sink in self._sinks():
+            rr.send_chunks(chunks, recording=sink.active)
+            send_events(sink.active, events, prefix)
+
+    def log_comparison_table(self, lines: Iterable[str], t: float, step: int) -> None:
+        """The comparison table's rows as ``/events`` at the end of the run (``t`` s,
+        sample ``step``), after every compared sample."""
+        with self._lock:
+            if self._closed:
+                return
+            for controller in list(self._compared):
+                self._flush_compared(controller)
+            rows = [Event(t, step, "info", f"comparison: {line}") for line in lines]
+            for sink in self._sinks():
+                send_events(sink.active, rows)
+
     def log_event(self, event: Event) -> None:
         """Log an event from outside the record stream now (any thread).
 
@@ -417,6 +466,8 @@ class Recorder:
             send_events(sink.active, [Event(t, step, kind, text)])  # type: ignore[arg-type]
 
     def _flush_locked(self) -> None:
+        for controller in list(self._compared):
+            self._flush_compared(controller)
         self._last_flush = time.perf_counter()
         if not self._buf.records and not self._buf.events:
             return
