@@ -321,11 +321,11 @@ class _FileRecorder:
         except (OSError, RuntimeError) as exc:  # rerun's failures are RuntimeErrors
             raise self.out.error(exc) from None
 
-    def close(self, reason: str | None) -> None:
+    def close(self, reason: str | None, discard: bool = False) -> None:
         if self.recorder is None:
             return
         try:
-            self.recorder.close(reason)
+            self.recorder.close(reason, discard=discard)
         except (OSError, RuntimeError) as exc:
             raise self.out.error(exc) from None
 
@@ -393,7 +393,7 @@ def _run_compare(args: argparse.Namespace, stop: _StopOnSignal) -> int:
         stop.shutdown()
         if recorder is not None:
             with contextlib.suppress(OutputError):
-                recorder.close("run failed")
+                recorder.close("run failed", discard=True)
         raise
     stop.shutdown()
     interrupted = any(r.result.interrupted for r in comparison.runs)
@@ -473,10 +473,10 @@ class _CompareRecorder:
         except (OSError, RuntimeError) as exc:
             raise self.out.error(exc) from None
 
-    def close(self, reason: str | None) -> None:
+    def close(self, reason: str | None, discard: bool = False) -> None:
         if self.recorder is not None:
             try:
-                self.recorder.close(reason)
+                self.recorder.close(reason, discard=discard)
             except (OSError, RuntimeError) as exc:
                 raise self.out.error(exc) from None
 
@@ -529,7 +529,7 @@ def _run_headless(args: argparse.Namespace, stop: _StopOnSignal) -> int:
             writer.discard()
         if recorder is not None:
             with contextlib.suppress(OutputError):
-                recorder.close(f"run failed: {type(exc).__name__}")
+                recorder.close(f"run failed: {type(exc).__name__}", discard=True)
         raise
     stop.shutdown()
     m = online.finish(result)

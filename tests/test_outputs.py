@@ -100,14 +100,14 @@ def test_enospc_is_an_error_line_and_the_previous_file_survives(flag, name, tmp_
 
 def test_enospc_on_every_output_at_once_stops_the_run_with_one_line(tmp_path):
     """The first output to fail (the recording or the export, both written during the run)
-    stops the run; nothing is left but what the recorder wrote in place."""
+    stops the run; the partial files are removed, nothing is left behind."""
     out = in_small_tmpfs(tmp_path / "mnt", (
         FULL + f'{CLMPC} run paper --quiet --metrics "$D/m.json" --export "$D/e.npz" '
         f'--record "$D/r.rrd"; echo "rc=$?"; ls -A "$D"'), size="64k")
     assert "rc=2" in out.stdout.splitlines(), out
     line = one_error_line(out.stderr)
     assert ("--record" in line or "--export" in line) and "No space left on device" in line
-    assert set(out.stdout.splitlines()[1:]) <= {"fill", "r.rrd"}
+    assert set(out.stdout.splitlines()[1:]) <= {"fill"}
 
 
 def test_a_record_on_a_full_disk_is_an_error_line(tmp_path):

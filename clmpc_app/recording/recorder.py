@@ -62,15 +62,20 @@ class _Sink:
             raise RecorderError(f"the stream to {self.target} is closed")
         return self.stream
 
-    def close(self) -> None:
+    def close(self, discard: bool = False) -> None:
         """Flush, disconnect (a file gets its footer) and free the stream's threads; a file
-        is then renamed from its partial name onto its own."""
+        is then renamed from its partial name onto its own, or removed if ``discard``."""
         if self.stream is None:
             return
         holder = [self.stream]
         self.stream = None
-        close_stream(holder)
-        if self.partial is not None and self.final is not None:
+        try:
+            close_stream(holder)
+        finally:
+            if discard and self.partial is not None:
+                with contextlib.suppress(FileNotFoundError):
+                    self.partial.unlink()
+        if not discard and self.partial is not None and self.final is not None:
             publish(self.partial, self.final)
 
 
@@ -250,9 +255,19 @@ class Recorder:
     def _open_file(self, path: Path) -> _Sink:
         final = resolve(path)  # a symbolic link is followed: its file is replaced
         partial = partial_path(final)
-        sink = _Sink("file", self._new_stream(rr.FileSink(partial)), str(path),
-                     partial=partial, final=final)
-        self._init_stream(sink.active)
+        try:
+            sink = _Sink("file", self._new_stream(rr.FileSink(partial)), str(path),
+                         partial=partial, final=final)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                partial.unlink()               # a file that could not even start: remove it
+            raise
+        try:
+            self._init_stream(sink.active)
+        except BaseException:
+            with contextlib.suppress(Exception):
+                sink.close(discard=True)
+            raise
         self.files.append(path)
         return sink
 
@@ -482,7 +497,7 @@ class Recorder:
             if not self._closed:
                 self._flush_locked()
 
-    def close(self, reason: str | None = None) -> None:
+    def close(self, reason: str | None = None, discard: bool = False) -> None:
         """Flush and close every sink (a file gets its footer); idempotent.
 
         Parameters
@@ -490,6 +505,9 @@ class Recorder:
         reason
             If given (e.g. "interrupted"), a WARN event "recording stopped: REASON" is logged
             at the last recorded sample first.
+        discard
+            Remove the file being written instead of putting it in place (a run that failed:
+            the previous recording stays as it was).
         """
         with self._lock:
             if self._closed:
@@ -499,7 +517,8 @@ class Recorder:
                 self._buf.events.append(Event(last.t, last.step, "info",
                                               f"recording stopped: {reason}", "WARN"))
             try:
-                self._flush_locked()
+                if not discard:
+                    self._flush_locked()
             finally:
                 self._closed = True
                 sinks: list[_Sink] = []
@@ -508,7 +527,7 @@ class Recorder:
                         sinks.append(sink)
                 self._file = self._live = self._server = None
                 for sink in sinks:
-                    sink.close()
+                    sink.close(discard)
 
     def __enter__(self) -> Recorder:
         return self
