@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 import socket
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
+from typing import Any
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,3 +45,28 @@ def bench_module(name: str) -> ModuleType:
     sys.modules[name] = module
     spec.loader.exec_module(module)
     return module
+
+
+#: Debian's Chromium; the tests never download a browser.
+CHROMIUM = Path("/usr/bin/chromium")
+#: Flags for a headless Chromium in this machine's closed network.
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run",
+                 "--disable-quic"]
+
+
+def wait_for(pred: Callable[[], Any], timeout: float = 10.0, every: float = 0.01) -> Any:
+    """Poll ``pred`` until it returns something truthy or ``timeout`` s pass; return its value."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = pred()
+        if value or time.monotonic() > deadline:
+            return value
+        time.sleep(every)
+
+
+def browser_unavailable(reason: str) -> None:
+    """Skip a browser test with ``reason`` — or fail it in CI, where browsers must run."""
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"browser tests must run in CI: {reason}")
+    pytest.skip(reason)

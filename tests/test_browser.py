@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+import helpers
 import pytest
 from helpers import free_port, port_is_free
 
@@ -28,10 +29,7 @@ from clmpc_app.runner import SPEED_FASTEST, Runner
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run",
-                 "--disable-quic"]
+CHROMIUM, CHROMIUM_ARGS = helpers.CHROMIUM, helpers.CHROMIUM_ARGS
 ROOT = Path(__file__).resolve().parents[1]
 SCREENSHOT = ROOT / "docs" / "dashboard.png"
 STATUS_RE = re.compile(r"^t = (\d+\.\d{2}) s · (adaptive|MPC)$")
@@ -39,10 +37,7 @@ VIEWPORT = {"width": 1280, "height": 800}
 SCREENSHOT_VIEWPORT = {"width": 1600, "height": 1000}
 
 
-def _unavailable(reason: str) -> None:
-    if os.environ.get("CI", "").lower() == "true":
-        pytest.fail(f"browser tests must run in CI: {reason}")
-    pytest.skip(reason)
+_unavailable = helpers.browser_unavailable
 
 
 
@@ -50,12 +45,7 @@ def _unavailable(reason: str) -> None:
 
 
 def wait_for(pred: Callable[[], Any], timeout: float = 10.0, every: float = 0.02) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value or time.monotonic() > deadline:
-            return value
-        time.sleep(every)
+    return helpers.wait_for(pred, timeout, every)
 
 
 @pytest.fixture(scope="module")

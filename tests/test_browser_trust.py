@@ -9,9 +9,9 @@ import os
 import re
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
+import helpers
 import pytest
 from helpers import free_port
 
@@ -24,28 +24,19 @@ from clmpc_app.runner import Runner
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run",
-                 "--disable-quic"]
+CHROMIUM, CHROMIUM_ARGS = helpers.CHROMIUM, helpers.CHROMIUM_ARGS
 LAPTOP = {"width": 1366, "height": 768}
 
 
 def wait_for(pred: Callable[[], Any], timeout: float = 10.0, every: float = 0.02) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value or time.monotonic() > deadline:
-            return value
-        time.sleep(every)
+    return helpers.wait_for(pred, timeout, every)
 
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
     if not CHROMIUM.exists():
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(f"{CHROMIUM} not found")
-        pytest.skip(f"{CHROMIUM} not found (Debian package 'chromium'; never downloaded)")
+        helpers.browser_unavailable(f"{CHROMIUM} not found (Debian package 'chromium'; "
+                                    "never downloaded)")
     runner = Runner(presets.load("paper"), playing=False).start()
     dash = Dashboard(runner, port=free_port())
     seen: list[StepRecord] = []

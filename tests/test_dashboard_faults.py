@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import helpers
 import psutil
 import pytest
 from helpers import bench_module
@@ -56,12 +57,7 @@ def free_port() -> int:
 
 
 def wait_for(pred: Callable[[], Any], timeout: float = 10.0) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value or time.monotonic() > deadline:
-            return value
-        time.sleep(0.01)
+    return helpers.wait_for(pred, timeout, 0.01)
 
 
 @dataclass

@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import helpers
 import pytest
 from helpers import bench_module, free_port
 
@@ -30,12 +31,7 @@ bench_load = bench_module("bench_load")
 
 
 def wait_for(pred: Callable[[], Any], timeout: float = 5.0) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value or time.monotonic() > deadline:
-            return value
-        time.sleep(0.01)
+    return helpers.wait_for(pred, timeout, 0.01)
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import helpers
 import pytest
 from helpers import bench_module, free_port
 
@@ -37,12 +38,7 @@ SETTLE = 0.3
 
 
 def wait_for(pred: Callable[[], Any], timeout: float = 5.0) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value or time.monotonic() > deadline:
-            return value
-        time.sleep(0.01)
+    return helpers.wait_for(pred, timeout, 0.01)
 
 
 @pytest.fixture(scope="module")

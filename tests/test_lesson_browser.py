@@ -17,6 +17,7 @@ import zipfile
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import helpers
 import pytest
 from helpers import free_port
 from test_browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT, _unavailable
@@ -30,13 +31,8 @@ from clmpc_app.runner import SPEED_FASTEST, Runner
 LESSON = "lesson_5_plant_change"      # one run, six steps, every kind of event checkpoint
 
 
-def wait_for(pred: Callable[[], Any], timeout: float = 30.0, every: float = 0.01) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value or time.monotonic() > deadline:
-            return value
-        time.sleep(every)
+def wait_for(pred: Callable[[], Any], timeout: float = 30.0) -> Any:
+    return helpers.wait_for(pred, timeout, 0.01)
 
 
 @pytest.fixture(scope="module")
