@@ -127,3 +127,39 @@ def test_more_signals_during_shutdown_do_not_lose_the_outputs(tmp_path):
     assert metrics["interrupted"] is True
     data = np.load(e)
     assert int(data["complete"]) == 0 and len(data["t"]) == metrics["steps"] > 100
+
+
+
+def test_ctrl_c_during_an_osqp_solve_reaches_python():
+    """OSQP installs its own SIGINT handler during a solve and swallows a Ctrl-C that lands
+    there; the MPC delivers it again, so the application's handler sees every one."""
+    import signal
+    import threading
+    import time
+
+    import numpy as np
+
+    from clmpc_app.core.mpc import IncrementalMPC, MPCSettings
+
+    mpc = IncrementalMPC(np.array([[0.0, 1.0], [-4.0, -2.0]]), np.array([[0.0], [4.0]]),
+                         MPCSettings(horizon=200, control_horizon=60, eps=1e-9,
+                                     max_iter=200_000))
+    seen = []
+    previous = signal.signal(signal.SIGINT, lambda *_: seen.append(1))
+    missed = eaten = 0
+    try:
+        for k in range(40):
+            seen.clear()
+            timer = threading.Timer(2e-4 * (k % 8), lambda: signal.raise_signal(signal.SIGINT))
+            timer.start()
+            sol = mpc.solve(np.array([0.3 + 0.01 * k, -0.2]), 0.1, -0.5, -3.0, 3.0, 0.6)
+            timer.join()
+            eaten += sol.status == "sigint"
+            deadline = time.monotonic() + 0.5
+            while not seen and time.monotonic() < deadline:
+                time.sleep(0.001)
+            missed += not seen
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert eaten > 0, "no signal landed inside a solve: the test did not test anything"
+    assert missed == 0

@@ -280,10 +280,8 @@ def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 30.0) ->
 def test_interrupted_recording_is_readable(tmp_path: Path, sig: signal.Signals) -> None:
     path = tmp_path / "cut.rrd"
     proc = subprocess.Popen(
-        # no MPC: OSQP's own SIGINT listener swallows a Ctrl-C that lands inside a solve
-        # (osqp 1.x; reported to the core), which would make this test flaky
-        [sys.executable, "-m", "clmpc_app", "run", "paper", "--set", "controller=clmrac",
-         "--duration", "3600",
+        # with MPC: a Ctrl-C that lands inside an OSQP solve is re-raised by the MPC
+        [sys.executable, "-m", "clmpc_app", "run", "paper", "--duration", "3600",
          "--record", str(path), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for_data(path, proc)

@@ -25,6 +25,7 @@ rows M2 are badly conditioned (bench/bench_mpc.py measures both).
 from __future__ import annotations
 
 import math
+import signal
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,6 +38,7 @@ from .linalg import expm
 from .params import Params
 
 _SOLVED = 1  # osqp.SolverStatus.OSQP_SOLVED
+_SIGINT = 10  # osqp.SolverStatus.OSQP_SIGINT: a Ctrl-C arrived during the solve
 _INF = 1e30  # OSQP_INFTY: osqp treats bounds beyond it as infinite
 
 
@@ -303,6 +305,10 @@ class IncrementalMPC:
             res = self.solver.solve(raise_error=False)
             info, z = res.info, res.x
         status_val, iterations = info.status_val, int(info.iter)
+        if status_val == _SIGINT:
+            # OSQP installs its own SIGINT handler during a solve and swallows the signal;
+            # deliver it again so that Ctrl-C reaches the application's handler.
+            signal.raise_signal(signal.SIGINT)
         us = (time.perf_counter() - t0) * 1e6
         self.solves += 1
         # "solved" means finite residuals below tolerance, so z is finite; the applied
