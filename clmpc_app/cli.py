@@ -10,9 +10,7 @@ import contextlib
 import errno
 import json
 import os
-import signal
 import sys
-import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -20,6 +18,7 @@ from typing import Any, NoReturn
 from . import presets
 from .atomic import resolve
 from .core.params import ParamError, Params, get_spec
+from .signals import SignalCatcher
 
 EXIT_USAGE = 2
 
@@ -182,7 +181,7 @@ def _progress_bar(quiet: bool):
     return show
 
 
-class _StopOnSignal:
+class _StopOnSignal(SignalCatcher):
     """SIGINT / SIGTERM during ``clmpc run``, by phase (docs/reliability.md):
 
     - *setup* (until the first sample): stop at once (``KeyboardInterrupt``); nothing has
@@ -197,24 +196,11 @@ class _StopOnSignal:
     """
 
     def __init__(self) -> None:
-        self.signum: int | None = None
+        super().__init__()
         self.phase = "setup"
         self.started = False        # the first sample was emitted
-        self._old: dict[int, Any] = {}
 
-    def __enter__(self) -> _StopOnSignal:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-    def _handle(self, signum: int, _frame: object) -> None:
-        if self.signum is None:
-            self.signum = signum
+    def handle(self, signum: int, first: bool) -> None:
         if self.phase == "setup":
             raise KeyboardInterrupt
 
@@ -232,7 +218,7 @@ class _StopOnSignal:
 
     @property
     def reason(self) -> str | None:
-        return None if self.signum is None else f"interrupted by {signal.Signals(self.signum).name}"
+        return None if self.signum is None else f"interrupted by {self.signal_name}"
 
 
 #: Samples one ``clmpc run`` may have unless ``CLMPC_MAX_SAMPLES`` says otherwise: a

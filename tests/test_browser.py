@@ -61,14 +61,8 @@ def served() -> Iterator[tuple[Runner, Dashboard]]:
 
 @pytest.fixture(scope="module")
 def browser(served: tuple[Runner, Dashboard]) -> Iterator[Any]:
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        _unavailable("playwright (python) is not installed")
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    with helpers.chromium() as b:
         yield b
-        b.close()
 
 
 class Viewer:

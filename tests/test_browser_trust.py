@@ -5,7 +5,6 @@ by the value in use. Skips when Chromium or Playwright is missing, except in CI.
 
 from __future__ import annotations
 
-import os
 import re
 import time
 from collections.abc import Callable, Iterator
@@ -49,21 +48,13 @@ def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
 
 @pytest.fixture(scope="module")
 def page(served: tuple[Runner, Dashboard, list[StepRecord]]) -> Iterator[Any]:
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("playwright (python) is not installed")
-        pytest.skip("playwright (python) is not installed")
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    with helpers.chromium() as browser:
         context = browser.new_context(viewport=LAPTOP)
         p = context.new_page()
         p.goto(served[1].url)
         p.get_by_text(re.compile(r"^t = \d+\.\d{2} s")).first.wait_for(timeout=30_000)
         yield p
         context.close()
-        browser.close()
 
 
 def number_box(page: Any, label: str) -> Any:

@@ -20,7 +20,7 @@ from typing import Any
 import helpers
 import pytest
 from helpers import free_port
-from test_browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT, _unavailable
+from test_browser import CHROMIUM, VIEWPORT, _unavailable
 
 from clmpc_app import figures, lessons, presets
 from clmpc_app.dashboard import Dashboard
@@ -149,14 +149,8 @@ def served() -> Iterator[tuple[Runner, Dashboard]]:
 
 @pytest.fixture(scope="module")
 def browser(served: tuple[Runner, Dashboard]) -> Iterator[Any]:
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        _unavailable("playwright (python) is not installed")
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    with helpers.chromium() as b:
         yield b
-        b.close()
 
 
 class Tab:

@@ -14,14 +14,13 @@ sweep is cut short:
 from __future__ import annotations
 
 import math
-import signal
-import threading
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from ..signals import SignalCatcher
 from .backends import Batch, Outcome, Rows, WorkerLost
 from .expand import RunSpec, expand
 from .progress import Progress
@@ -49,28 +48,12 @@ class BackendError(SweepError):
     """A task failed for a reason that is not its run's (the cluster, the installation)."""
 
 
-class StopFlag:
+class StopFlag(SignalCatcher):
     """SIGINT / SIGTERM while a sweep runs: the first asks it to stop, a second interrupts."""
 
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> StopFlag:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        self._old.clear()
-
-    def _handle(self, signum: int, _frame: object) -> None:
-        if self.signum is not None:
+    def handle(self, signum: int, first: bool) -> None:
+        if not first:
             raise KeyboardInterrupt
-        self.signum = signum
 
     @property
     def requested(self) -> bool:
@@ -78,7 +61,7 @@ class StopFlag:
 
     @property
     def reason(self) -> str | None:
-        return None if self.signum is None else signal.Signals(self.signum).name
+        return self.signal_name
 
 
 @dataclass
