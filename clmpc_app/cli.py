@@ -343,11 +343,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             return 130
 
 
-def _compared_path(path: Path, controller: str) -> Path:
-    """``F.npz`` → ``F.<controller>.npz`` (the export of a compared run)."""
-    return path.with_name(f"{path.stem}.{controller}{path.suffix}")
-
-
 def _run_compare(args: argparse.Namespace, stop: _StopOnSignal) -> int:
     """``clmpc run PRESET --compare CTRL,...``: the preset's controller and each listed one.
 
@@ -400,7 +395,7 @@ def _write_compare_outputs(outs: dict[str, _Output], comparison: Any, main: str,
                            recorder: _CompareRecorder | None, interrupted: bool,
                            reason: str | None) -> list[OutputError]:
     """Metrics document, one export per controller, then the end of the recording."""
-    from . import export
+    from . import compare, export
 
     failures: list[OutputError] = []
     if "--metrics" in outs:
@@ -413,7 +408,7 @@ def _write_compare_outputs(outs: dict[str, _Output], comparison: Any, main: str,
         out = outs["--export"]
         for run_ in comparison.runs:
             path = out.path if run_.controller == main else \
-                _compared_path(out.path, run_.controller)
+                compare.compared_export(out.path, run_.controller)
             try:
                 export.write_columns(path, run_.result.columns,
                                      complete=not (run_.result.diverged or interrupted))

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -73,6 +74,11 @@ def parse_controllers(text: str | Iterable[str], main: str) -> tuple[str, ...]:
             raise ParamError(f"--compare: {name!r} is listed twice")
         seen.append(name)
     return tuple(seen)
+
+
+def compared_export(path: Path, controller: str) -> Path:
+    """``F.npz`` → ``F.<controller>.npz``: where ``--export`` puts a compared run."""
+    return path.with_name(f"{path.stem}.{controller}{path.suffix}")
 
 
 def variant(params: Params, controller: str) -> Params:

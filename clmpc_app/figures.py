@@ -510,7 +510,7 @@ def _from_npz(args: argparse.Namespace) -> tuple[FigureRun, list[FigureRun], str
     compared = []
     if args.compare:
         for ctrl in compare.parse_controllers(args.compare, ""):
-            sibling = path.with_name(f"{path.stem}.{ctrl}.npz")
+            sibling = compare.compared_export(path, ctrl)
             if not sibling.is_file():
                 raise ParamError(f"--compare {ctrl}: {sibling} does not exist (write it with "
                                  f"'clmpc run PRESET --compare {ctrl} --export {path}')")

@@ -67,12 +67,12 @@ class AdaptiveGains:
 
     dt: float
     pb: tuple[float, float]
-    gamma_w: float = 6.0
-    gamma_wb: float = 6.0
-    kappa: float = 0.01
-    gamma_mpc: float = 6.0
-    stored_data: bool = True
-    stack_average: bool = True
+    gamma_w: float
+    gamma_wb: float
+    kappa: float
+    gamma_mpc: float
+    stored_data: bool
+    stack_average: bool
 
     @classmethod
     def from_params(cls, params: Params) -> AdaptiveGains:

@@ -56,16 +56,16 @@ class ControlSettings:
         Empty the history stack when switching back to adaptive control.
     """
 
-    k: tuple[float, float] = (4.0, 2.0)
-    km: tuple[float, float] = (-4.0, -2.0)
-    kb: float = 4.0
-    p_max: float = 80.0 * RAD
-    p_plan: float = 80.0 * RAD * 0.98
-    d_min: float = -600.0 * RAD
-    d_max: float = 600.0 * RAD
-    saturate: bool = True
-    bump_decay: float = 0.0
-    purge_on_back: bool = True
+    k: tuple[float, float]
+    km: tuple[float, float]
+    kb: float
+    p_max: float
+    p_plan: float
+    d_min: float
+    d_max: float
+    saturate: bool
+    bump_decay: float
+    purge_on_back: bool
 
     @classmethod
     def from_params(cls, params: Params) -> ControlSettings:

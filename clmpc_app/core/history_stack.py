@@ -24,10 +24,10 @@ class StackSettings:
     """Recording rules of the history stack (preset keys ``adaptive.stack_size``,
     ``rank_tol``, ``novelty_tol``, ``normalize``); the tolerances are live-tunable."""
 
-    capacity: int = 10
-    rank_tol: float = 0.1
-    novelty_tol: float = 0.08
-    normalize: bool = True
+    capacity: int
+    rank_tol: float
+    novelty_tol: float
+    normalize: bool
 
     @classmethod
     def from_params(cls, params: Params) -> StackSettings:

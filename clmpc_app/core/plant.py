@@ -86,7 +86,7 @@ class PlantSettings:
     """
 
     w_true: tuple[float, ...]
-    noise: tuple[float, float] = (0.0, 0.0)
+    noise: tuple[float, float]
 
     @classmethod
     def from_params(cls, params: Params) -> PlantSettings:

@@ -26,8 +26,8 @@ class ReferenceModelSettings:
         Damping ratio ζ.
     """
 
-    wn: float = 2.0
-    zeta: float = 0.5
+    wn: float
+    zeta: float
 
     @classmethod
     def from_params(cls, params: Params) -> ReferenceModelSettings:
