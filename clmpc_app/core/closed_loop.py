@@ -108,6 +108,7 @@ class Simulation:
         self.control = Controller(params, self.stack, x0_rad)
         self._integral = 0.0                 # ∫δ dt of the applied input, rad/s
         self._stack_version = -1             # stack version the last StackView showed
+        self._full_rank = False              # the stack's rank has reached m this run
 
     # ------------------------------------------------------------------ views
     @property
@@ -216,6 +217,10 @@ class Simulation:
         phi_m, p_m = plant.measure()
         r = self._r[k]
         self._observe(phi, p, phi_m, p_m)
+        if not self._full_rank and self.stack.full_rank:
+            self._full_rank = True
+            events.append(Event(t, k, "full_rank", f"history stack full rank "
+                                f"({self.stack.rank}): σ-modification off"))
         delta_cmd, nu_ad, prediction, qp_us = control.command(t, k, phi_m, p_m, r, events)
         cs = control.settings
         delta = cs.actuate(delta_cmd)

@@ -30,7 +30,7 @@ MODE_NAMES = {MODE_ADAPTIVE: "adaptive", MODE_MPC: "MPC"}
 
 EventKind = Literal[
     "switch_to_mpc", "switch_back", "plant_change", "preset_load", "param_change",
-    "qp_failure", "divergence", "error", "info",
+    "qp_failure", "divergence", "error", "info", "full_rank",
 ]
 
 
