@@ -13,7 +13,7 @@ the ``*_after`` metrics are taken over t ≥ t_split.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,6 +48,16 @@ def applies_to(key: str, controller: str) -> bool:
         if key == prefix or (prefix.endswith(".") and key.startswith(prefix)):
             return controller in owners
     return True
+
+
+def live_updates(updates: Mapping[str, Any], controller: str) -> dict[str, Any]:
+    """The part of ``updates`` that means something for ``controller`` (:func:`applies_to`)."""
+    return {k: v for k, v in updates.items() if applies_to(k, controller)}
+
+
+def ignored_by(key: str, controllers: Iterable[str]) -> tuple[str, ...]:
+    """Those of ``controllers`` that ``key`` means nothing for (e.g. ``mpc.*`` for mrac)."""
+    return tuple(c for c in controllers if not applies_to(key, c))
 
 
 def parse_controllers(text: str | Iterable[str], main: str) -> tuple[str, ...]:
@@ -242,7 +252,7 @@ class Lockstep:
         the keys it ignored."""
         ignored: dict[str, list[str]] = {}
         for ctrl, sim in self.sims.items():
-            mine = {k: v for k, v in updates.items() if applies_to(k, ctrl)}
+            mine = live_updates(updates, ctrl)
             ignored[ctrl] = [k for k in updates if k not in mine]
             if mine:
                 sim.set_params(mine, source)

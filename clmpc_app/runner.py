@@ -10,15 +10,33 @@ boundary:
 - parameters: :meth:`Runner.set_params` (live values at the next step, rebuild-only ones on
   Reset — :class:`~clmpc_app.runner_staging.Staging`), :meth:`Runner.load` (a whole new
   parameter set, rebuilt at once), :meth:`Runner.note`;
-- consumers subscribe to four typed topics (:mod:`clmpc_app.runner_topics`):
-  ``runner.records`` (every :class:`~clmpc_app.core.records.StepRecord`, on the simulation
-  thread), ``runner.notices`` (runner-level :class:`~clmpc_app.core.records.Event` s that
-  are in no record), ``runner.rebuilds`` and ``runner.param_changes``.
+- comparison: :meth:`Runner.set_compared` (other controllers on the same plant, command,
+  x(0) and noise, rebuilt at t = 0 and then stepped in lockstep with the main run —
+  :class:`~clmpc_app.runner_compare.ComparedRuns`), :meth:`Runner.ignored_by`;
+- seeking: :meth:`Runner.run_to_event` ("Run to next event": as fast as possible until a
+  main-run record carries a switch, switch back or full-rank event, then paused);
+- consumers subscribe to five typed topics (:mod:`clmpc_app.runner_topics`):
+  ``runner.records`` (every :class:`~clmpc_app.core.records.StepRecord` of the main run, on
+  the simulation thread), ``runner.compared_records`` (every sample of every compared run,
+  as a :class:`~clmpc_app.runner_topics.ComparedRecord`, right after the main run's record
+  of that sample, on the simulation thread), ``runner.notices`` (runner-level
+  :class:`~clmpc_app.core.records.Event` s that are in no record), ``runner.rebuilds`` and
+  ``runner.param_changes``.
 
-Failure policy: an exception in the simulation thread (in the simulation or in a subscriber)
-or a divergence pauses the run, is kept in :attr:`Runner.error` and published as a notice; a
-subscriber that raised is removed. Reset recovers. The thread itself never ends until
-:meth:`Runner.stop`.
+Lockstep: every step of the main simulation is followed, in the same step of the thread, by
+one step of each compared simulation still running, so all runs are always at the same
+sample; live values go to every run they mean something for
+(:func:`clmpc_app.compare.applies_to`), rebuild-only ones reach every run at the next
+rebuild. A compared run's records are exactly those of
+``Simulation(compare.variant(params, controller))`` given the same live values at the same
+samples (the runner's own notes, e.g. "reset: restarted at t = 0", go to the main run only).
+
+Failure policy: an exception in the simulation thread (in the main simulation or in a
+subscriber) or a divergence of the main run pauses the run, is kept in :attr:`Runner.error`
+and published as a notice; a subscriber that raised is removed. Reset recovers. A compared
+run never pauses anything: one that diverges stops on its own, one whose simulation raises is
+dropped, each with a notice (the next rebuild builds it again). The thread itself never ends
+until :meth:`Runner.stop`.
 """
 
 from __future__ import annotations
@@ -27,21 +45,29 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, TypeVar, get_args
 
+from . import compare
 from .core.closed_loop import Simulation
-from .core.params import ParamError, Params
+from .core.params import ParamError, Params, get_spec
 from .core.records import Event, EventKind, StepRecord
+from .runner_compare import ComparedRuns, ComparedStatus
 from .runner_pacing import SPEED_FASTEST, SPEED_MAX, SPEED_MIN, Pacer, check_speed
 from .runner_staging import Staging, UpdateResult
-from .runner_topics import ParamsChanged, Rebuilt, Topic
+from .runner_topics import ComparedRecord, ParamsChanged, Rebuilt, Topic
 
 __all__ = [
-    "SPEED_FASTEST", "SPEED_MAX", "SPEED_MIN", "ParamsChanged", "Rebuilt", "Runner",
-    "Snapshot", "Topic", "UpdateResult", "check_speed",
+    "SEEK_KINDS", "SPEED_FASTEST", "SPEED_MAX", "SPEED_MIN", "ComparedRecord",
+    "ComparedStatus", "ParamsChanged", "Rebuilt", "Runner", "Snapshot", "Topic",
+    "UpdateResult", "check_speed",
 ]
+
+#: Event kinds "Run to next event" stops at by default: the switch to MPC, the switch back,
+#: and the history stack's first full rank.
+SEEK_KINDS: tuple[EventKind, ...] = ("switch_to_mpc", "switch_back", "full_rank")
+_EVENT_KINDS: tuple[str, ...] = get_args(EventKind)
 
 #: Builds the simulation of a run; ``Simulation`` unless a caller supplies its own.
 SimulationFactory = Callable[[Params], Simulation]
@@ -86,6 +112,14 @@ class Snapshot:
         Name of the accepted parameter set.
     qp_solves, qp_failures
         QPs solved and failed so far in the running simulation.
+    compared
+        Controllers of the running comparison, in the order asked for (empty: none).
+    compared_runs
+        Their state: running, finished, diverged or failed, with the time and the reason.
+    seeking
+        True while "Run to next event" advances the run (``playing`` is False meanwhile).
+    controller
+        The running main simulation's controller.
     """
 
     t: float
@@ -105,6 +139,10 @@ class Snapshot:
     preset: str
     qp_solves: int = 0
     qp_failures: int = 0
+    compared: tuple[str, ...] = ()
+    compared_runs: tuple[ComparedStatus, ...] = ()
+    seeking: bool = False
+    controller: str = ""
 
 
 @dataclass(slots=True)
@@ -132,24 +170,35 @@ class Runner:
     clock
         Monotonic clock, seconds.
     simulation
-        Builds each simulation from its parameters (``Simulation``); a test may pass a
-        subclass that injects faults.
+        Builds each simulation (the main and the compared ones) from its parameters
+        (``Simulation``); a test may pass a subclass that injects faults.
+    compared
+        Controllers to compare from the start (see :meth:`set_compared`).
 
     Attributes
     ----------
-    records, notices, rebuilds, param_changes
+    records, compared_records, notices, rebuilds, param_changes
         The topics consumers subscribe to (see the module docstring).
+
+    Raises
+    ------
+    ParamError
+        If ``compared`` is not a valid list (see :meth:`set_compared`).
     """
 
     def __init__(self, params: Params, *, playing: bool = False, speed: float = 1.0,
                  max_lag: float = 1.0, clock: Callable[[], float] = time.monotonic,
-                 simulation: SimulationFactory = Simulation) -> None:
+                 simulation: SimulationFactory = Simulation,
+                 compared: Iterable[str] = ()) -> None:
         self._clock = clock
         self._simulation = simulation
         self._lock = threading.RLock()
         self._wake = threading.Condition(self._lock)
         self._staging = Staging(params)
         self._sim = simulation(params)
+        self._compared = _parse_compared(compared, params["controller"])
+        self._others = ComparedRuns(params, self._compared, simulation, _report)
+        self._seek_kinds: frozenset[str] = frozenset(SEEK_KINDS)
         self._pacer = Pacer(playing=playing, speed=speed, max_lag=max_lag)
         self._commands = _Commands()
         self._dirty = False
@@ -161,6 +210,7 @@ class Runner:
         self._stop = False
         self._thread: threading.Thread | None = None
         self.records: Topic[StepRecord] = Topic("records")
+        self.compared_records: Topic[ComparedRecord] = Topic("compared_records")
         self.notices: Topic[Event] = Topic("notices")
         self.rebuilds: Topic[Rebuilt] = Topic("rebuilds")
         self.param_changes: Topic[ParamsChanged] = Topic("param_changes")
@@ -246,6 +296,40 @@ class Runner:
         self.step(n)
         return n
 
+    def run_to_event(self, kinds: Collection[str] = SEEK_KINDS) -> bool:
+        """"Run to next event": advance as fast as possible until a record of the main run
+        carries an event of one of ``kinds``, then pause right after that sample.
+
+        The speed setting is left as it was (Play afterwards goes on at that speed). While
+        it runs :attr:`Snapshot.seeking` is True and :attr:`Snapshot.playing` False; Play,
+        Pause, Step and every rebuild (Reset, preset load, :meth:`set_compared`) cancel it,
+        and the end of the run or a failure ends it. A live parameter change does not.
+
+        Returns
+        -------
+        bool
+            False (and nothing changes) if the run is finished or paused by an error and no
+            rebuild is pending: Reset first (or Play, which restarts a finished run).
+
+        Raises
+        ------
+        ParamError
+            If ``kinds`` is empty or names an unknown event kind.
+        """
+        wanted = frozenset([kinds] if isinstance(kinds, str) else kinds)
+        unknown = sorted(k for k in wanted if k not in _EVENT_KINDS)
+        if not wanted or unknown:
+            what = f"unknown event kind {unknown[0]!r}" if unknown else "no event kind given"
+            raise ParamError(f"run to next event: {what}; allowed: {', '.join(_EVENT_KINDS)}")
+        with self._wake:
+            stuck = self._error is not None or self._finished
+            if stuck and self._commands.rebuild is None:
+                return False
+            self._seek_kinds = wanted
+            self._pacer.seek()
+            self._touch()
+        return True
+
     def reset(self) -> None:
         """Rebuild the simulation from the accepted parameters at t = 0, keeping play state."""
         with self._wake:
@@ -318,8 +402,64 @@ class Runner:
             self._touch()
         self._publish(self.param_changes, ParamsChanged(params, source))
 
+    # ------------------------------------------------------------------ comparison
+    def set_compared(self, controllers: Iterable[str]) -> tuple[str, ...]:
+        """Compare the main run with ``controllers`` from now on; restart at t = 0.
+
+        Each compared run is the accepted parameters with only ``controller`` replaced
+        (:func:`clmpc_app.compare.variant`): the same plant, command, x(0) and noise. Like
+        :meth:`load` it rebuilds every run at t = 0 (play state kept); the first record of
+        the new main run carries the event ``"compare clmrac, mrac: restarted at t = 0"``
+        (``"compare off: …"`` for an empty list). Asking for the comparison already in
+        effect changes nothing (no restart).
+
+        Parameters
+        ----------
+        controllers
+            Other controllers, in the order they are shown (a comma-separated string works
+            too); empty turns the comparison off.
+
+        Returns
+        -------
+        tuple[str, ...]
+            The compared controllers now in effect.
+
+        Raises
+        ------
+        ParamError
+            For an unknown or repeated name or the accepted main controller itself; nothing
+            changes.
+        """
+        with self._wake:
+            chosen = _parse_compared(controllers, self._staging.accepted["controller"])
+            if chosen != self._compared:
+                self._compared = chosen
+                self._request_rebuild("compare " + (", ".join(chosen) if chosen else "off"))
+                self._touch()
+            return chosen
+
+    @property
+    def compared(self) -> tuple[str, ...]:
+        """Compared controllers asked for (what the next rebuild builds)."""
+        with self._lock:
+            return self._compared
+
+    def ignored_by(self, key: str) -> tuple[str, ...]:
+        """The running controllers (main, then compared) that ``key`` means nothing for,
+        e.g. ``("mrac", "baseline")`` for ``mpc.q_phi``: the UI says "applies to clmpc only".
+
+        Raises
+        ------
+        ParamError
+            If ``key`` is unknown.
+        """
+        get_spec(key)
+        with self._lock:
+            running = (self._sim.params["controller"], *self._others.controllers)
+        return compare.ignored_by(key, running)
+
     def note(self, text: str, kind: str = "info", level: str = "INFO") -> None:
-        """Attach an event to the next record."""
+        """Attach an event to the next record of the main run."""
         with self._wake:
             self._commands.notes.append((text, kind, level))
             self._touch()
@@ -341,14 +481,19 @@ class Runner:
                 pending=tuple(self._staging.pending(sim.params)), generation=self._generation,
                 n_samples=sim.n_samples, dt=sim.dt, preset=str(self._staging.accepted["name"]),
                 qp_solves=sim.qp_solves, qp_failures=sim.qp_failures,
+                compared=self._others.controllers, compared_runs=self._others.statuses(),
+                seeking=pacer.seeking, controller=str(sim.params["controller"]),
             )
 
     def wait_applied(self, timeout: float = 5.0) -> bool:
-        """Wait until every command issued so far is applied and requested steps are done."""
+        """Wait until every command issued so far is applied and requested steps (and a
+        seek) are done."""
         with self._wake:
             target = self._submitted
+            pacer = self._pacer
             return self._wake.wait_for(
-                lambda: self._applied >= target and self._pacer.budget == 0, timeout)
+                lambda: self._applied >= target and pacer.budget == 0 and not pacer.seeking,
+                timeout)
 
     # ------------------------------------------------------------------ the thread
     def _touch(self) -> None:
@@ -359,6 +504,7 @@ class Runner:
     def _request_rebuild(self, reason: str, kind: EventKind = "info") -> None:
         self._commands.rebuild = (reason, kind)
         self._pacer.budget = 0
+        self._pacer.end_seek()
 
     def _loop(self) -> None:
         last_yield = self._clock()
@@ -386,27 +532,43 @@ class Runner:
             if wait is None or wait > 0.0:
                 self._wake.wait(wait if wait is not None else 1.0)
                 return True
-            rec = self._take_step()
-        if rec is not None:
+            step = self._take_step()
+        if step is not None:
+            rec, compared, notices = step
             self._publish(self.records, rec)
+            for message in compared:
+                self._publish(self.compared_records, message)
+            for event in notices:
+                self._publish(self.notices, event)
         return True
 
     def _due(self) -> float | None:
         """Seconds until the next step is due; 0 for now, None when nothing is due."""
         if self._error is not None or self._finished or self._sim.done:
             self._pacer.budget = 0
+            self._pacer.end_seek()
             return None
         return self._pacer.due(self._clock(), self._sim.t)
 
-    def _take_step(self) -> StepRecord | None:
-        sim = self._sim
+    def _take_step(self) -> tuple[StepRecord, list[ComparedRecord], list[Event]] | None:
+        """One sample of the main run, then of each compared run (lockstep); what to publish."""
+        sim, pacer = self._sim, self._pacer
         t = sim.t
         try:
             rec = sim.step()
         except Exception as exc:
             self._fail(f"simulation error at t = {t:.2f} s", exc)
             return None
-        if self._pacer.advanced(self._clock(), sim.t):
+        compared: list[ComparedRecord] = []
+        notices: list[Event] = []
+        if self._others:
+            records, notices = self._others.step()
+            generation = self._generation
+            compared = [ComparedRecord(c, generation, r) for c, r in records]
+        if pacer.advanced(self._clock(), sim.t):
+            self._wake.notify_all()
+        if pacer.seeking and any(e.kind in self._seek_kinds for e in rec.events):
+            pacer.end_seek()
             self._wake.notify_all()
         if sim.diverged:
             self._error = next((e.text for e in rec.events if e.kind == "divergence"),
@@ -416,7 +578,7 @@ class Runner:
         if sim.done:
             self._pacer.halt()
             self._wake.notify_all()
-        return rec
+        return rec, compared, notices
 
     def _apply_commands(self) -> None:
         self._dirty = False
@@ -440,6 +602,9 @@ class Runner:
             self._staging.refused(updates, sim.params)
             self._publish(self.notices, Event(sim.t, sim.k, "error",
                                               f"refused by the simulation: {exc}", "WARN"))
+            return
+        for event in self._others.set_params(updates, source):
+            self._publish(self.notices, event)
 
     def _rebuild(self, reason: str, kind: EventKind) -> None:
         self._commands.rebuild = None
@@ -450,6 +615,11 @@ class Runner:
             self._fail("cannot build the simulation from the current parameters", exc)
             return
         applied = list(self._staging.pending(self._sim.params))
+        main = params["controller"]
+        dropped = main in self._compared
+        if dropped:
+            self._compared = tuple(c for c in self._compared if c != main)
+        self._others = ComparedRuns(params, self._compared, self._simulation, _report)
         self._sim = sim
         self._staging.clear_live()
         self._error = None
@@ -459,8 +629,13 @@ class Runner:
         text = f"{reason}: restarted at t = 0"
         if applied:
             text += " with " + ", ".join(applied)
+        if dropped:
+            text += f"; {main} is no longer compared (it is the main run's controller now)"
         sim.note(text, kind)
         self._publish(self.rebuilds, Rebuilt(params, self._generation))
+        for event in self._others.notices:
+            self._publish(self.notices, event)
+        self._others.notices.clear()
 
     def _publish(self, topic: Topic[_M], message: _M) -> None:
         for failure in topic.publish(message):
@@ -480,6 +655,17 @@ class Runner:
             event = Event(sim.t, sim.k, "error", message, "ERROR")
             self._wake.notify_all()
         self._publish(self.notices, event)
+
+
+def _parse_compared(controllers: Iterable[str], main: str) -> tuple[str, ...]:
+    """:func:`clmpc_app.compare.parse_controllers`, worded for the dashboard; () for none."""
+    names = controllers if isinstance(controllers, str) else list(controllers)
+    if not names or (isinstance(names, str) and not names.strip()):
+        return ()
+    try:
+        return compare.parse_controllers(names, main)
+    except ParamError as exc:
+        raise ParamError(str(exc).replace("--compare: ", "compare: ", 1)) from None
 
 
 def _report(what: str, exc: BaseException) -> str:

@@ -11,6 +11,11 @@ Schedule: while playing at speed ``s`` the sample at simulated time ``t`` is due
 seconds behind (a slow step, a suspended laptop), the backlog is dropped — the schedule is
 re-anchored at the present and the event counted in :attr:`Pacer.slips` — instead of being
 caught up in a burst.
+
+Seeking (:meth:`Pacer.seek`, "Run to next event"): paused, yet every sample is due at once
+until the runner ends the seek (:meth:`Pacer.end_seek`) or a transport command (play, pause,
+requested steps, halt) cancels it; the speed setting is left alone, so Play afterwards goes
+on at that speed.
 """
 
 from __future__ import annotations
@@ -66,6 +71,8 @@ class Pacer:
         True while the run advances on its own.
     budget
         Samples still to take on request (:meth:`request_steps`), played or not.
+    seeking
+        True while samples are taken as fast as possible until the runner ends the seek.
     speed
         The requested speed factor.
     slips
@@ -76,6 +83,7 @@ class Pacer:
                  max_lag: float = 1.0) -> None:
         self.playing = playing
         self.budget = 0
+        self.seeking = False
         self.speed = check_speed(speed)
         self.max_lag = max_lag
         self.slips = 0
@@ -91,26 +99,40 @@ class Pacer:
         self._meter.clear()
 
     def play(self, now: float, t: float) -> None:
-        """Advance on its own from ``t``, due now; cancels requested steps."""
+        """Advance on its own from ``t``, due now; cancels requested steps and a seek."""
         self.playing = True
         self.budget = 0
+        self.seeking = False
         self.anchor(now, t)
 
     def pause(self) -> None:
-        """Stop advancing; cancels requested steps."""
+        """Stop advancing; cancels requested steps and a seek."""
         self.playing = False
         self.budget = 0
+        self.seeking = False
 
     def halt(self) -> None:
         """Stop for a reason of the run's own (its end, an error): paused, nothing requested."""
         self.pause()
 
     def request_steps(self, n: int) -> None:
-        """Pause and take ``n`` more samples as fast as possible."""
+        """Pause and take ``n`` more samples as fast as possible; cancels a seek."""
         if n < 1:
             raise ValueError(f"step count must be at least 1, got {n}")
         self.playing = False
+        self.seeking = False
         self.budget += int(n)
+
+    def seek(self) -> None:
+        """Pause, then take samples as fast as possible until :meth:`end_seek`."""
+        self.playing = False
+        self.budget = 0
+        self.seeking = True
+        self._meter.clear()
+
+    def end_seek(self) -> None:
+        """The seek reached its goal: paused right after that sample."""
+        self.seeking = False
 
     def set_speed(self, speed: float, now: float, t: float) -> None:
         """Change the speed factor (validated) and re-anchor the schedule."""
@@ -120,7 +142,7 @@ class Pacer:
     # ------------------------------------------------------------------ the schedule
     def due(self, now: float, t: float) -> float | None:
         """Seconds until the sample at ``t`` is due: 0 for now, None when none is due."""
-        if self.budget > 0:
+        if self.budget > 0 or self.seeking:
             return 0.0
         if not self.playing:
             return None
@@ -145,9 +167,10 @@ class Pacer:
         return False
 
     def measured_speed(self) -> float:
-        """Simulated seconds per wall-clock second over about the last second (0 if paused)."""
+        """Simulated seconds per wall-clock second over about the last second (0 if paused;
+        while seeking, the seek's speed)."""
         m = self._meter
-        if not self.playing or len(m) < 2:
+        if not (self.playing or self.seeking) or len(m) < 2:
             return 0.0
         (w0, t0), (w1, t1) = m[0], m[-1]
         return (t1 - t0) / (w1 - w0) if w1 > w0 else 0.0

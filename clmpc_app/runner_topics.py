@@ -1,7 +1,7 @@
 """The runner's one subscription mechanism: a typed :class:`Topic` per kind of message.
 
-A :class:`~clmpc_app.runner.Runner` publishes four topics (``records``, ``notices``,
-``rebuilds``, ``param_changes``); consumers call ``topic.subscribe(fn)`` and keep the
+A :class:`~clmpc_app.runner.Runner` publishes five topics (``records``, ``compared``,
+``notices``, ``rebuilds``, ``param_changes``); consumers call ``topic.subscribe(fn)`` and keep the
 returned function to unsubscribe. Every topic has the same rules:
 
 - subscribers are called in subscription order, one message at a time (a topic's
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 from .core.params import Params
+from .core.records import StepRecord
 
 T = TypeVar("T")
 
@@ -56,6 +57,28 @@ class ParamsChanged:
 
     params: Params
     source: str
+
+
+@dataclass(frozen=True, slots=True)
+class ComparedRecord:
+    """A ``compared`` message: one sample of a compared run (another controller on the same
+    plant, command, x(0) and noise), published right after the main run's record of the same
+    sample, on the simulation thread.
+
+    Attributes
+    ----------
+    controller
+        The compared run's controller (``clmrac``, ``mrac``, ``baseline`` or ``clmpc``).
+    generation
+        The rebuild it belongs to (:attr:`Rebuilt.generation`; 0 before the first rebuild).
+    record
+        The sample, exactly as ``Simulation(compare.variant(params, controller))`` emits it:
+        it carries the compared run's own events only (no Reset or preset-load notes).
+    """
+
+    controller: str
+    generation: int
+    record: StepRecord
 
 
 @dataclass(frozen=True, slots=True)
