@@ -205,6 +205,7 @@ class Runner:
         self._submitted = 0
         self._applied = 0
         self._error: str | None = None
+        self._delivering = False       # a sample taken, its records not yet published
         self._finished = False
         self._generation = 0
         self._stop = False
@@ -487,13 +488,13 @@ class Runner:
 
     def wait_applied(self, timeout: float = 5.0) -> bool:
         """Wait until every command issued so far is applied and requested steps (and a
-        seek) are done."""
+        seek) are done, their records delivered to every topic's subscribers."""
         with self._wake:
             target = self._submitted
             pacer = self._pacer
             return self._wake.wait_for(
-                lambda: self._applied >= target and pacer.budget == 0 and not pacer.seeking,
-                timeout)
+                lambda: (self._applied >= target and pacer.budget == 0
+                         and not pacer.seeking and not self._delivering), timeout)
 
     # ------------------------------------------------------------------ the thread
     def _touch(self) -> None:
@@ -540,6 +541,9 @@ class Runner:
                 self._publish(self.compared_records, message)
             for event in notices:
                 self._publish(self.notices, event)
+            with self._wake:
+                self._delivering = False
+                self._wake.notify_all()
         return True
 
     def _due(self) -> float | None:
@@ -565,6 +569,7 @@ class Runner:
             records, notices = self._others.step()
             generation = self._generation
             compared = [ComparedRecord(c, generation, r) for c, r in records]
+        self._delivering = True
         if pacer.advanced(self._clock(), sim.t):
             self._wake.notify_all()
         if pacer.seeking and any(e.kind in self._seek_kinds for e in rec.events):
