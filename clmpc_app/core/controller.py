@@ -242,7 +242,11 @@ class Controller:
 
     def _mpc_input(self, t: float, k: int, phi_m: float, p_m: float, r: float, nu_fb: float,
                    nu_ad: float, events: list[Event]) -> tuple[float, Prediction | None, float]:
-        """δ of eq. (12) in MPC mode: a QP every Δt_MPC, ν_avail held and clipped to (14)."""
+        """δ of eq. (12) in MPC mode: a QP every Δt_MPC, ν_avail held and clipped to (14).
+
+        The plan of a solve carries the solve's slack, the eq. (14) bounds [lo, hi] it used
+        (which include the bumpless-transfer offset) and the planning bound p_plan, in deg.
+        """
         s = self.settings
         kb = s.kb
         lo = (s.d_min + nu_ad - nu_fb - self._bump) / kb
@@ -258,7 +262,9 @@ class Controller:
             self.qp_solves += 1
             if sol.ok:
                 self._nu_avail = float(sol.nu_plan[0])
-                prediction = Prediction.deferred(planner, t, x, sol.nu_plan)
+                prediction = Prediction.deferred(planner, t, x, sol.nu_plan,
+                                                 sol.slack * DEG, lo * DEG, hi * DEG,
+                                                 s.p_plan * DEG, qp_us)
             else:
                 self.qp_failures += 1
                 events.append(Event(t, k, "qp_failure",

@@ -74,7 +74,8 @@ class Prediction:
 
     Built from its four arrays, or with :meth:`deferred` from the solve's state and inputs,
     computed when first read: a run with no consumer of plans (headless, recording off) never
-    pays for them, and :func:`materialize` computes a batch of them in one product.
+    pays for them, and :func:`materialize` computes a batch of them in one product. The
+    solve's scalars (slack, bounds, time) are plain floats kept as given, never computed.
 
     Attributes
     ----------
@@ -85,31 +86,50 @@ class Prediction:
     p
         Predicted roll rate, deg/s.
     nu_avail
-        Planned available pseudo-control, deg (the command-like input of (17)).
+        Planned available pseudo-control, deg (the command-like input of (17)); the N_c
+        planned moves, held after the control horizon.
+    slack
+        The QP's slack s ≥ 0 on the roll-rate rows (eq. 33 softened), deg/s.
+    nu_lo, nu_hi
+        The bounds of eq. (14) on ν_avail used in this solve (held over the horizon, eqs.
+        31–32), deg.
+    p_max
+        The planning bound on |p| (eq. 33: (1 − back-off) p_max), deg/s.
+    solve_us
+        Wall time of the QP update and solve, µs.
     """
 
-    __slots__ = ("_arrays", "_source")
+    __slots__ = ("_arrays", "_info", "_source")
 
     def __init__(self, t: np.ndarray, phi: np.ndarray, p: np.ndarray,
-                 nu_avail: np.ndarray) -> None:
+                 nu_avail: np.ndarray, slack: float = math.nan, nu_lo: float = math.nan,
+                 nu_hi: float = math.nan, p_max: float = math.nan,
+                 solve_us: float = math.nan) -> None:
         self._arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = (
             t, phi, p, nu_avail)
         self._source: tuple[Planner, float, tuple[float, float], np.ndarray] | None = None
+        self._info: tuple[float, float, float, float, float] = (
+            slack, nu_lo, nu_hi, p_max, solve_us)
 
     @classmethod
     def deferred(cls, planner: Planner, t: float, x: tuple[float, float],
-                 nu_plan: np.ndarray) -> Prediction:
+                 nu_plan: np.ndarray, slack: float = math.nan, nu_lo: float = math.nan,
+                 nu_hi: float = math.nan, p_max: float = math.nan,
+                 solve_us: float = math.nan) -> Prediction:
         """The plan ``planner`` makes of a solve at time ``t`` (s) from state ``x`` (rad,
-        rad/s) with planned inputs ``nu_plan`` (rad), computed when first read."""
-        plan = cls(_EMPTY, _EMPTY, _EMPTY, _EMPTY)
+        rad/s) with planned inputs ``nu_plan`` (rad), computed when first read; the scalars
+        are in record units (see the class)."""
+        plan = cls(_EMPTY, _EMPTY, _EMPTY, _EMPTY, slack, nu_lo, nu_hi, p_max, solve_us)
         plan._arrays, plan._source = None, (planner, t, x, nu_plan)
         return plan
 
     def _get(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        if self._arrays is None:
+        arrays = self._arrays
+        if arrays is None:
             materialize([self])
-        assert self._arrays is not None
-        return self._arrays
+            arrays = self._arrays
+        assert arrays is not None
+        return arrays
 
     @property
     def t(self) -> np.ndarray:
@@ -127,21 +147,47 @@ class Prediction:
     def nu_avail(self) -> np.ndarray:
         return self._get()[3]
 
+    @property
+    def slack(self) -> float:
+        return self._info[0]
+
+    @property
+    def nu_lo(self) -> float:
+        return self._info[1]
+
+    @property
+    def nu_hi(self) -> float:
+        return self._info[2]
+
+    @property
+    def p_max(self) -> float:
+        return self._info[3]
+
+    @property
+    def solve_us(self) -> float:
+        return self._info[4]
+
 
 def materialize(plans: Sequence[Prediction]) -> None:
-    """Compute every deferred plan among ``plans``: one batch per planner."""
-    groups: dict[int, list[Prediction]] = {}
+    """Compute every deferred plan among ``plans``: one batch per planner.
+
+    Safe against a second thread materializing the same plans meanwhile (the runner's
+    recorder and the dashboard both read plans): each source is read once, and a plan's
+    arrays are set before its source is dropped.
+    """
+    groups: dict[int, list[tuple[Prediction, tuple[Planner, float, tuple[float, float],
+                                                   np.ndarray]]]] = {}
     for plan in plans:
-        if plan._arrays is None and plan._source is not None:
-            groups.setdefault(id(plan._source[0]), []).append(plan)
+        source = plan._source
+        if plan._arrays is None and source is not None:
+            groups.setdefault(id(source[0]), []).append((plan, source))
     for group in groups.values():
-        sources = [plan._source for plan in group]
-        planner = sources[0][0]  # type: ignore[index]
-        t = np.array([s[1] for s in sources])  # type: ignore[index]
-        x = np.array([s[2] for s in sources])  # type: ignore[index]
-        nu = np.array([s[3] for s in sources])  # type: ignore[index]
+        planner = group[0][1][0]
+        t = np.array([s[1] for _, s in group])
+        x = np.array([s[2] for _, s in group])
+        nu = np.array([s[3] for _, s in group])
         tt, phi, p, nu_avail = planner.plans(t, x, nu)
-        for i, plan in enumerate(group):
+        for i, (plan, _) in enumerate(group):
             plan._arrays = (tt[i], phi[i], p[i], nu_avail[i])
             plan._source = None
 
