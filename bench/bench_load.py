@@ -672,7 +672,7 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
             while worker.poll() is None and time.monotonic() < deadline + 60.0:
                 snap = runner.snapshot()
                 samples.append((_rss_mb(), snap.measured_speed, len(dash.server.get_clients()),
-                                len(dash.trace), _broadcast_size(dash.server)))
+                                len(dash.history), _broadcast_size(dash.server)))
                 if notify_every > 0 and time.monotonic() >= next_note:
                     next_note += notify_every
                     dash.panel.notify_all("Load test", f"t = {snap.t:.2f} s", "blue",
@@ -788,7 +788,7 @@ def table(r: LoadResult) -> str:
         ("RSS during the load", _quarters(r.rss_timeline_mb)),
         ("Python objects", f"{r.py_objects_before} before, {r.py_objects_after} after "
                            f"({r.py_objects_after - r.py_objects_before:+d}, gc-tracked)"),
-        ("bounded buffers", f"chart trace ≤ {r.trace_rows_max} rows; viser replay buffer "
+        ("bounded buffers", f"run history ≤ {r.trace_rows_max} rows; viser replay buffer "
                             f"{r.broadcast_before} → max {r.broadcast_max} → "
                             f"{r.broadcast_after} messages"),
         ("after the load", f"server clients {r.server_clients_after}; new client "

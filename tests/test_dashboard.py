@@ -27,7 +27,6 @@ from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.app import exposure_warning
 from clmpc_app.dashboard.controls import ON_RESET, format_list, parse_list, uses_slider
 from clmpc_app.dashboard.panel import info_text, speed_label, status_text
-from clmpc_app.dashboard.plots import Trace
 from clmpc_app.dashboard.scene import MESH_FILE, load_obj, roll_wxyz, static_path
 from clmpc_app.runner import SPEED_FASTEST, Runner, Snapshot
 
@@ -243,44 +242,15 @@ def test_switch_events_are_logged(fresh: Dashboard) -> None:
     assert content.index("switch back to adaptive") < content.index("switch to MPC")
 
 
-def test_trace_is_decimated_and_bounded() -> None:
-    trace = Trace(window_s=20.0, points=250)
-    for k in range(20000):
-        trace.push(record(k * 0.01, MODE_MPC if 5000 <= k < 5003 or k > 15000 else 0))
-    data = trace.window()
-    assert len(data) <= 250 + 64 + 1
-    assert data[-1, 0] == pytest.approx(199.99) and data[0, 0] >= 199.99 - 20.0
-    spacing = np.diff(data[:-1, 0])
-    assert spacing.min() >= 0.0799 and spacing.max() <= 0.0801
-
-
-def test_cleared_trace_shows_the_initial_state_never_nothing() -> None:
-    trace = Trace()
-    params = presets.load("paper").replace({"sim.x0": (10.0, -5.0)})
-    trace.clear(params)
-    (row,) = trace.window()
-    assert row[0] == 0.0 and row[1] == 10.0 and row[4] == -5.0
-    trace.push(record(0.0, phi=10.0))
-    assert len(trace.window()) == 1
-
-
-def test_mode_changes_are_kept_between_decimated_rows() -> None:
-    trace = Trace(window_s=20.0, points=250)
-    for k in range(1000):
-        trace.push(record(k * 0.01, MODE_MPC if k >= 503 else MODE_ADAPTIVE))
-    data = trace.window()
-    assert 5.03 in np.round(data[:, 0], 2)
-
-
 def test_chart_bandwidth_stays_under_one_megabyte_per_second(fresh: Dashboard) -> None:
-    trace, charts = fresh.trace, fresh.charts
+    history, charts = fresh.history, fresh.charts
     for k in range(3000):
-        trace.push(record(k * 0.01))
+        history.push(record(k * 0.01))
     before = charts.bytes_sent
     ticks = int(fresh.plot_hz)
     for i in range(ticks):
-        trace.push(record(30.0 + i * 0.1))
-        charts.update(fresh.slow_every)
+        history.push(record(30.0 + i * 0.1))
+        charts.update(slow_every=fresh.slow_every)
     per_second = charts.bytes_sent - before
     assert 0 < per_second < 600_000
 

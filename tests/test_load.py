@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 from helpers import bench_module
 
+from clmpc_app.dashboard.history import RunHistory
+
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
 
@@ -59,7 +61,7 @@ def test_ten_clients_churning_while_playing_at_real_time() -> None:
     # bounded chart trace and replay buffer
     assert r.rss_growth_mb < 30.0, report
     assert r.py_objects_after - r.py_objects_before < r.connections, report
-    assert r.trace_rows_max <= 250 + 64 + 1, report
+    assert r.trace_rows_max <= RunHistory().capacity, report
     assert 0 < r.broadcast_after <= r.broadcast_before + 20, report
     # and the server still serves
     assert r.server_clients_after == 0 and r.new_client_ok and r.http_ok, report

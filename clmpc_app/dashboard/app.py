@@ -24,25 +24,33 @@ import viser
 
 from ..core.params import Params
 from ..core.records import Event, StepRecord
-from ..runner import ParamsChanged, Rebuilt, Runner
+from ..runner import ComparedRecord, ParamsChanged, Rebuilt, Runner
 from . import recorder_link
+from .compare_view import ComparePanel, table_limits
 from .controls import Controls
 from .figures_button import FiguresButton
 from .guard import OriginPolicy, UpdateGuard, parse_origin, start_server
+from .history import COL, RunHistory
 from .lesson_panel import LessonPanel, LessonPlayer, open_lesson_if_named
 from .panel import Panel
-from .plots import Charts, Trace
+from .plan_view import PlanTracker
+from .plots import Charts
 from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
 from .scene import Scene
 from .session import Session
 from .sweep_browser import SweepCatalog
 from .sweep_browser import attach as attach_sweep
+from .timeline import Timeline
 
 if TYPE_CHECKING:
     from ..lessons import Lesson
     from ..recording import Recorder
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+#: What the 3D view shows (under the charts).
+SCENE_LEGEND = ("**3D view**: grey aircraft = the plant's roll angle φ · translucent blue ghost "
+                "= the reference model's φ_rm · orange line across the roll dial (ticks every "
+                "15°) = the commanded roll angle r · coloured ghosts = compared runs.")
 TITLE = "clmpc · CL-MPC on wing rock"
 
 
@@ -74,7 +82,10 @@ class Dashboard:
     slow_every
         The weight and learning charts update every ``slow_every``-th chart update.
     window_s, points
-        Chart window (simulated seconds) and rows per window.
+        Live chart window (simulated seconds) and about how many rows a chart gets.
+    wait_for_browser
+        Start playing when the first browser connects (``clmpc serve``); until then the run
+        stays at t = 0 and the status says so.
     """
 
     def __init__(self, runner: Runner, *, host: str = "127.0.0.1", port: int = 8080,
@@ -83,7 +94,8 @@ class Dashboard:
                  recorder_factory: RecorderFactory = rerun_file_recorder,
                  allow_origins: Iterable[str] = (),
                  plot_hz: float = 10.0, scene_hz: float = 30.0, slow_every: int = 4,
-                 window_s: float = 20.0, points: int = 250) -> None:
+                 window_s: float = 20.0, points: int = 300,
+                 wait_for_browser: bool = False) -> None:
         self.runner = runner
         self.session = Session(runner)
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
@@ -94,6 +106,8 @@ class Dashboard:
             self.guard = UpdateGuard(server, self._refused_value)
             self._build(runner, recorder, record_path, record_dir, recorder_factory,
                         window_s, points)
+            if wait_for_browser:
+                self._wait_for_browser()
         except BaseException:
             server.stop()
             raise
@@ -106,9 +120,9 @@ class Dashboard:
         gui.configure_theme(show_share_button=False, show_logo=False, control_width="large",
                             brand_color=(28, 126, 214))
         gui.main_panel.dock_right()
-        self.trace = Trace(window_s, points)
-        self.trace.set_thresholds(runner.params)
-        self.trace.clear(runner.params)
+        self.history = RunHistory()
+        self.history.set_thresholds(runner.params)
+        self.history.clear(runner.params)
         self._events: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self._recorders: list[RunRecorder] = []
         self.panel = Panel(server, runner, self.session, self.attach_recorder, record_path,
@@ -116,19 +130,34 @@ class Dashboard:
         self.lesson = LessonPlayer(runner)
         self.lesson_panel = LessonPanel(gui, self.lesson)   # at the top of the side panel
         self.figures = FiguresButton(gui, runner, self.panel.show_message)
+        self.compare = ComparePanel(gui, runner, self.panel.show_message)
         self.controls = Controls(gui, runner, self.panel.show_message, self.guard.expect)
         charts_panel = gui.add_panel()
-        with charts_panel.add_tab("Plots"):
-            self.charts = Charts(gui, self.trace)
+        plots_tab = charts_panel.add_tab("Plots")
+        self.charts = Charts(gui, plots_tab, self.history, runner.params["controller"],
+                             points=points)
+        with plots_tab:
+            self.timeline = Timeline(gui, self.history, runner.pause,
+                                     runner.params["sim.duration"])
+            self.timeline.set_span(window_s)
+            gui.add_markdown(SCENE_LEGEND, order=115.0)
         charts_panel.dock_left()
         charts_panel.set_width(560)
         self.scene = Scene(server)
+        self._compared_shown: tuple[str, ...] = ()
+        self.plans = PlanTracker()
+        with plots_tab:
+            self.plan_line = gui.add_markdown("", order=105.0)
+        self._plan_text = ""
         self._unsubscribe = (
             runner.records.subscribe(self._on_record),
+            runner.compared_records.subscribe(self._on_compared),
             runner.notices.subscribe(self._events.put),
             runner.rebuilds.subscribe(self._on_rebuild),
             runner.param_changes.subscribe(self._on_params),
         )
+        self._main = runner.params["controller"]
+        self.waiting = False
         open_lesson_if_named(self.lesson, runner.params)
         self._new_run: Params | None = None
         self._initial: Params | None = None
@@ -174,6 +203,8 @@ class Dashboard:
         self.lesson.stop()
         self.figures.close()
         self.panel.stop_recording()
+        self.panel.close()     # the learning summary stops following the run
+        self.session.close()   # session.base stops following loads
         self.server.stop()
 
     def _refused_value(self, client_id: int, handle: object, reason: str) -> None:
@@ -187,18 +218,28 @@ class Dashboard:
 
     # ------------------------------------------------------------------ runner callbacks
     def _on_record(self, rec: StepRecord) -> None:
-        self.trace.push(rec)
+        self.history.push(rec)
+        self.plans.push(rec)
+        self.compare.table.push(self._main, rec)
         for event in rec.events:
             self._events.put(event)
 
+    def _on_compared(self, message: ComparedRecord) -> None:
+        self.history.push_compared(message.controller, message.record)
+        self.compare.table.push(message.controller, message.record)
+
     def _on_rebuild(self, rebuilt: Rebuilt) -> None:
-        self.trace.set_thresholds(rebuilt.params)
-        self.trace.clear(rebuilt.params)
-        self._new_run = rebuilt.params  # the UI thread clears the events and the 3D view
+        params = rebuilt.params
+        self.history.set_thresholds(params)
+        self.history.clear(params)
+        self.plans.clear()
+        self._main = params["controller"]
+        self.compare.table.reset(self._main, self.runner.compared, table_limits(params))
+        self._new_run = params  # the UI thread clears the events, 3D view and timeline
 
     def _on_params(self, change: ParamsChanged) -> None:
         params = change.params
-        self.trace.set_thresholds(params)
+        self.history.set_thresholds(params)
         if change.source != "dashboard":
             self.controls.sync(params)
         if change.source == "preset":
@@ -215,13 +256,7 @@ class Dashboard:
                 now = clock()
                 if now >= next_scene:
                     next_scene = max(next_scene + 1.0 / self.scene_hz, now)
-                    rec = self.trace.latest
-                    if rec is None and self._initial is not None:
-                        phi0 = float(self._initial["sim.x0"][0])
-                        self.scene.update(phi0, phi0, 0.0)  # a new run: attitude x(0)
-                        self._initial = None
-                    if rec is not None:
-                        self.scene.update(rec.phi, rec.phi_rm, rec.r)
+                    self._update_scene()
                 if now >= next_plot:
                     next_plot = max(next_plot + 1.0 / self.plot_hz, now)
                     snap = self.runner.snapshot()
@@ -231,7 +266,11 @@ class Dashboard:
                     was_playing = snap.playing
                     self.panel.update(snap)
                     self.panel.follow_recording()
-                    self.charts.update(self.slow_every)
+                    self._show_compared(snap.controller, snap.compared)
+                    self.compare.update()
+                    view = self.timeline.update(snap.playing)
+                    self._show_plan()
+                    self.charts.update(view, self.slow_every)
             except Exception as exc:  # keep the UI alive, but say so
                 self.ui_errors += 1
                 traceback.print_exc(file=sys.stderr)
@@ -239,10 +278,68 @@ class Dashboard:
                     self.panel.show_message("error", f"dashboard fault: {exc}", None)
             self._stop.wait(max(0.0, min(next_plot, next_scene) - clock()))
 
+    def _update_scene(self) -> None:
+        """The 3D view: the newest sample, or the time the slider shows."""
+        view = self.timeline.view
+        if view.t_end is not None:
+            row = self.history.row_at(view.t_end)
+            if row is not None:
+                self.scene.update(row[COL["phi"]], row[COL["phi_rm"]], row[COL["r"]])
+                for ctrl in self._compared_shown:
+                    self.scene.update_compared(ctrl, row[COL[f"phi.{ctrl}"]])
+            return
+        rec = self.history.latest
+        if rec is None and self._initial is not None:
+            phi0 = float(self._initial["sim.x0"][0])
+            self.scene.update(phi0, phi0, 0.0)  # a new run: attitude x(0)
+            for ctrl in self._compared_shown:
+                self.scene.update_compared(ctrl, phi0)
+            self._initial = None
+        if rec is not None:
+            self.scene.update(rec.phi, rec.phi_rm, rec.r)
+            row = self.history.row_at(rec.t)
+            if row is not None:
+                for ctrl in self._compared_shown:
+                    self.scene.update_compared(ctrl, row[COL[f"phi.{ctrl}"]])
+
+    def _show_plan(self) -> None:
+        """The MPC's latest plan in the charts and its line (UI thread)."""
+        plan = self.plans.latest()
+        self.charts.set_plan(plan)
+        text = plan.text() if plan is not None else ""
+        if text != self._plan_text:
+            self._plan_text = text
+            self.plan_line.content = text
+
+    def _show_compared(self, main: str, compared: tuple[str, ...]) -> None:
+        """Charts, ghosts and checkboxes for the runs now in effect (UI thread)."""
+        if compared == self._compared_shown and main == self.charts.main:
+            return
+        self._compared_shown = compared
+        self.charts.set_compared(main, compared)
+        self.scene.set_compared(compared)
+        self.compare.sync(main, compared)
+
+    def _wait_for_browser(self) -> None:
+        """Start playing when the first browser connects (``clmpc serve``)."""
+        self.waiting = True
+        self.panel.set_waiting(True)
+
+        def connected(client: viser.ClientHandle) -> None:
+            if self.waiting:
+                self.waiting = False
+                self.panel.set_waiting(False)
+                self.runner.play()
+                print("clmpc dashboard: a browser connected, playing at 1×", flush=True)
+
+        self.server.on_client_connect(connected)
+
     def _drain_events(self) -> None:
         new_run, self._new_run = self._new_run, None
-        if new_run is not None:  # events are per run
+        if new_run is not None:  # events, timeline and the 3D view are per run
             self.panel.clear_events()
+            self.timeline.new_run(float(new_run["sim.duration"]))
+            self.compare.new_run(new_run["controller"], self.runner.compared, new_run)
             self._initial = new_run
         for _ in range(200):
             try:
@@ -326,10 +423,11 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         print(f"error: {exc}", file=sys.stderr)
         return 2
     file_rec, live = opened
-    runner = Runner(params, playing=not paused)
+    runner = Runner(params, playing=False)
     try:
         dashboard = Dashboard(runner, host=host, port=port, recorder=file_rec,
-                              record_path=record, allow_origins=allow)
+                              record_path=record, allow_origins=allow,
+                              wait_for_browser=not paused)
     except BaseException:
         _close(opened)
         raise
@@ -342,7 +440,7 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
     with _until_signal() as stop:
         try:
             runner.start()
-            state = "paused" if paused else "playing at 1×"
+            state = "paused" if paused else "plays at 1× when the first browser connects"
             print(f"clmpc dashboard: {dashboard.url}  ({state}; Ctrl+C to stop)", flush=True)
             if live is not None:
                 print(f"rerun live stream: {live.connect_hint}", flush=True)

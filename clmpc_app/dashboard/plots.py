@@ -1,126 +1,73 @@
-"""Live uPlot charts over a sliding, decimated window of the run.
+"""The dashboard's uPlot charts, drawn from the :class:`~clmpc_app.dashboard.history.RunHistory`.
 
-:class:`Trace` subscribes to the runner and keeps one row every ``window / points`` seconds of
-simulated time (plus every sample where the mode changes, so that switches stay sharp), so
-the data sent per update is bounded however long the run lasts. :class:`Charts` turns the
-window into the five charts; the MPC phases are shaded in every chart, so each switch shows
-as the edge of a shaded band.
+Three fast charts (roll angle, roll rate, input) and two slow ones (weights, learning). Every
+chart shades the MPC phases (each switch is the edge of a shaded band) and draws a vertical
+mark at full rank and at each plant change. Compared runs add a series per controller to the
+fast charts, in the controller's colour (:data:`COMPARE_COLORS`). In MPC mode the latest plan
+(:class:`~clmpc_app.dashboard.plan_view.PlanOverlay`) continues φ and p dashed over the
+horizon, with the planned ν_avail and its eq. 14 bounds on the input chart's right axis;
+samples where a constraint is active in the plan are dots.
+
+What the charts show is a :class:`View`: the last ``span`` seconds or the whole run, ending at
+the newest sample or at the time slider's time.
 """
 
 from __future__ import annotations
 
-import math
-import threading
-from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
 import viser.uplot as up
+from viser._messages import GuiUpdateMessage
 
-from ..core.params import Params
-from ..core.records import MODE_MPC, StepRecord
+from .history import COL, RunHistory
 
-#: Row layout of :class:`Trace`.
-FIELDS: tuple[str, ...] = (
-    "t", "phi", "phi_rm", "r", "p", "p_rm", "p_max", "delta", "delta_cmd", "delta_min",
-    "delta_max", *(f"W{i}" for i in range(6)), *(f"Wt{i}" for i in range(6)), "mpc", "rank",
-    "sigma_min", "residual", "eps_tol", "eps_back",
-)
-_COL = {name: i for i, name in enumerate(FIELDS)}
+if TYPE_CHECKING:
+    from .plan_view import PlanOverlay
 
+#: Colour of each compared controller, in every chart, legend, table and ghost aircraft (the
+#: main run is always blue).
+COMPARE_COLORS: dict[str, str] = {
+    "clmpc": "#e64980", "clmrac": "#7048e8", "mrac": "#a0522d", "baseline": "#495057",
+}
+MAIN_COLOR = "#1f77b4"
 _W_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2")
 _MPC_FILL = "rgba(255, 140, 0, 0.16)"
+_PLAN_COLOR = "#e8590c"
 _SUB = "₀₁₂₃₄₅"
-
-
-class Trace:
-    """A thread-safe, decimated sliding window of step records.
-
-    The newest record always ends the window, so the charts reach the current time.
-
-    Parameters
-    ----------
-    window_s
-        Length of the window in simulated seconds.
-    points
-        Rows kept per window (decimation: one row every ``window_s / points`` s).
-    """
-
-    def __init__(self, window_s: float = 20.0, points: int = 250) -> None:
-        self.window_s = window_s
-        self.spacing = window_s / points
-        self._rows: deque[tuple[float, ...]] = deque(maxlen=points + 64)
-        self._lock = threading.Lock()
-        self._last_t = -math.inf
-        self._last_mode = -1
-        self._eps = (0.03, 0.5)
-        self._head: tuple[float, ...] | None = None
-        self.version = 0
-        self.latest: StepRecord | None = None
-
-    def __len__(self) -> int:
-        """Rows kept (bounded by ``points + 64``)."""
-        with self._lock:
-            return len(self._rows)
-
-    def set_thresholds(self, params: Params) -> None:
-        """Keep ε_tol and ε_back for the rows to come."""
-        self._eps = (params["switch.eps_tol"], params["switch.eps_back"])
-
-    def clear(self, params: Params | None = None) -> None:
-        """Forget every row; with ``params``, show the initial state at t = 0 until the first
-        record arrives (the charts never get empty data, which uPlot cannot recover from)."""
-        with self._lock:
-            self._rows.clear()
-            self._last_t = -math.inf
-            self._last_mode = -1
-            self._head = None if params is None else self._initial_row(params)
-            self.latest = None
-            self.version += 1
-
-    def _initial_row(self, v: Params) -> tuple[float, ...]:
-        phi0, p0 = v["sim.x0"]
-        return (0.0, phi0, phi0, 0.0, p0, p0, v["limits.p_max"], 0.0, 0.0,
-                v["limits.delta_min"], v["limits.delta_max"], *v["adaptive.w0"], *v["plant.W"],
-                0.0, 0.0, 0.0, 0.0, *self._eps)
-
-    def push(self, rec: StepRecord) -> None:
-        """Runner subscriber: keep ``rec`` as the latest and, when due, as a row."""
-        self.latest = rec
-        resid = rec.residual if math.isfinite(rec.residual) else 0.0
-        row = (rec.t, rec.phi, rec.phi_rm, rec.r, rec.p, rec.p_rm, rec.p_max, rec.delta,
-               rec.delta_cmd, rec.delta_min, rec.delta_max, *rec.W,
-               *rec.W_true, float(rec.mode == MODE_MPC), float(rec.rank),
-               rec.sigma_min, resid, *self._eps)
-        keep = rec.t - self._last_t >= self.spacing - 1e-9 or rec.mode != self._last_mode
-        with self._lock:
-            self._head = row
-            if keep:
-                self._rows.append(row)
-                self._last_t = rec.t
-                self._last_mode = rec.mode
-            self.version += 1
-
-    def window(self) -> np.ndarray:
-        """Rows of the last ``window_s`` seconds, shape (n, len(FIELDS))."""
-        with self._lock:
-            rows = list(self._rows)
-            head = self._head
-        if head is not None and (not rows or head[0] > rows[-1][0]):
-            rows.append(head)
-        if not rows:
-            return np.zeros((0, len(FIELDS)))  # only before the first reset or record
-        data = np.asarray(rows, dtype=np.float64)
-        data = np.nan_to_num(data, nan=0.0, posinf=1e9, neginf=-1e9)  # a diverged run
-        return data[data[:, 0] >= data[-1, 0] - self.window_s]
+_MARK_SERIES = (("mark_rank", "full rank", "#2b8a3e"), ("mark_plant", "plant change", "#ae3ec9"))
 
 
 @dataclass(frozen=True, slots=True)
+class View:
+    """What the charts show.
+
+    Attributes
+    ----------
+    span
+        Seconds shown, or None for the whole run.
+    t_end
+        Last time shown, s, or None for the newest sample (live).
+    """
+
+    span: float | None = 20.0
+    t_end: float | None = None
+
+    @property
+    def live(self) -> bool:
+        return self.t_end is None
+
+
+@dataclass(slots=True)
 class _Chart:
     handle: viser.GuiUplotHandle
     columns: tuple[str, ...]
+    plan: tuple[str, ...] = ()     # plan columns appended after the history's columns
+    order: float = 0.0
+    spec: tuple = field(default=())
 
 
 def _line(label: str, color: str, dash: Sequence[float] | None = None,
@@ -132,82 +79,164 @@ def _line(label: str, color: str, dash: Sequence[float] | None = None,
     return s
 
 
+def _dots(label: str, color: str, scale: str = "y") -> up.Series:
+    return {"label": label, "stroke": color, "width": 0, "scale": scale,
+            "points": {"show": True, "size": 7, "stroke": color, "fill": color}}
+
+
 def _mpc_band() -> up.Series:
     return {"label": "MPC", "scale": "mode", "stroke": "rgba(0,0,0,0)", "fill": _MPC_FILL,
             "width": 0, "points": {"show": False}}
 
 
+def _marks() -> tuple[up.Series, ...]:
+    return tuple(_line(label, color, (2, 2), scale="mode", width=1.5)
+                 for _, label, color in _MARK_SERIES)
+
+
+_MARK_COLUMNS = tuple(col for col, _, _ in _MARK_SERIES)
+_SCALES: dict[str, up.Scale] = {"x": {"time": False}, "mode": {"range": (0.0, 1.0)}}
+_X: up.Series = {"label": "t [s]"}
+
+
+def _fast_specs(main: str, compared: Sequence[str]) -> list[tuple]:
+    """(title, columns, series, scales, axes, plan columns) of the three fast charts."""
+    tag = f" · {main}" if compared else ""
+
+    def cmp(quantity: str, symbol: str) -> tuple[tuple[str, ...], tuple[up.Series, ...]]:
+        cols = tuple(f"{quantity}.{c}" for c in compared)
+        return cols, tuple(_line(f"{symbol} · {c}", COMPARE_COLORS[c]) for c in compared)
+
+    phi_c, phi_s = cmp("phi", "φ")
+    p_c, p_s = cmp("p", "p")
+    d_c, d_s = cmp("delta", "δ")
+    deg = ({}, {"label": "deg", "size": 50})
+    nu_scales: dict[str, up.Scale] = {**_SCALES, "nu": {"auto": True}}
+    return [
+        ("Roll angle", ("phi", "phi_rm", "r", *phi_c, "mpc", *_MARK_COLUMNS), (
+            _line(f"φ{tag}", MAIN_COLOR, width=2), _line("φ_rm", "#2ca02c", (6, 3)),
+            _line("r", "#ff7f0e"), *phi_s, _mpc_band(), *_marks(),
+            _line("φ plan", _PLAN_COLOR, (5, 3), width=2)), _SCALES, deg, ("plan_phi",)),
+        ("Roll rate", ("p", "p_rm", "p_max", "-p_max", *p_c, "mpc", *_MARK_COLUMNS), (
+            _line(f"p{tag}", MAIN_COLOR, width=2), _line("p_rm", "#2ca02c", (6, 3)),
+            _line("+p_max", "#d62728", (3, 3), width=1),
+            _line("−p_max", "#d62728", (3, 3), width=1), *p_s, _mpc_band(), *_marks(),
+            _line("p plan", _PLAN_COLOR, (5, 3), width=2), _dots("p bound active", "#c92a2a")),
+            _SCALES, ({}, {"label": "deg/s", "size": 50}), ("plan_p", "plan_p_active")),
+        ("Input δ", ("delta", "delta_cmd", "delta_min", "delta_max", *d_c, "mpc",
+                     *_MARK_COLUMNS), (
+            _line(f"δ{tag}", MAIN_COLOR, width=2), _line("δ_cmd", "#17becf", (2, 2), width=1),
+            _line("δ_min", "#d62728", (3, 3), width=1),
+            _line("δ_max", "#d62728", (3, 3), width=1), *d_s, _mpc_band(), *_marks(),
+            _line("ν_avail plan", _PLAN_COLOR, (5, 3), scale="nu", width=2),
+            _line("ν_min (14)", "#fa5252", (1, 3), scale="nu", width=1),
+            _line("ν_max (14)", "#fa5252", (1, 3), scale="nu", width=1),
+            _dots("ν bound active", "#c92a2a", scale="nu")),
+            nu_scales,
+            ({}, {"label": "deg/s²", "size": 50},
+             {"label": "ν plan [deg]", "scale": "nu", "side": 1, "grid": {"show": False},
+              "size": 45}),
+            ("plan_nu", "plan_nu_lo", "plan_nu_hi", "plan_nu_active")),
+    ]
+
+
+def _slow_specs() -> list[tuple]:
+    w_series = tuple(_line(f"W{_SUB[i]}", _W_COLORS[i]) for i in range(6)) + tuple(
+        _line(f"W*{_SUB[i]}", _W_COLORS[i], (2, 3), width=1) for i in range(6))
+    diag_scales: dict[str, up.Scale] = {
+        **_SCALES, "res": {"distr": 4, "asinh": 0.001}, "rank": {"range": (0.0, 6.5)}}
+    return [
+        ("Weights W vs W* (dotted)",
+         (*(f"W{i}" for i in range(6)), *(f"Wt{i}" for i in range(6)), "mpc", *_MARK_COLUMNS),
+         (*w_series, _mpc_band(), *_marks()), _SCALES, ({}, {"label": "W", "size": 50}), ()),
+        ("Learning: residual vs ε_tol, σ_min, ‖W − W*‖, rank",
+         ("residual", "eps_tol", "eps_back", "sigma_min", "w_err", "rank", "mpc",
+          *_MARK_COLUMNS), (
+             _line("residual", "#9467bd", scale="res", width=2),
+             _line("ε_tol", "#000000", (4, 3), scale="res", width=1),
+             _line("ε_back", "#7f7f7f", (4, 3), scale="res", width=1),
+             _line("σ_min", "#17becf", scale="res"),
+             _line("‖W − W*‖", "#e8590c", scale="res"),
+             _line("rank", "#8c564b", scale="rank"), _mpc_band(), *_marks()),
+         diag_scales,
+         ({}, {"label": "rad/s², σ, ‖W−W*‖", "scale": "res", "size": 50},
+          {"label": "rank", "scale": "rank", "side": 1, "grid": {"show": False}, "size": 30}),
+         ()),
+    ]
+
+
 class Charts:
-    """The five charts of the dashboard, in the current GUI container.
+    """The five charts of the dashboard, in one GUI container.
 
     Parameters
     ----------
     gui
-        Where to add the charts (a tab or folder context should be active).
-    trace
+        The GUI API.
+    container
+        Where the charts go (a tab); the fast charts are rebuilt there when the compared
+        controllers change.
+    history
         Source of the data.
+    main
+        The main run's controller (for the legend when comparing).
     height
-        Height of each chart in pixels.
+        Height of a fast chart in pixels (three fit on a 768-pixel-high screen at 150).
+    points
+        About how many rows a chart gets per update.
     """
 
-    def __init__(self, gui: viser.GuiApi, trace: Trace, height: int = 190) -> None:
-        self.trace = trace
-        self._fast_version = -1
-        self._slow_version = -1
+    def __init__(self, gui: viser.GuiApi, container: viser.GuiTabHandle, history: RunHistory,
+                 main: str = "clmpc", *, height: int = 150, slow_height: int = 170,
+                 points: int = 300) -> None:
+        self.gui, self.container, self.history = gui, container, history
+        self.height, self.slow_height, self.points = height, slow_height, points
+        self._fast_key: tuple | None = None
+        self._slow_key: tuple | None = None
         self._tick = 0
         self.bytes_sent = 0
-        scales: dict[str, up.Scale] = {"x": {"time": False}, "mode": {"range": (0.0, 1.0)}}
-        x: up.Series = {"label": "t [s]"}
-        deg: tuple[up.Axis, ...] = ({}, {"label": "deg", "size": 50})
+        self.compared: tuple[str, ...] = ()
+        self.main = main
+        self.plan: PlanOverlay | None = None
+        self._plan_version = 0
+        with container:
+            self.fast = [self._add(spec, self.height, order=100.0 + i)
+                         for i, spec in enumerate(_fast_specs(main, ()))]
+            self.slow = [self._add(spec, self.slow_height, order=120.0 + i)
+                         for i, spec in enumerate(_slow_specs())]
 
-        def add(title: str, columns: tuple[str, ...], series: tuple[up.Series, ...],
-                scl: dict[str, up.Scale] = scales,
-                axes: tuple[up.Axis, ...] = deg) -> _Chart:
-            empty = tuple(np.zeros(0) for _ in range(len(columns) + 1))
-            handle = gui.add_uplot(empty, (x, *series), title=title, scales=scl, axes=axes,
-                                   height=height, cursor={"drag": {"x": False, "y": False}})
-            return _Chart(handle, columns)
+    def _add(self, spec: tuple, height: int, order: float) -> _Chart:
+        title, columns, series, scales, axes, plan = spec
+        empty = tuple(np.zeros(0) for _ in range(len(columns) + len(plan) + 1))
+        handle = self.gui.add_uplot(empty, (_X, *series), title=title, scales=scales,
+                                    axes=axes, height=height, order=order,
+                                    legend={"live": False},
+                                    cursor={"drag": {"x": False, "y": False}})
+        return _Chart(handle, columns, plan, order, spec)
 
-        self.fast = (
-            add("Roll angle", ("phi", "phi_rm", "r", "mpc"), (
-                _line("φ", "#1f77b4", width=2), _line("φ_rm", "#2ca02c", (6, 3)),
-                _line("r", "#ff7f0e"), _mpc_band())),
-            add("Roll rate", ("p", "p_rm", "p_max", "-p_max", "mpc"), (
-                _line("p", "#1f77b4", width=2), _line("p_rm", "#2ca02c", (6, 3)),
-                _line("+p_max", "#d62728", (3, 3), width=1),
-                _line("−p_max", "#d62728", (3, 3), width=1), _mpc_band()),
-                axes=({}, {"label": "deg/s", "size": 50})),
-            add("Input δ", ("delta", "delta_cmd", "delta_min", "delta_max", "mpc"), (
-                _line("δ", "#1f77b4", width=2), _line("δ_cmd", "#17becf", (2, 2), width=1),
-                _line("δ_min", "#d62728", (3, 3), width=1),
-                _line("δ_max", "#d62728", (3, 3), width=1), _mpc_band()),
-                axes=({}, {"label": "deg/s²", "size": 50})),
-        )
-        w_series = tuple(_line(f"W{_SUB[i]}", _W_COLORS[i]) for i in range(6)) + tuple(
-            _line(f"W*{_SUB[i]}", _W_COLORS[i], (2, 3), width=1) for i in range(6))
-        diag_scales: dict[str, up.Scale] = {
-            **scales, "res": {"distr": 4, "asinh": 0.001}, "rank": {"range": (0.0, 6.5)}}
-        self.slow = (
-            add("Weights W vs W* (dotted)",
-                (*(f"W{i}" for i in range(6)), *(f"Wt{i}" for i in range(6)), "mpc"),
-                (*w_series, _mpc_band()), axes=({}, {"label": "W", "size": 50})),
-            add("Learning: residual vs ε_tol, σ_min, rank",
-                ("residual", "eps_tol", "eps_back", "sigma_min", "rank", "mpc"), (
-                    _line("residual", "#9467bd", scale="res", width=2),
-                    _line("ε_tol", "#000000", (4, 3), scale="res", width=1),
-                    _line("ε_back", "#7f7f7f", (4, 3), scale="res", width=1),
-                    _line("σ_min", "#17becf", scale="res"),
-                    _line("rank", "#8c564b", scale="rank"), _mpc_band()),
-                scl=diag_scales,
-                axes=({}, {"label": "rad/s², σ", "scale": "res", "size": 50},
-                      {"label": "rank", "scale": "rank", "side": 1, "grid": {"show": False},
-                       "size": 30})),
-        )
+    def set_compared(self, main: str, compared: Sequence[str]) -> None:
+        """Show ``compared`` runs' series (UI thread): rebuilds the fast charts if changed."""
+        compared = tuple(compared)
+        if (main, compared) == (self.main, self.compared):
+            return
+        self.main, self.compared = main, compared
+        old = self.fast
+        with self.container:
+            self.fast = [self._add(spec, self.height, order=chart.order)
+                         for spec, chart in zip(_fast_specs(main, compared), old, strict=True)]
+        for chart in old:
+            chart.handle.remove()
+        self._fast_key = None
 
-    def update(self, slow_every: int = 4) -> bool:
-        """Send the current window to the charts whose data changed.
+    def set_plan(self, plan: PlanOverlay | None) -> None:
+        """The MPC plan to draw ahead of the newest sample (None: none)."""
+        if plan is not self.plan:
+            self.plan = plan
+            self._plan_version += 1
 
-        The fast charts (angle, rate, input) get every new window, the slow ones (weights,
+    def update(self, view: View = View(), slow_every: int = 4) -> bool:
+        """Send what ``view`` shows to the charts whose data changed.
+
+        The fast charts (angle, rate, input) get every new view, the slow ones (weights,
         learning) every ``slow_every`` calls, or at once when the run stands still.
 
         Returns
@@ -215,30 +244,96 @@ class Charts:
         bool
             True if anything was sent.
         """
-        version = self.trace.version
+        key = (self.history.version, view, self._plan_version)
         self._tick += 1
-        fast = version != self._fast_version
-        slow = version != self._slow_version and (self._tick % slow_every == 0 or not fast)
+        fast = key != self._fast_key
+        slow = key != self._slow_key and (self._tick % slow_every == 0 or not fast)
         if not (fast or slow):
             return False
-        data = self.trace.window()
+        data = self.history.view(view.t_end, view.span, self.points)
         if not len(data):
             return False
-        charts = (self.fast if fast else ()) + (self.slow if slow else ())
-        if fast:
-            self._fast_version = version
-        if slow:
-            self._slow_version = version
+        plan = self.plan if view.live else None
         sent = 0
-        for chart in charts:
-            arrays = (data[:, 0].copy(), *(self._column(data, c) for c in chart.columns))
-            chart.handle.data = arrays
-            sent += sum(a.nbytes for a in arrays)
+        if fast:
+            self._fast_key = key
+            for chart in self.fast:
+                sent += self._send(chart, data, plan)
+        if slow:
+            self._slow_key = key
+            for chart in self.slow:
+                sent += self._send(chart, data, None)
         self.bytes_sent += sent
         return True
 
-    @staticmethod
-    def _column(data: np.ndarray, name: str) -> np.ndarray:
-        if name.startswith("-"):
-            return -data[:, _COL[name[1:]]]
-        return data[:, _COL[name]].copy()
+    def _send(self, chart: _Chart, data: np.ndarray, plan: PlanOverlay | None) -> int:
+        t = data[:, 0]
+        cols = [_column(data, c) for c in chart.columns]
+        if chart.plan:
+            extra = _plan_columns(plan, t[-1] if len(t) else 0.0)
+            ahead = len(extra["t"])
+            if ahead:
+                t = np.concatenate([t, extra["t"]])
+                cols = [np.concatenate([c, np.full(ahead, c[-1] if name == "mpc" else np.nan)])
+                        for name, c in zip(chart.columns, cols, strict=True)]
+            for name in chart.plan:
+                past = np.full(len(data), np.nan)
+                if name in ("plan_phi", "plan_p") and plan is not None and ahead:
+                    past[-1] = data[-1, COL["phi" if name == "plan_phi" else "p"]]
+                cols.append(np.concatenate([past, extra[name]]) if ahead else past)
+        arrays = (t.copy(), *cols)
+        return send_data(chart.handle, arrays)
+
+
+def send_data(handle: viser.GuiUplotHandle, arrays: tuple[np.ndarray, ...]) -> int:
+    """Set a chart's data, with NaN sent as null (a gap); return the bytes sent.
+
+    uPlot draws a gap at a null value but a single NaN poisons the auto-ranged scale of its
+    series (no axis, nothing drawn), and viser sends chart data as float64 only. Columns
+    without NaN go as they are; the others as lists with None. The handle keeps the arrays
+    (``handle.data`` reads them back, NaN and all). The bytes are msgpack's: 8 per float64
+    array element, 9 per float and 1 per null in a list.
+    """
+    wire: list[np.ndarray | list[float | None]] = []
+    size = 0
+    for a in arrays:
+        gaps = np.isnan(a)
+        if not gaps.any():
+            wire.append(a)
+            size += a.nbytes
+        else:
+            wire.append([None if gap else v for v, gap in zip(a.tolist(), gaps, strict=True)])
+            size += len(a) + 8 * int((~gaps).sum())
+    impl = handle._impl
+    impl.props.data = arrays
+    impl.gui_api._websock_interface.queue_message(
+        GuiUpdateMessage(impl.uuid, {"data": tuple(wire)}))
+    return size
+
+
+def _column(data: np.ndarray, name: str) -> np.ndarray:
+    if name.startswith("-"):
+        return -data[:, COL[name[1:]]]
+    return data[:, COL[name]].copy()
+
+
+_PLAN_NAMES = ("plan_phi", "plan_p", "plan_p_active", "plan_nu", "plan_nu_lo", "plan_nu_hi",
+               "plan_nu_active")
+
+
+def _plan_columns(plan: PlanOverlay | None, t_now: float) -> dict[str, np.ndarray]:
+    """The plan's samples after ``t_now`` (s), as chart columns (empty without a plan)."""
+    if plan is None:
+        return {"t": np.zeros(0), **{n: np.zeros(0) for n in _PLAN_NAMES}}
+    keep = plan.t > t_now + 1e-9
+    t = np.asarray(plan.t, dtype=np.float64)[keep]
+    p = np.asarray(plan.p, dtype=np.float64)[keep]
+    nu = np.asarray(plan.nu_avail, dtype=np.float64)[keep]
+    p_act = np.asarray(plan.p_active, dtype=bool)[keep]
+    nu_act = np.asarray(plan.nu_active, dtype=bool)[keep]
+    return {
+        "t": t, "plan_phi": np.asarray(plan.phi, dtype=np.float64)[keep], "plan_p": p,
+        "plan_p_active": np.where(p_act, p, np.nan), "plan_nu": nu,
+        "plan_nu_lo": np.full(len(t), plan.nu_lo), "plan_nu_hi": np.full(len(t), plan.nu_hi),
+        "plan_nu_active": np.where(nu_act, nu, np.nan),
+    }

@@ -1,5 +1,6 @@
-"""The 3D view: the aircraft rolling by φ, a ghost at the reference model's φ_rm, and the
-commanded roll angle r as a line across a roll dial.
+"""The 3D view: the aircraft rolling by φ, a ghost at the reference model's φ_rm, the
+commanded roll angle r as a line across a roll dial, and a ghost per compared run in that
+controller's colour (hidden unless compared).
 
 The mesh is ``static/fighter.obj`` (axes x forward, y left, z up). A positive roll angle
 lowers the right wing: a rotation by +φ about +x. The camera looks from behind, so a
@@ -14,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import viser
+
+from .plots import COMPARE_COLORS
 
 MESH_FILE = "fighter.obj"
 
@@ -115,6 +118,18 @@ class Scene:
                                   cast_shadow=False, receive_shadow=False)
             scene.add_mesh_simple(f"/ghost/{name}", v * 1.001, f, color=_GHOST, opacity=0.28,
                                   side="double", cast_shadow=False, receive_shadow=False)
+        self.compared: dict[str, viser.FrameHandle] = {}
+        for ctrl, color in COMPARE_COLORS.items():
+            frame = scene.add_frame(f"/compare/{ctrl}", show_axes=False, visible=False)
+            rgb = tuple(int(color[i:i + 2], 16) for i in (1, 3, 5))
+            for name in ("fuselage", "wings", "fin"):
+                if name in parts:
+                    v, f = parts[name]
+                    scene.add_mesh_simple(f"/compare/{ctrl}/{name}", v * 0.999, f, color=rgb,
+                                          opacity=0.3, side="double", cast_shadow=False,
+                                          receive_shadow=False)
+            self.compared[ctrl] = frame
+        self._compared_last: dict[str, float] = {}
         self._add_dial(scene)
         self.command = scene.add_frame("/command", show_axes=False)
         r = _DIAL_RADIUS
@@ -164,3 +179,20 @@ class Scene:
                 self._last[i] = value
                 if handle is self.command:
                     self.label.text = f"r = {value:.0f}°"
+
+    def set_compared(self, controllers: tuple[str, ...]) -> None:
+        """Show the ghosts of ``controllers`` (the compared runs), hide the others."""
+        for ctrl, frame in self.compared.items():
+            visible = ctrl in controllers
+            if frame.visible != visible:
+                frame.visible = visible
+            if not visible:
+                self._compared_last.pop(ctrl, None)
+
+    def update_compared(self, controller: str, phi: float) -> None:
+        """Roll the ghost of ``controller``'s compared run to ``phi`` (deg)."""
+        frame = self.compared.get(controller)
+        last = self._compared_last.get(controller, math.inf)
+        if frame is not None and math.isfinite(phi) and abs(phi - last) > 0.05:
+            frame.wxyz = roll_wxyz(phi)
+            self._compared_last[controller] = phi

@@ -1,0 +1,130 @@
+"""The charts' view controls: live window or whole run, and the time slider that scrubs back
+through the run while paused.
+
+Moving the slider pauses the run and shows the chosen time in the charts, the 3D view and the
+line under the slider; Play (or "Now") returns to the newest sample. The slider's marks are the
+run's switches, full rank and plant changes.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+
+import numpy as np
+import viser
+
+from ..core.records import MODE_NAMES
+from .history import COL, Mark, RunHistory
+from .plots import View
+
+VIEWS = ("Last 20 s", "Whole run")
+_MARK_LABELS = {"switch_to_mpc": "MPC", "switch_back": "back", "full_rank": "rank",
+                "plant_change": "W*"}
+
+
+def view_text(row: np.ndarray | None, t_view: float | None, t_now: float) -> str:
+    """The line under the slider: what the charts show at the viewed time."""
+    if row is None:
+        return ""
+    t = float(row[COL["t"]])
+    mode = MODE_NAMES.get(int(row[COL["mpc"]]), "?")
+    head = (f"**t = {t:.2f} s** (viewing; the run is at {t_now:.2f} s: Play or Now returns)"
+            if t_view is not None else f"t = {t:.2f} s (live)")
+    return (f"{head} · {mode} · φ {row[COL['phi']]:.1f}° · p {row[COL['p']]:.1f}°/s · "
+            f"δ {row[COL['delta']]:.0f}°/s² · ‖W − W*‖ {row[COL['w_err']]:.3f}")
+
+
+class Timeline:
+    """View selector, time slider and "Now" button in the current GUI container.
+
+    Parameters
+    ----------
+    gui
+        Where to add the widgets.
+    history
+        The run shown.
+    pause
+        Called when a user moves the slider (the run pauses while scrubbing).
+    duration
+        Length of the run, s (the slider's range).
+    """
+
+    def __init__(self, gui: viser.GuiApi, history: RunHistory, pause: Callable[[], None],
+                 duration: float, *, order: float = 110.0) -> None:
+        self.history = history
+        self._pause = pause
+        self._lock = threading.Lock()
+        self._span: float | None = 20.0
+        self._t_view: float | None = None
+        self._marks: tuple[Mark, ...] = ()
+        self.mode = gui.add_button_group("View", VIEWS, order=order,
+                                         hint="Last 20 s follows the run; Whole run shows it "
+                                              "all, decimated to the chart's width.")
+        self.slider = gui.add_slider("Time [s]", min=0.0, max=max(duration, 0.01), step=0.01,
+                                     initial_value=0.0, order=order + 0.1,
+                                     hint="Drag to look back: the run pauses and the charts, "
+                                          "3D view and the line below show that moment.")
+        self.now = gui.add_button("Now", order=order + 0.2,
+                                  hint="Back to the newest sample (the live view).")
+        self.line = gui.add_markdown("", order=order + 0.3)
+        self._shown = ""
+        self.mode.on_click(lambda e: self.set_span(None if e.target.value == VIEWS[1]
+                                                   else 20.0))
+        self.now.on_click(lambda e: self.follow())
+
+        @self.slider.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                self.scrub(float(self.slider.value))
+
+    # ------------------------------------------------------------------ commands
+    def set_span(self, span: float | None) -> None:
+        """Show the last ``span`` seconds, or the whole run (None)."""
+        with self._lock:
+            self._span = span
+
+    def scrub(self, t: float) -> None:
+        """Pause and show time ``t`` (s; clipped to the samples so far)."""
+        self._pause()
+        with self._lock:
+            self._t_view = min(max(0.0, t), self.history.t_last)
+
+    def follow(self) -> None:
+        """Show the newest sample again."""
+        with self._lock:
+            self._t_view = None
+
+    @property
+    def view(self) -> View:
+        with self._lock:
+            return View(self._span, self._t_view)
+
+    def new_run(self, duration: float) -> None:
+        """A new run (UI thread): back to live, slider range and marks reset."""
+        self.follow()
+        self.slider.max = max(duration, 0.01)
+        self.slider.value = 0.0
+        self._marks = ()
+        self.slider.marks = None
+
+    # ------------------------------------------------------------------ UI thread
+    def update(self, playing: bool) -> View:
+        """Follow the run while it plays; refresh slider, marks and the line. Returns the view."""
+        if playing and self._t_view is not None:
+            self.follow()
+        view = self.view
+        t_now = self.history.t_last
+        shown = t_now if view.t_end is None else view.t_end
+        if view.t_end is None and not math.isclose(self.slider.value, shown, abs_tol=5e-3):
+            self.slider.value = round(min(shown, self.slider.max), 2)
+        marks = tuple(self.history.marks_until())
+        if marks != self._marks:
+            self._marks = marks
+            self.slider.marks = tuple((round(m.t, 2), _MARK_LABELS.get(m.kind, m.kind))
+                                      for m in marks[-12:]) or None
+        text = view_text(self.history.row_at(shown), view.t_end, t_now)
+        if text != self._shown:
+            self.line.content = self._shown = text
+        return view
