@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import threading
 import tracemalloc
 from collections.abc import Iterator
 
@@ -258,6 +259,38 @@ def test_update_sends_only_what_changed(make_view) -> None:
     assert not view.update() and view.bytes_sent == sent
     view.push(sim.step())
     assert view.update() and view.bytes_sent > sent
+
+
+def test_pushes_on_a_runner_thread_while_the_ui_thread_updates(make_view) -> None:
+    params = paper(**{"sim.duration": 20.0})
+    sim, view = Simulation(params), make_view(params)
+    records = []
+    while not sim.done:
+        records.append(sim.step())
+    errors: list[BaseException] = []
+
+    def runner() -> None:
+        try:
+            for i, rec in enumerate(records):
+                view.push(rec)
+                if i == 1000:
+                    view.clear(params)      # a Reset from the runner thread, mid-stream
+                    for again in records[: i + 1]:
+                        view.push(again)
+        except BaseException as exc:
+            errors.append(exc)
+
+    thread = threading.Thread(target=runner)
+    thread.start()
+    updates = 0
+    while thread.is_alive():
+        updates += view.update()
+    thread.join()
+    view.update()
+    assert not errors and updates > 1
+    np.testing.assert_allclose(points(view, "stored"), stack_points(sim), rtol=1e-12)
+    assert view.rate.data[0][-1] == pytest.approx(20.0)
+    assert np.all(np.diff(view.rate.data[0]) > 0.0)
 
 
 def _synthetic(n: int) -> Iterator[StepRecord]:
