@@ -120,6 +120,19 @@ def test_only_a_value_may_be_set_and_buttons_only_pressed(dash: Dashboard, clien
         dash, "adaptive.gamma_w")
 
 
+def test_a_button_group_takes_only_one_of_its_buttons(dash: Dashboard, client: Any) -> None:
+    view = uuid(client, "View")
+    before = dash.guard.refused
+    for value in ("Everything", True, None, ["Whole run"]):
+        send(client, view, value)
+    assert refused_after(dash, 4, before)
+    assert dash.timeline.view.span == 20.0
+    send(client, view, "Whole run")
+    assert wait_for(lambda: dash.timeline.view.span is None)
+    send(client, view, "Last 20 s")
+    assert wait_for(lambda: dash.timeline.view.span == 20.0)
+
+
 def test_a_valid_value_still_reaches_the_simulation(dash: Dashboard, client: Any) -> None:
     send(client, uuid(client, control_label(dash, "adaptive.gamma_w")), 4)  # int to a float
     assert wait_for(lambda: dash.runner.params["adaptive.gamma_w"] == 4.0)

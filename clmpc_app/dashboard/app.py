@@ -31,6 +31,7 @@ from .controls import Controls
 from .figures_button import FiguresButton
 from .guard import OriginPolicy, UpdateGuard, parse_origin, start_server
 from .history import COL, RunHistory
+from .inspector_view import InspectorView
 from .lesson_panel import LessonPanel, LessonPlayer, open_lesson_if_named
 from .panel import Panel
 from .plan_view import PlanTracker
@@ -141,6 +142,8 @@ class Dashboard:
                                      runner.params["sim.duration"])
             self.timeline.set_span(window_s)
             gui.add_markdown(SCENE_LEGEND, order=115.0)
+        with charts_panel.add_tab("Learning"):
+            self.inspector = InspectorView(gui, runner.params)
         charts_panel.dock_left()
         charts_panel.set_width(560)
         self.scene = Scene(server)
@@ -220,6 +223,7 @@ class Dashboard:
     def _on_record(self, rec: StepRecord) -> None:
         self.history.push(rec)
         self.plans.push(rec)
+        self.inspector.push(rec)
         self.compare.table.push(self._main, rec)
         for event in rec.events:
             self._events.put(event)
@@ -233,6 +237,7 @@ class Dashboard:
         self.history.set_thresholds(params)
         self.history.clear(params)
         self.plans.clear()
+        self.inspector.clear(params)
         self._main = params["controller"]
         self.compare.table.reset(self._main, self.runner.compared, table_limits(params))
         self._new_run = params  # the UI thread clears the events, 3D view and timeline
@@ -240,6 +245,7 @@ class Dashboard:
     def _on_params(self, change: ParamsChanged) -> None:
         params = change.params
         self.history.set_thresholds(params)
+        self.inspector.set_params(params)
         if change.source != "dashboard":
             self.controls.sync(params)
         if change.source == "preset":
@@ -269,8 +275,9 @@ class Dashboard:
                     self._show_compared(snap.controller, snap.compared)
                     self.compare.update()
                     view = self.timeline.update(snap.playing)
-                    self._show_plan()
+                    self._show_plan(view.live)
                     self.charts.update(view, self.slow_every)
+                    self.inspector.update()
             except Exception as exc:  # keep the UI alive, but say so
                 self.ui_errors += 1
                 traceback.print_exc(file=sys.stderr)
@@ -302,9 +309,10 @@ class Dashboard:
                 for ctrl in self._compared_shown:
                     self.scene.update_compared(ctrl, row[COL[f"phi.{ctrl}"]])
 
-    def _show_plan(self) -> None:
-        """The MPC's latest plan in the charts and its line (UI thread)."""
-        plan = self.plans.latest()
+    def _show_plan(self, live: bool) -> None:
+        """The MPC's latest plan in the charts and its line (UI thread; none while the
+        time slider looks back)."""
+        plan = self.plans.latest() if live else None
         self.charts.set_plan(plan)
         text = plan.text() if plan is not None else ""
         if text != self._plan_text:

@@ -338,6 +338,9 @@ class UpdateGuard:
         updates = message.updates
         if not isinstance(updates, dict) or set(updates) != {"value"}:
             reason = "only the value of a widget may be set"
+        elif isinstance(handle, viser.GuiButtonGroupHandle):
+            reason = None if updates["value"] in handle.options else \
+                f"not one of the buttons {', '.join(handle.options)}"
         elif handle._impl.is_button:
             reason = None if updates["value"] is True else "a button takes only a press"
         else:

@@ -209,7 +209,7 @@ class Charts:
         empty = tuple(np.zeros(0) for _ in range(len(columns) + len(plan) + 1))
         handle = self.gui.add_uplot(empty, (_X, *series), title=title, scales=scales,
                                     axes=axes, height=height, order=order,
-                                    legend={"live": False},
+                                    legend={"live": False}, padding=(14, 8, 0, 0),
                                     cursor={"drag": {"x": False, "y": False}})
         return _Chart(handle, columns, plan, order, spec)
 
