@@ -74,3 +74,91 @@ def test_rate_tracker_on_the_paper_run():
     assert mpc
     observed = np.median([p[3] for p in mpc])
     assert 0.0 < observed < 10 * np.median([p[2] for p in mpc])
+
+
+def _slope(t: np.ndarray, y: np.ndarray) -> float:
+    """The direct least-squares fit (numpy), t shifted to the window's start."""
+    return -np.polyfit(t - t[0], y, 1)[0]
+
+
+@pytest.mark.parametrize("window", [2, 7, 100])
+def test_observed_rate_equals_polyfit_on_random_data(window):
+    rng = np.random.default_rng(window)
+    t = np.cumsum(rng.uniform(0.001, 0.05, 3000)) + 1e3      # uneven steps, far from 0
+    y = np.cumsum(rng.normal(0.0, 0.3, 3000))                 # a random walk of ln‖W − W*‖
+    rate = ObservedRate(window)
+    out = [rate.push(a, b) for a, b in zip(t, np.exp(y), strict=True)]
+    assert out[: window - 1] == [None] * (window - 1)
+    for k in range(window - 1, len(t)):
+        win = slice(k - window + 1, k + 1)
+        assert out[k] == pytest.approx(_slope(t[win], y[win]), rel=1e-9, abs=1e-12), k
+
+
+def test_observed_rate_stays_exact_over_long_runs():
+    """60 s at dt = 0.01 s (every output), then an hour (the last minute): the running sums
+    do not drift away from the direct fit."""
+    rng = np.random.default_rng(7)
+    dt, window = 0.01, 100
+    t = np.arange(360_000) * dt
+    y = -2.0 + 0.5 * np.sin(0.7 * t) - 0.2 * np.sin(0.013 * t) * 30 + 1e-3 * rng.standard_normal(
+        t.size)
+    rate = ObservedRate(window)
+    out = rate.push_many(t, np.exp(y))
+    assert np.isnan(out[: window - 1]).all()
+    for k in [*range(window - 1, 6000), *range(t.size - 6000, t.size)]:
+        win = slice(k - window + 1, k + 1)
+        assert out[k] == pytest.approx(_slope(t[win], y[win]), rel=1e-9, abs=1e-12), k
+
+
+def test_push_many_equals_push_with_resets_and_bad_values():
+    rng = np.random.default_rng(3)
+    t = np.arange(2000) * 0.01
+    err = np.exp(rng.normal(0.0, 1.0, 2000))
+    err[[50, 51, 700]] = [0.0, np.nan, np.inf]
+    resets = [300, 1500, 1501]
+    one, many = ObservedRate(40), ObservedRate(40)
+    want = []
+    for k, (a, b) in enumerate(zip(t, err, strict=True)):
+        if k in resets:
+            one.reset()
+        r = one.push(a, b)
+        want.append(np.nan if r is None else r)
+    got = np.concatenate([many.push_many(t[:900], err[:900], [300]),
+                          many.push_many(t[900:], err[900:], [600, 601])])
+    np.testing.assert_array_equal(got, want)
+    assert np.isnan(got[[50, 51, 52, 300, 700, 1500, 1538]]).all()
+    assert np.isfinite(got[[49, 339, 1540]]).all()
+
+
+def test_rate_tracker_batches_equal_single_pushes():
+    """push_many (the recorder) gives the same pairs as push (the dashboard), across a
+    plant change and a switch back that purges the stack."""
+    params = presets.load("paper")
+    w = list(params["plant.W"])
+    w[0] = -w[0]
+    params = params.replace({"plant.changes": ((35.0, tuple(w)),), "sim.duration": 45.0})
+    sim = Simulation(params)
+    records = []
+    while not sim.done:
+        records.append(sim.step())
+    one, many = RateTracker(params), RateTracker(params)
+    pairs = [one.push(r) for r in records]
+    got = [many.push_many(records[i:i + 777]) for i in range(0, len(records), 777)]
+    predicted = np.concatenate([g[0] for g in got])
+    observed = np.concatenate([g[1] for g in got])
+    np.testing.assert_array_equal(predicted, [p for p, _ in pairs])
+    np.testing.assert_allclose(observed, [np.nan if o is None else o for _, o in pairs],
+                               rtol=1e-12, atol=1e-14)
+    assert len(set(predicted.tolist())) > 20
+
+
+def test_a_live_gamma_change_reaches_the_predicted_rate():
+    params = presets.load("paper").replace({"sim.duration": 12.0})
+    sim, tracker = Simulation(params), RateTracker(params)
+    while not sim.done:
+        rec = sim.step()
+        tracker.push(rec)
+    before = tracker.predicted
+    assert before > 0.0 and rec.mode == 0
+    tracker.set_params(params.replace({"adaptive.gamma_wb": 2.0}))
+    assert tracker.push(rec)[0] == pytest.approx(before * 2.0 / 6.0, rel=1e-12)

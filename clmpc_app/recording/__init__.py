@@ -73,6 +73,7 @@ from .reader import (
     BlueprintView,
     LoadedRecording,
     LoggedEvent,
+    LoggedStack,
     ScalarSeries,
     load_blueprint_views,
     load_recording,
@@ -81,6 +82,6 @@ from .recorder import LOOPBACK, Recorder, RecorderError
 
 __all__ = [
     "APPLICATION_ID", "LOOPBACK", "SERIES", "TIMELINE_STEP", "TIMELINE_TIME", "BlueprintView",
-    "LoadedRecording", "LoggedEvent", "Recorder", "RecorderError", "ScalarSeries", "blueprint",
-    "load_blueprint_views", "load_recording",
+    "LoadedRecording", "LoggedEvent", "LoggedStack", "Recorder", "RecorderError", "ScalarSeries",
+    "blueprint", "load_blueprint_views", "load_recording",
 ]

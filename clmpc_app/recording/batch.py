@@ -29,6 +29,7 @@ import rerun as rr
 from rerun.chunk import Chunk
 
 from ..core.records import COLUMNS, Event, Prediction, StepRecord, materialize
+from ..inspector import weight_error
 from .layout import (
     DERIVED,
     EVENTS,
@@ -41,6 +42,7 @@ from .layout import (
     TIMELINE_STEP,
     TIMELINE_TIME,
 )
+from .learning import LearningLog
 
 _SCALARS = rr.Scalars.descriptor_scalars()
 _SCALAR_META = {
@@ -83,21 +85,32 @@ _SOURCE_INDEX = {name: i for i, name in enumerate(SOURCE)}
 _ENTITY_COLUMNS = [np.array([_SOURCE_INDEX[n] for n in s.names]) for s in SERIES]
 _GET_EXTRA = attrgetter(*_EXTRA)
 _STEP, _T, _P_MAX = (_SOURCE_INDEX[k] for k in ("step", "t", "p_max"))
+_W = np.array([_SOURCE_INDEX[f"W{i}"] for i in range(6)])
+_W_TRUE = np.array([_SOURCE_INDEX[f"Wtrue{i}"] for i in range(6)])
 _INDEX_FIELDS = [pa.field(TIMELINE_STEP, pa.int64()),
                  pa.field(TIMELINE_TIME, pa.duration("ns"))]
 
 
-def source_matrix(records: Sequence[StepRecord],
-                  thresholds: Mapping[str, float]) -> np.ndarray:
-    """``(n, len(SOURCE))`` float64: every value the scalar entities need, one row a sample."""
+def source_matrix(records: Sequence[StepRecord], thresholds: Mapping[str, float],
+                  learning: LearningLog | None = None) -> np.ndarray:
+    """``(n, len(SOURCE))`` float64: every value the scalar entities need, one row a sample.
+
+    The rates come from ``learning`` (which also queues the batch's stack rows); without
+    it they are NaN.
+    """
     n = len(records)
     rows = np.array([r.row() for r in records], dtype=np.float64).reshape(n, len(COLUMNS))
     extra = np.fromiter(chain.from_iterable(map(_GET_EXTRA, records)), dtype=np.float64,
                         count=n * len(_EXTRA)).reshape(n, len(_EXTRA))
-    derived = np.column_stack((-extra[:, _P_MAX - len(COLUMNS)],
-                               np.full(n, thresholds["eps_tol"]),
-                               np.full(n, thresholds["eps_back"])))
-    return np.hstack((rows, extra, derived))
+    base = np.hstack((rows, extra))
+    if learning is None:
+        rates = np.full((n, 2), np.nan)
+    else:
+        rates = learning.rates(records, base[:, _T], weight_error(base[:, _W], base[:, _W_TRUE]),
+                               base[:, _P_MAX])
+    derived = np.column_stack((-base[:, _P_MAX], np.full(n, thresholds["eps_tol"]),
+                               np.full(n, thresholds["eps_back"]), rates))
+    return np.hstack((base, derived))
 
 
 @functools.lru_cache(maxsize=32)
@@ -121,11 +134,12 @@ def _index_arrays(steps: np.ndarray, times: np.ndarray) -> list[pa.Array]:
             pa.array(_duration_ns(times), type=pa.duration("ns"))]
 
 
-def scalar_chunks(records: Sequence[StepRecord],
-                  thresholds: Mapping[str, float], prefix: str = "") -> list[Chunk]:
+def scalar_chunks(records: Sequence[StepRecord], thresholds: Mapping[str, float],
+                  prefix: str = "", learning: LearningLog | None = None) -> list[Chunk]:
     """One chunk per entity of :data:`~.layout.SERIES` holding every sample of ``records``;
-    ``prefix`` (e.g. ``/compare/clmrac``) goes before every entity path."""
-    src = source_matrix(records, thresholds)
+    ``prefix`` (e.g. ``/compare/clmrac``) goes before every entity path; ``learning`` gives
+    the rates (and queues the stack rows, see :func:`source_matrix`)."""
+    src = source_matrix(records, thresholds, learning)
     fields = list(_INDEX_FIELDS)
     arrays = _index_arrays(src[:, _STEP], src[:, _T])
     for s, cols in zip(SERIES, _ENTITY_COLUMNS, strict=True):
@@ -261,12 +275,17 @@ def plan_chunks(plans: Sequence[StepRecord], prefix: str = "") -> list[Chunk]:
 
 
 def send_batch(streams: Sequence[rr.RecordingStream], buf: SampleBuffer,
-               thresholds: Mapping[str, float]) -> None:
-    """Send a buffer to every stream: scalars as chunks, then events and plans."""
+               thresholds: Mapping[str, float], learning: LearningLog | None = None,
+               prefix: str = "") -> None:
+    """Send a buffer to every stream (below ``prefix``): scalars and plans as chunks, the
+    stack rows of ``learning``, then events."""
     records = buf.records
-    chunks = scalar_chunks(records, thresholds) if records else []
-    chunks += plan_chunks([r for r in records if r.prediction is not None])
+    chunks = scalar_chunks(records, thresholds, prefix, learning) if records else []
+    chunks += plan_chunks([r for r in records if r.prediction is not None], prefix)
     for stream in streams:
         if chunks:
             rr.send_chunks(chunks, recording=stream)
-        send_events(stream, buf.events)
+    if learning is not None:
+        learning.send(streams, prefix)
+    for stream in streams:
+        send_events(stream, buf.events, prefix)

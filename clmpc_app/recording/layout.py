@@ -23,12 +23,17 @@ entity                     series (names)                        unit
 ``/learning/sigma_min``    sigma_min                             –
 ``/learning/rank``         rank                                  –
 ``/learning/stack_points`` stack_points                          –
+``/learning/rate/predicted`` predicted (Γ λ_min(Σφφᵀ)/p)         1/s
+``/learning/rate/observed`` observed (−d/dt ln‖W − W*‖, 1 s fit)   1/s
 ``/switch/residual``       residual (window RMS)                 rad/s²
 ``/switch/thresholds``     eps_tol, eps_back                     rad/s²
 ``/mpc/qp_us``             qp_us (0 where no QP ran)             µs
 ``/events``                rr.TextLog                            –
 ``/mpc/prediction``        rr.LineStrips2D: φ, p, ν_avail plans  see below
 ``/mpc/prediction/guides`` rr.LineStrips2D: r, ±p_max            see below
+``/learning/stack``        rr.Points2D: stored (φ, p)            deg, deg/s; see below
+``/learning/stack/replaced`` rr.Points2D: the last point replaced  deg, deg/s
+``/learning/stack/bounds`` rr.LineStrips2D: ±p_max               deg/s
 ``/params``                rr.TextDocument (static): the preset  –
 =========================  ====================================  ==========================
 
@@ -38,6 +43,17 @@ solve), y is the value in deg, deg/s or deg. Rerun's 2D views point y down, so t
 ``-value`` (:data:`PLAN_Y_SIGN`) and the plot reads the right way up;
 :meth:`~clmpc_app.recording.reader.LoadedRecording.plans` undoes it. In the viewer, scrub
 the timeline and the view shows the latest plan.
+
+The history stack is drawn in a 2D phase plane (x = φ in deg, y = −p in deg/s, the same
+y sign as the plan), logged only on the samples where the stack changed (a point stored or
+replaced, a purge) and once at step 0: ``/learning/stack`` holds every stored point, the
+newest one marked by its class id (:data:`STACK_CLASSES`), colour and radius;
+``/learning/stack/replaced`` the point that the last replacement removed from the stack (no
+longer stored; empty after a purge); ``/learning/stack/bounds`` the lines ±p_max (logged
+when p_max changes). Controllers without a history stack (mrac, baseline) log none of the
+three. :meth:`~clmpc_app.recording.reader.LoadedRecording.stack_frames` reads them back.
+The rates on ``/learning/rate/*`` are :class:`~clmpc_app.inspector.RateTracker` 's, every
+sample (observed is NaN while its window fills and after a plant change).
 """
 
 from __future__ import annotations
@@ -62,6 +78,11 @@ COMPARE = "/compare"
 PARAMS_DOC = "/params"
 PLAN = "/mpc/prediction"
 PLAN_GUIDES = "/mpc/prediction/guides"
+STACK = "/learning/stack"
+STACK_REPLACED = "/learning/stack/replaced"
+STACK_BOUNDS = "/learning/stack/bounds"
+RATE_PREDICTED = "/learning/rate/predicted"
+RATE_OBSERVED = "/learning/rate/observed"
 
 #: x units per second of time ahead in the plan view.
 PLAN_X_PER_S = 100.0
@@ -70,6 +91,10 @@ PLAN_Y_SIGN = -1.0
 #: Instances of :data:`PLAN` in order, and of :data:`PLAN_GUIDES`.
 PLAN_SERIES = ("phi", "p", "nu_avail")
 PLAN_GUIDE_SERIES = ("r", "p_max", "-p_max")
+#: The stack's 2D view stores ``STACK_Y_SIGN * p`` as y (y points down in rerun).
+STACK_Y_SIGN = -1.0
+#: Half the length of the ±p_max lines in the stack view, deg of φ.
+STACK_BOUNDS_HALF_WIDTH = 180.0
 
 Color = tuple[int, int, int]
 BLUE: Color = (31, 119, 180)
@@ -89,7 +114,7 @@ FIELDS: tuple[str, ...] = (
     "delta_max", "p_max", "stack_points",
 )
 #: Fields computed at flush time from other fields or from the parameters.
-DERIVED: tuple[str, ...] = ("-p_max", "eps_tol", "eps_back")
+DERIVED: tuple[str, ...] = ("-p_max", "eps_tol", "eps_back", "predicted", "observed")
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,6 +169,8 @@ SERIES: tuple[Series, ...] = (
     _s("/learning/sigma_min", ("sigma_min",), (GREEN,)),
     _s("/learning/rank", ("rank",), (GRAY,), (1.0,), step=True),
     _s("/learning/stack_points", ("stack_points",), (DARK,), (1.0,), step=True),
+    _s(RATE_PREDICTED, ("predicted",), (GREEN,), (2.0,)),
+    _s(RATE_OBSERVED, ("observed",), (BLUE,), (1.5,)),
     _s("/switch/residual", ("residual",), (BLUE,)),
     _s("/switch/thresholds", ("eps_tol", "eps_back"), (GREEN, RED), (1.0, 1.0)),
     _s("/mpc/qp_us", ("qp_us",), (GRAY,), (1.0,)),
@@ -165,6 +192,16 @@ PLAN_LABELS = ("φ plan (deg)", "p plan (deg/s)", "ν_avail plan (deg)")
 GUIDE_COLORS: tuple[Color, ...] = (DARK, RED, RED)
 GUIDE_LABELS = ("r (deg)", "+p_max (deg/s)", "-p_max (deg/s)")
 
+#: Class ids of the ``/learning/stack`` points: (id, label, colour, radius in UI points).
+STACK_STORED, STACK_NEWEST, STACK_NEWEST_REPLACING = 0, 1, 2
+STACK_CLASSES: tuple[tuple[int, str, Color, float], ...] = (
+    (STACK_STORED, "stored point", BLUE, 4.0),
+    (STACK_NEWEST, "newest point (appended)", ORANGE, 7.0),
+    (STACK_NEWEST_REPLACING, "newest point (replaced an older one)", RED, 7.0),
+)
+REPLACED_LABEL = "last replaced (removed)"
+REPLACED_COLOR, REPLACED_RADIUS = GRAY, 6.0
+
 
 @functools.cache
 def static_styling() -> tuple[tuple[str, Any], ...]:
@@ -175,6 +212,15 @@ def static_styling() -> tuple[tuple[str, Any], ...]:
         colors=list(PLAN_COLORS), labels=list(PLAN_LABELS), radii=radius, show_labels=True)))
     items.append((PLAN_GUIDES, rr.LineStrips2D.from_fields(
         colors=list(GUIDE_COLORS), labels=list(GUIDE_LABELS), radii=rr.Radius.ui_points(0.75),
+        show_labels=False)))
+    items.append((STACK, rr.AnnotationContext(
+        [rr.AnnotationInfo(id=i, label=label, color=color)
+         for i, label, color, _ in STACK_CLASSES])))
+    items.append((STACK_REPLACED, rr.Points2D.from_fields(
+        colors=[REPLACED_COLOR], radii=rr.Radius.ui_points(REPLACED_RADIUS),
+        labels=[REPLACED_LABEL], show_labels=True)))
+    items.append((STACK_BOUNDS, rr.LineStrips2D.from_fields(
+        colors=[RED, RED], labels=["+p_max", "-p_max"], radii=rr.Radius.ui_points(0.75),
         show_labels=False)))
     return tuple(items)
 
@@ -193,13 +239,15 @@ def _plot(name: str, *paths: str, legend: bool = True) -> rrb.TimeSeriesView:
         plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=legend))
 
 
-def blueprint(horizon_s: float = 1.5) -> rrb.Blueprint:
+def blueprint(horizon_s: float = 1.5, p_max: float = 80.0) -> rrb.Blueprint:
     """The default layout: the loop on the left, learning, switch, plan and events on the right.
 
     Parameters
     ----------
     horizon_s
         MPC prediction horizon (N_p · Δt_MPC), s; sets the plan view's x range.
+    p_max
+        Roll-rate bound, deg/s; sets the stack view's y range.
     """
     x_end = horizon_s * PLAN_X_PER_S
     plan = rrb.Spatial2DView(
@@ -207,6 +255,12 @@ def blueprint(horizon_s: float = 1.5) -> rrb.Blueprint:
         contents=["$origin/**"],
         visual_bounds=rrb.VisualBounds2D(x_range=[-0.05 * x_end, 1.05 * x_end],
                                          y_range=[-100.0, 100.0]))
+    y_end = 1.25 * abs(p_max)
+    stack = rrb.Spatial2DView(
+        name="History stack: φ (deg) →, p (deg/s) ↑; blue stored, orange/red newest (red: it "
+             "replaced one), gray the last replaced, red ±p_max",
+        origin=STACK, contents=["$origin/**"],
+        visual_bounds=rrb.VisualBounds2D(x_range=[-90.0, 90.0], y_range=[-y_end, y_end]))
     left = rrb.Vertical(
         _plot("Roll angle φ, φ_rm, r (deg)", "/roll/angle"),
         _plot("Roll rate p, p_rm and ±p_max (deg/s)", "/roll/rate", "/roll/rate_limits"),
@@ -216,12 +270,14 @@ def blueprint(horizon_s: float = 1.5) -> rrb.Blueprint:
     )
     right = rrb.Vertical(
         _plot("History stack: σ_min(Z), rank", "/learning/sigma_min", "/learning/rank"),
+        _plot("Convergence rate (1/s): predicted Γ λ_min(Σφφᵀ)/p, observed −d/dt ln‖W − W*‖",
+              RATE_PREDICTED, RATE_OBSERVED),
         _plot("Switch residual and ε_tol, ε_back (rad/s²)", "/switch/residual",
               "/switch/thresholds"),
         _plot("Mode (0 adaptive, 1 MPC)", "/mode", legend=False),
-        plan,
+        rrb.Horizontal(plan, stack),
         rrb.TextLogView(name="Events", origin=EVENTS),
-        row_shares=[1.0, 1.0, 0.6, 1.4, 1.4],
+        row_shares=[1.0, 1.0, 1.0, 0.5, 1.6, 1.2],
     )
     return rrb.Blueprint(
         rrb.Horizontal(left, right, column_shares=[3.0, 2.0]),

@@ -21,6 +21,10 @@ from .layout import (
     PLAN_SERIES,
     PLAN_X_PER_S,
     PLAN_Y_SIGN,
+    STACK,
+    STACK_NEWEST,
+    STACK_NEWEST_REPLACING,
+    STACK_Y_SIGN,
     TIMELINE_STEP,
     TIMELINE_TIME,
 )
@@ -58,6 +62,30 @@ class LoggedPlan:
     step: int
     t_ahead: np.ndarray
     values: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True, slots=True)
+class LoggedStack:
+    """One ``/learning/stack`` row (or ``/learning/stack/replaced``, without classes): the
+    points in user units, φ deg and p deg/s, and their class ids
+    (:data:`~.layout.STACK_CLASSES`)."""
+
+    t: float
+    step: int
+    phi: np.ndarray
+    p: np.ndarray
+    classes: np.ndarray
+
+    @property
+    def newest(self) -> int:
+        """Index of the point marked newest, −1 if none."""
+        hits = np.flatnonzero(np.isin(self.classes, (STACK_NEWEST, STACK_NEWEST_REPLACING)))
+        return int(hits[0]) if len(hits) else -1
+
+    @property
+    def replaced(self) -> bool:
+        """The newest point replaced an older one."""
+        return bool(np.any(self.classes == STACK_NEWEST_REPLACING))
 
 
 @dataclass(slots=True)
@@ -106,6 +134,20 @@ class LoadedRecording:
             values = {n: s[:, 1] * PLAN_Y_SIGN for n, s in zip(names, strips, strict=False)}
             out.append(LoggedPlan(_seconds(r[TIMELINE_TIME]), int(r[TIMELINE_STEP]),
                                   strips[0][:, 0] / PLAN_X_PER_S, values))
+        return out
+
+
+    def stack_frames(self, entity: str = STACK) -> list[LoggedStack]:
+        """The ``rr.Points2D`` rows of a stack entity sorted by step, y sign undone (none for a
+        controller without a history stack)."""
+        if entity not in self.rows:
+            return []
+        out = []
+        for r in self._sorted(entity):
+            pts = np.asarray(r.get("Points2D:positions") or [], dtype=np.float64).reshape(-1, 2)
+            classes = np.asarray(r.get("Points2D:class_ids") or [], dtype=np.int64)
+            out.append(LoggedStack(_seconds(r[TIMELINE_TIME]), int(r[TIMELINE_STEP]),
+                                   pts[:, 0], pts[:, 1] * STACK_Y_SIGN, classes))
         return out
 
 

@@ -20,7 +20,7 @@ import rerun as rr
 
 from ..atomic import resolve
 from ..core.records import Event, StepRecord
-from .batch import SampleBuffer, plan_chunks, scalar_chunks, send_batch, send_events
+from .batch import SampleBuffer, send_batch, send_events
 from .layout import (
     APPLICATION_ID,
     COMPARE,
@@ -29,6 +29,7 @@ from .layout import (
     params_document,
     static_styling,
 )
+from .learning import LearningLog
 from .streams import close_stream, open_stream
 
 #: Address the live stream binds; never anything else (docs/contracts.md).
@@ -193,6 +194,8 @@ class Recorder:
         self._external: set[Event] = set()
         self._compared: dict[str, list[StepRecord]] = {}   # compared runs' unsent samples
         self._compared_styled: set[str] = set()
+        self._learning = LearningLog(params)                # /learning/stack, /learning/rate
+        self._compared_learning: dict[str, LearningLog] = {}
         self._last: StepRecord | None = None   # the last sample logged
         self._last_flush = time.perf_counter()
         self._closed = False
@@ -229,7 +232,7 @@ class Recorder:
 
     def _blueprint(self) -> Any:
         p = self._params
-        return blueprint(p["mpc.horizon"] * p["mpc.dt"])
+        return blueprint(p["mpc.horizon"] * p["mpc.dt"], p["limits.p_max"])
 
     def _init_stream(self, stream: rr.RecordingStream) -> None:
         stream.send_recording_name(f"{self._params['name']} · run {self._run}")
@@ -363,12 +366,13 @@ class Recorder:
             for sink in self._sinks():
                 for path, archetype in static_styling():
                     sink.active.log(prefix + path, archetype, static=True)
-        chunks = scalar_chunks(records, self._thresholds, prefix)
-        chunks += plan_chunks([r for r in records if r.prediction is not None], prefix)
+        learning = self._compared_learning.get(controller)
+        if learning is None:
+            learning = self._compared_learning[controller] = LearningLog(self._params,
+                                                                         controller)
         events = [e for r in records for e in r.events]
-        for sink in self._sinks():
-            rr.send_chunks(chunks, recording=sink.active)
-            send_events(sink.active, events, prefix)
+        send_batch([s.active for s in self._sinks()], SampleBuffer(records, events),
+                   self._thresholds, learning, prefix)
 
     def log_comparison_table(self, lines: Iterable[str], t: float, step: int) -> None:
         """The comparison table's rows as ``/events`` at the end of the run (``t`` s,
@@ -414,6 +418,8 @@ class Recorder:
             self._flush_locked()
             self._params = params
             self._thresholds = _thresholds(params)
+            for learning in (self._learning, *self._compared_learning.values()):
+                learning.set_params(params)
 
     def new_run(self, params: Mapping[str, Any]) -> None:
         """Begin a new run (dashboard Reset or preset load): t restarts at 0.
@@ -431,6 +437,8 @@ class Recorder:
             self._run += 1
             self._run_id = uuid.uuid4().hex
             self._last = None
+            self._learning = LearningLog(params)
+            self._compared_learning.clear()
             self._external.clear()
             if self._live is not None:
                 self._next_live_run()
@@ -469,6 +477,8 @@ class Recorder:
             if sink.announced:
                 continue
             sink.announced = True
+            if step != 0:   # a file started mid-run: the stack as it is now
+                self._learning.send_snapshot(sink.active, step, t)
             if not self._announce or (step == 0 and loaded):
                 continue
             if step == 0:
@@ -489,7 +499,7 @@ class Recorder:
         buf = self._buf.take()
         if buf.records:
             self._opening_events(buf)
-        send_batch([s.active for s in self._sinks()], buf, self._thresholds)
+        send_batch([s.active for s in self._sinks()], buf, self._thresholds, self._learning)
 
     def flush(self) -> None:
         """Send everything buffered now (e.g. when the dashboard pauses)."""
