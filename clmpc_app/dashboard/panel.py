@@ -1,13 +1,17 @@
-"""The top of the side panel: status line, transport, speed, presets, plant change,
-recording, messages and the event log (docs/contracts.md, "Dashboard").
+"""The top of the side panel: status line, learning summary, transport, speed, presets with
+the "modified" mark and Revert, plant change, recording, messages and the event log
+(docs/contracts.md, "Dashboard").
 
-Every callback only issues commands to the :class:`~clmpc_app.runner.Runner`.
+Every callback only issues commands to the :class:`~clmpc_app.runner.Runner` (through the
+:class:`~clmpc_app.dashboard.session.Session` for whole parameter sets, reverts and the
+plant change). The displays are refreshed on the dashboard's UI thread (:meth:`Panel.update`).
 """
 
 from __future__ import annotations
 
 import html
 import math
+import re
 import threading
 import time
 import warnings
@@ -21,9 +25,17 @@ import viser
 from .. import presets
 from ..core.params import ParamError
 from ..core.records import MODE_NAMES, Event
-from ..runner import SPEED_FASTEST, Runner, Snapshot
+from ..runner import SEEK_KINDS, SPEED_FASTEST, Runner, Snapshot
 from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
-from .session import DEFAULT_RECORDINGS, Session, recording_target
+from .session import (
+    DEFAULT_RECORDINGS,
+    Session,
+    change_text,
+    number,
+    plant_change_text,
+    recording_target,
+)
+from .summary import LearningSummary
 
 CURRENT = "(current)"
 _MODE_COLORS = {0: "#1c7ed6", 1: "#e8590c"}
@@ -33,6 +45,15 @@ _TOASTS = {
     "plant_change": ("Plant change", "grape"),
 }
 _LEVEL_COLORS = {"ERROR": "#c92a2a", "WARN": "#e67700", "INFO": "#495057"}
+#: What "Run to next event" stops at, in words (the runner's ``SEEK_KINDS``).
+SEEK_WORDS = {"switch_to_mpc": "switch to MPC", "switch_back": "switch back to adaptive",
+              "full_rank": "full rank of the history stack"}
+#: The info line while no browser is connected yet (``clmpc serve``).
+WAITING = "waiting for a browser: the run starts when the first browser connects"
+#: Diff lines shown under the Preset dropdown (the rest are counted).
+MAX_DIFF_LINES = 8
+NONE_MODIFIED = "(none)"
+_W_CHANGE = re.compile(r"^plant\.W: \[([^\]]*)\] -> \[([^\]]*)\](.*)$")
 
 
 def ignore_departed_client_warnings() -> None:
@@ -84,17 +105,68 @@ def mode_badge(mode: int) -> str:
             f'border-radius:4px;padding:2px 8px;font-weight:600">● {name}</span></div>')
 
 
-def info_text(snap: Snapshot) -> str:
-    """Play state, speed and the values waiting for Reset."""
-    state = "playing" if snap.playing else ("finished" if snap.finished else "paused")
-    line = f"{state} at {speed_label(snap.speed)}"
-    if snap.playing:
-        line += f" (measured {snap.measured_speed:.2f}× real time)"
-    if snap.finished and not snap.playing:
-        line += " · end of the run: Play restarts at t = 0"
+def info_text(snap: Snapshot, waiting: bool = False, plant: str = "") -> str:
+    """Play state, speed, the values waiting for Reset and what Reset does to W*.
+
+    Parameters
+    ----------
+    waiting
+        No browser has connected yet (``clmpc serve`` starts the run on the first one).
+    plant
+        What the next Reset does to a changed W*, e.g. ``"Reset restores W*"`` ("" if W* is
+        the preset's).
+    """
+    if waiting:
+        line = WAITING
+    elif snap.seeking:
+        line = "seeking the next event… (" + ", ".join(SEEK_WORDS[k] for k in SEEK_KINDS) + ")"
+    else:
+        state = "playing" if snap.playing else ("finished" if snap.finished else "paused")
+        line = f"{state} at {speed_label(snap.speed)}"
+        if snap.playing:
+            line += f" (measured {snap.measured_speed:.2f}× real time)"
+        if snap.finished and not snap.playing:
+            line += " · end of the run: Play restarts at t = 0"
     if snap.pending:
         line += " · on Reset: " + ", ".join(snap.pending)
+    if plant:
+        line += f" · {plant}"
     return line
+
+
+def event_text(event: Event) -> str:
+    """The text an event is listed with: a change of W* names the elements that changed
+    (``"plant.W: W*₀ 0.8 → −0.8 (plant change)"``), not two raw 6-vectors."""
+    if event.kind != "plant_change":
+        return event.text
+    match = _W_CHANGE.match(event.text)
+    if match is None:
+        return event.text
+    try:
+        old, new = (tuple(float(x) for x in g.split(",")) for g in match.group(1, 2))
+    except ValueError:
+        return event.text
+    if len(old) != len(new):
+        return event.text
+    return f"plant.W: {plant_change_text(old, new)}{match.group(3)}"
+
+
+def modified_html(preset: str, changes: dict[str, tuple[Any, Any]]) -> str:
+    """The mark under the Preset dropdown: ``"paper · modified: 2"`` and the diff lines."""
+    name = html.escape(preset)
+    if not changes:
+        return (f'<div style="font-size:0.85em;color:{_LEVEL_COLORS["INFO"]}">'
+                f'<b>{name}</b> · as loaded</div>')
+    lines = [change_text(k, old, new) for k, (old, new) in changes.items()]
+    shown = lines[:MAX_DIFF_LINES]
+    if len(lines) > MAX_DIFF_LINES:
+        shown.append(f"… and {len(lines) - MAX_DIFF_LINES} more")
+    diff = "<br>".join(html.escape(line) for line in shown)
+    return (f'<div style="font-size:0.85em"><b>{name}</b> · '
+            f'<span style="color:{_LEVEL_COLORS["WARN"]};font-weight:600">modified: '
+            f'{len(lines)}</span></div>'
+            f'<div style="font-size:0.8em;color:{_LEVEL_COLORS["WARN"]};'
+            f'padding:0 0 4px 0">{diff}</div>')
 
 
 def unused_path(path: Path) -> Path:
@@ -150,27 +222,53 @@ class Panel:
         self.status = gui.add_markdown(status_text(snap))
         self.mode = gui.add_html(mode_badge(snap.mode))
         self.info = gui.add_markdown(info_text(snap))
+        self.summary = LearningSummary(runner.params)
+        self.learning = gui.add_markdown(self.summary.text())
         self.message = gui.add_html("")
+        self._waiting = False
         self._shown: dict[str, Any] = {"status": status_text(snap), "mode": snap.mode,
                                        "info": info_text(snap), "playing": snap.playing,
-                                       "error": None, "finished": snap.finished}
+                                       "error": None, "finished": snap.finished,
+                                       "learning": self.learning.content,
+                                       "base": None, "params": None, "modified": ()}
         self.play = gui.add_button("Pause" if snap.playing else "Play",
-                                   hint="Play or pause the simulation (shared by all viewers).")
+                                   hint="Play or pause the simulation (shared by all viewers). "
+                                   "At the end of a run Play restarts at t = 0.")
         self.step = gui.add_button("Step", hint="Pause and advance one sample (Δt).")
+        seek = ", ".join(SEEK_WORDS[k] for k in SEEK_KINDS)
+        self.to_event = gui.add_button(
+            "Run to next event", hint=f"Advance as fast as possible and pause right after the "
+            f"next {seek}.")
         self.step_mpc = gui.add_button("Step Δt_MPC", hint="Pause and advance one MPC interval.")
-        self.reset = gui.add_button("Reset", hint="Restart at t = 0 with the current values "
-                                    "(applies the values marked 'on Reset').")
+        self.reset = gui.add_button(
+            "Reset", hint="Restart at t = 0 with the current values (applies the values "
+            "marked 'on Reset'). Reset restores the preset's W* after a plant change unless "
+            "'Keep plant change on Reset' is checked.")
         self.speed = gui.add_dropdown("Speed", options=SPEED_OPTIONS,
                                       initial_value=speed_label(snap.speed),
                                       hint="Simulated seconds per wall-clock second.")
         self.preset = gui.add_dropdown("Preset", options=self._preset_options(snap.preset),
                                        initial_value=self._preset_value(snap.preset),
                                        hint="Load a built-in or saved preset (restarts at t = 0).")
+        self.modified_mark = gui.add_html(modified_html(session.base["name"], {}))
+        self.revert_key = gui.add_dropdown(
+            "Modified", options=(NONE_MODIFIED,), initial_value=NONE_MODIFIED, visible=False,
+            hint="A value that differs from the loaded preset; Revert sets it back.")
+        self.revert_one = gui.add_button(
+            "Revert", visible=False, hint="Set the chosen value back to the preset's (a value "
+            "marked 'on Reset' is applied on Reset).")
+        self.revert_all = gui.add_button(
+            "Revert all", visible=False, hint="Set every modified value back to the preset's.")
         with gui.add_folder("Plant change"):
             self.perturb = gui.add_button(
-                "Plant change (−W*₀)", hint="Flip the sign of the true constant term W*₀ while "
-                "running: the residual jumps and the supervisor switches back to adaptive.")
+                "Plant change (−W*₀)", hint="Set the true constant term W*₀ to minus the "
+                "preset's while running: the residual jumps and the supervisor switches back "
+                "to adaptive. Pressing it again changes nothing more.")
             self.restore = gui.add_button("Restore W*", hint="Set W* back to the preset's.")
+            self.keep_plant = gui.add_checkbox(
+                "Keep plant change on Reset", initial_value=session.keep_plant_change,
+                hint="Unchecked: Reset (and Play after the end) restores the preset's W*. "
+                     "Checked: the next run keeps the changed W*.")
         with gui.add_folder("Save & record", expand_by_default=False):
             self.save_name = gui.add_text("Preset name", initial_value="",
                                           hint="Letters, digits, '-' or '_'; not a built-in.")
@@ -195,17 +293,37 @@ class Panel:
         self._detach: Callable[[], None] | None = None
         self._record_lock = threading.RLock()
         self._last_toast: dict[str, float] = {}
+        self._display_lock = threading.Lock()
+        self._unsubscribe = (
+            runner.records.subscribe(self.summary.push),
+            runner.rebuilds.subscribe(lambda rebuilt: self.summary.clear(rebuilt.params)),
+            runner.param_changes.subscribe(lambda change: self.summary.set_thresholds(
+                change.params)),
+        )
         self._wire()
+
+    def close(self) -> None:
+        """Stop following the run (the dashboard is stopping)."""
+        for unsubscribe in self._unsubscribe:
+            unsubscribe()
+        self._unsubscribe = ()
 
     # ------------------------------------------------------------------ callbacks
     def _wire(self) -> None:
         r = self.runner
         self.play.on_click(lambda e: self.toggle_play(e.client))
         self.step.on_click(lambda e: r.step())
+        self.to_event.on_click(lambda e: self.run_to_event(e.client))
         self.step_mpc.on_click(lambda e: r.step_mpc_interval())
         self.reset.on_click(lambda e: self.reset_run())
         self.perturb.on_click(lambda e: self.perturb_plant(e.client))
         self.restore.on_click(lambda e: self.restore_plant(e.client))
+        self.revert_one.on_click(lambda e: self.revert(self.revert_key.value, e.client))
+        self.revert_all.on_click(lambda e: self.revert(None, e.client))
+
+        @self.keep_plant.on_update
+        def _(event: viser.GuiEvent) -> None:
+            self.session.keep_plant_change = bool(self.keep_plant.value)
         self.save.on_click(lambda e: self.save_preset(self.save_name.value.strip(), e.client))
 
         @self.speed.on_update
@@ -224,35 +342,122 @@ class Panel:
                 self.follow_toggle(event.client)
 
     def toggle_play(self, client: viser.ClientHandle | None = None) -> bool:
-        """The Play/Pause button: toggle the play state; return it."""
+        """The Play/Pause button: toggle the play state; return it.
+
+        Play at the end of a run restarts it at t = 0 (a new run: a plant change is undone
+        as on Reset) and says so in every browser.
+        """
+        snap = self.runner.snapshot()
+        restart = snap.finished and not snap.playing and snap.error is None
+        undone = self.session.prepare_new_run() if restart else None
         playing = self.runner.toggle()
         if not playing and self.runner.error:
             self.show_message("refused", "the run is paused by an error; press Reset", client)
         self.play.label = "Pause" if playing else "Play"
+        if restart and playing:
+            self._say_undone(undone, "Play")
+            self.notify_all("Restarted at t = 0", "The run had ended; Play started a new one "
+                            "at t = 0.", "blue")
         return playing
 
+    def run_to_event(self, client: viser.ClientHandle | None = None) -> bool:
+        """The Run-to-next-event button; False if the run cannot advance (Reset first)."""
+        if not self.runner.run_to_event():
+            self.show_message("refused", "the run has ended or is paused by an error: press "
+                              "Reset (or Play, which restarts a finished run)", client)
+            return False
+        return True
+
     def reset_run(self) -> None:
-        """The Reset button: restart at t = 0 and clear the message line."""
+        """The Reset button: restart at t = 0 and clear the message line.
+
+        Unless "Keep plant change on Reset" is checked, a changed W* goes back to the
+        preset's first (the plant change belongs to the run it was made in).
+        """
+        undone = self.session.prepare_new_run()
         self.runner.reset()
         self.message.content = ""
+        self._say_undone(undone, "Reset")
+
+    def _say_undone(self, undone: tuple[float, ...] | None, what: str) -> None:
+        if undone is None:
+            return
+        text = plant_change_text(undone, tuple(self.session.base["plant.W"]))
+        self.runner.note(f"{what} restored the preset's W* ({text})", "info")
+        self.show_message("info", f"{what} restored the preset's W* ({text}); check 'Keep "
+                          "plant change on Reset' to keep a plant change", None)
 
     def perturb_plant(self, client: viser.ClientHandle | None = None) -> bool:
-        """The plant-change button (flip W*₀); False if refused."""
+        """The plant-change button: W*₀ = −(the preset's W*₀); True if W* changed.
+
+        Pressed again it changes nothing ("already changed"); Restore W* undoes it.
+        """
+        session = self.session
+        current = tuple(self.runner.params["plant.W"])
+        target = session.plant_change_target()
+        if current[0] == target[0]:
+            self.show_message("info", f"already changed: W*₀ is {number(current[0])}, minus "
+                              f"the preset's {number(session.base['plant.W'][0])} (Restore "
+                              "W* undoes it)", client)
+            return False
         try:
-            self.session.perturb_plant()
+            session.perturb_plant(target)
         except ParamError as exc:
             self.show_message("refused", f"refused: {exc}", client)
             return False
+        self.show_message("info", f"plant change: {plant_change_text(current, target)}",
+                          client)
         return True
 
     def restore_plant(self, client: viser.ClientHandle | None = None) -> bool:
-        """The Restore W* button; False if refused."""
+        """The Restore W* button: W* = the preset's; True if W* changed."""
+        session = self.session
+        base = tuple(session.base["plant.W"])
+        current = tuple(self.runner.params["plant.W"])
+        if current == base and tuple(self.runner.sim_params["plant.W"]) == base:
+            self.show_message("info", "W* is the preset's already", client)
+            return False
         try:
-            self.session.restore_plant()
+            session.restore_plant()
         except ParamError as exc:
             self.show_message("refused", f"refused: {exc}", client)
             return False
+        self.show_message("info", f"W* restored: {plant_change_text(current, base)}", client)
         return True
+
+    def revert(self, key: str | None, client: viser.ClientHandle | None = None) -> bool:
+        """Revert ``key`` (None: every modified value) to the preset's; False if refused.
+
+        Live values apply at the next step, rebuild-only ones on Reset (the info line lists
+        them), as for any change.
+        """
+        changes = self.session.modified()
+        if key is not None and key not in changes:
+            self.show_message("refused", f"{key} is not modified" if key != NONE_MODIFIED
+                              else "nothing is modified", client)
+            return False
+        if not changes:
+            self.show_message("info", "nothing to revert: every value is the preset's", client)
+            return False
+        keys = tuple(changes) if key is None else (key,)
+        try:
+            result = self.session.revert(keys)
+        except ParamError as exc:
+            self.show_message("refused", f"refused: {exc}; revert the other value first, or "
+                              "Revert all", client)
+            return False
+        done = ", ".join(change_text(k, *reversed(changes[k])) for k in keys)
+        later = f"; on Reset: {', '.join(result.on_reset)}" if result.on_reset else ""
+        self.show_message("on_reset" if result.on_reset else "info",
+                          f"reverted {done}{later}", client)
+        self.refresh_modified()
+        return True
+
+    def set_waiting(self, flag: bool) -> None:
+        """Say in the info line that the run waits for the first browser (``clmpc serve``)."""
+        self._waiting = bool(flag)
+        info = info_text(self.runner.snapshot(), self._waiting, self.plant_note())
+        self.info.content = self._shown["info"] = info
 
     def load_preset(self, name: str, client: viser.ClientHandle | None = None) -> bool:
         """Load the listed preset ``name`` (the Preset dropdown); False if refused."""
@@ -264,6 +469,7 @@ class Panel:
             return False
         self.message.content = ""
         self.notify_all(f"Preset '{name}' loaded", "Restarted at t = 0.", "blue")
+        self.refresh_modified()
         return True
 
     def save_preset(self, name: str, client: viser.ClientHandle | None = None) -> Path | None:
@@ -276,6 +482,7 @@ class Panel:
         self.preset.options = self._preset_options(name)
         self.preset.value = name
         self.show_message("info", f"saved preset '{name}' to {path}", client)
+        self.refresh_modified()
         return path
 
     # ------------------------------------------------------------------ recording
@@ -400,11 +607,11 @@ class Panel:
         log.appendleft(event)
         toast = _TOASTS.get(event.kind)
         if toast is not None:
-            self.notify_all(toast[0], f"t = {event.t:.2f} s: {event.text}", toast[1])
+            self.notify_all(toast[0], f"t = {event.t:.2f} s: {event_text(event)}", toast[1])
         elif event.level == "ERROR":
             self.notify_all("Simulation paused", event.text, "red")
         self.events.content = "".join(
-            _colored(f"{e.t:.2f} s  {e.text}", _LEVEL_COLORS.get(e.level, "#495057"))
+            _colored(f"{e.t:.2f} s  {event_text(e)}", _LEVEL_COLORS.get(e.level, "#495057"))
             for e in log)
 
     def clear_events(self) -> None:
@@ -413,8 +620,16 @@ class Panel:
         self.events.content = _colored("switches, plant changes and parameter changes of "
                                        "this run appear here", _LEVEL_COLORS["INFO"])
 
+    def plant_note(self) -> str:
+        """What the next Reset does to a changed W* ("" if W* is the preset's)."""
+        if not self.session.plant_changed():
+            return ""
+        return ("Reset keeps the plant change" if self.session.keep_plant_change
+                else "Reset restores W*")
+
     def update(self, snap: Snapshot) -> None:
-        """Refresh the status line, mode badge and info line (UI thread)."""
+        """Refresh the status line, mode badge, learning summary, info line and the
+        "modified" mark (UI thread)."""
         shown = self._shown
         text = status_text(snap)
         if text != shown["status"]:
@@ -422,9 +637,13 @@ class Panel:
         if snap.mode != shown["mode"]:
             shown["mode"] = snap.mode
             self.mode.content = mode_badge(snap.mode)
-        info = info_text(snap)
+        info = info_text(snap, self._waiting, self.plant_note())
         if info != shown["info"]:
             self.info.content = shown["info"] = info
+        learning = self.summary.text()
+        if learning != shown["learning"]:
+            self.learning.content = shown["learning"] = learning
+        self.refresh_modified()
         if snap.playing != shown["playing"]:
             shown["playing"] = snap.playing
             self.play.label = "Pause" if snap.playing else "Play"
@@ -440,6 +659,35 @@ class Panel:
         label = speed_label(snap.speed)
         if self.speed.value != label:
             self.speed.value = label
+
+    def refresh_modified(self) -> None:
+        """Show how the accepted values differ from the loaded preset (the "modified" mark,
+        the Revert dropdown); only when either changed."""
+        with self._display_lock:
+            shown = self._shown
+            base, params = self.session.base, self.runner.params
+            if base is shown["base"] and params is shown["params"]:
+                return
+            shown["base"], shown["params"] = base, params
+            changes = self.session.modified()
+            self.modified_mark.content = modified_html(base["name"], changes)
+            keys = tuple(changes)
+            if keys == shown["modified"]:
+                return
+            shown["modified"] = keys
+            if keys:
+                chosen = self.revert_key.value
+                self.revert_key.options = keys
+                self.revert_key.value = chosen if chosen in keys else keys[0]
+            else:
+                self.revert_key.options = (NONE_MODIFIED,)
+                self.revert_key.value = NONE_MODIFIED
+            for handle in (self.revert_key, self.revert_one, self.revert_all):
+                handle.visible = bool(keys)
+
+    def modified_keys(self) -> tuple[str, ...]:
+        """The keys the Revert dropdown offers (empty when nothing is modified)."""
+        return tuple(self._shown["modified"])
 
     def sync_preset(self, name: str) -> None:
         """Show ``name`` in the Preset dropdown."""

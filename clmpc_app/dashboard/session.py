@@ -1,5 +1,5 @@
 """What the dashboard does with whole parameter sets and files: presets, the plant-change
-demo, saving, where recordings go.
+demo, saving, where recordings go, and what differs from the loaded preset.
 
 The :class:`~clmpc_app.runner.Runner` only knows parameters; this module knows where they
 come from and where files go. Every choice a browser makes is checked here, on the server,
@@ -11,12 +11,17 @@ into the recordings folder (:func:`recording_target`).
 
 from __future__ import annotations
 
+import math
 import re
+import threading
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 from .. import presets
-from ..core.params import ParamError, Params
-from ..runner import Runner
+from ..core.params import SPEC_BY_KEY, SPECS, ParamError, Params
+from ..runner import ParamsChanged, Runner, UpdateResult
+from .lesson_panel import SOURCE as LESSON_SOURCE
 
 #: A preset name: what the Preset dropdown lists and the save box accepts (whole string).
 PRESET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
@@ -65,23 +70,125 @@ def shorten(text: str, limit: int = 80) -> str:
     return shown if len(shown) <= limit else shown[:limit - 1] + "…"
 
 
+#: ``param_changes`` sources that load a whole parameter set (:meth:`Runner.load`): a preset,
+#: a sweep run, a lesson step that rebuilds. The loaded set becomes :attr:`Session.base`.
+LOAD_SOURCES = ("preset", "sweep", LESSON_SOURCE)
+#: Prefix of the sources of the live values a lesson step sets (``"lesson step 3"``): they
+#: belong to the lesson, so they move the base too.
+LESSON_STEP_PREFIX = f"{LESSON_SOURCE} step "
+#: Source of a revert to the loaded preset's value.
+REVERT_SOURCE = "revert"
+PLANT_CHANGE_SOURCE = "plant change"
+PLANT_RESTORED_SOURCE = "plant restored"
+#: Keys the "modified" diff ignores: a preset's name and description are not tuned.
+UNCOMPARED = frozenset(s.key for s in SPECS if s.kind == "text")
+#: Elements of a vector listed in a diff line before "…".
+MAX_ELEMENTS = 3
+_SUB = "₀₁₂₃₄₅₆₇₈₉"
+
+
+def number(x: Any) -> str:
+    """A number as the panel shows it: ``%g``, with a real minus sign (``−0.8``)."""
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        return str(x)
+    text = f"{x:g}"
+    return "−" + text[1:] if text.startswith("-") else text
+
+
+def modified(base: Mapping[str, Any], params: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """Keys whose value in ``params`` differs from ``base``: key -> (base value, value), in
+    the order of :data:`~clmpc_app.core.params.SPECS` (name and description ignored)."""
+    return {s.key: (base[s.key], params[s.key]) for s in SPECS
+            if s.key not in UNCOMPARED and not _same(base[s.key], params[s.key])}
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return bool(a == b)
+
+
+def change_text(key: str, old: Any, new: Any) -> str:
+    """One diff line: ``"limits.p_max 80 → 40"``, ``"plant.W[0] 0.8 → −0.8"``, …
+
+    A vector lists its changed elements (at most :data:`MAX_ELEMENTS`), a list of segments
+    or plant changes its lengths.
+    """
+    kind = SPEC_BY_KEY[key].kind
+    if kind == "vector":
+        parts = [f"[{i}] {number(a)} → {number(b)}"
+                 for i, (a, b) in enumerate(zip(old, new, strict=True)) if a != b]
+        if len(parts) == 1:
+            return key + parts[0]
+        more = f", … ({len(parts)} of {len(new)} elements)" if len(parts) > MAX_ELEMENTS else ""
+        return f"{key}: " + ", ".join(parts[:MAX_ELEMENTS]) + more
+    if kind in ("segments", "changes"):
+        what = "segments" if kind == "segments" else "plant changes"
+        if len(old) != len(new):
+            return f"{key} {len(old)} → {len(new)} {what}"
+        return f"{key}: {len(new)} {what}, edited"
+    return f"{key} {number(old)} → {number(new)}"
+
+
+def plant_change_text(old: tuple[float, ...], new: tuple[float, ...]) -> str:
+    """The elements of W* that changed: ``"W*₀ 0.8 → −0.8"`` (``"W* unchanged"`` if none)."""
+    parts = [f"W*{_SUB[i] if i < len(_SUB) else i} {number(a)} → {number(b)}"
+             for i, (a, b) in enumerate(zip(old, new, strict=True)) if a != b]
+    return ", ".join(parts) if parts else "W* unchanged"
+
+
 class Session:
-    """Preset loading, the plant-change demo and preset saving for one runner.
+    """Preset loading, the plant-change demo, reverts and preset saving for one runner.
+
+    :attr:`base` is the parameter set as last loaded (a preset, a sweep run, a lesson step),
+    the reference of the panel's "modified" mark and of Revert: it follows every whole load
+    that comes through the runner's ``param_changes`` topic with a source in
+    :data:`LOAD_SOURCES` (or a lesson step's), and :meth:`load_params` for any other loader.
 
     Parameters
     ----------
     runner
         Receives the parameter sets.
+
+    Attributes
+    ----------
+    keep_plant_change
+        False (default): a new run (Reset, Play after the end) starts with the base's W*,
+        undoing a plant change; True: it keeps the changed W*.
     """
 
     def __init__(self, runner: Runner) -> None:
         self.runner = runner
-        self._base = runner.params
+        self.keep_plant_change = False
+        self._lock = threading.Lock()
+        self._base = self._accepted = runner.params
+        self._unsubscribe: Callable[[], None] | None = runner.param_changes.subscribe(
+            self._follow)
+
+    def close(self) -> None:
+        """Stop following the runner's parameter changes."""
+        unsubscribe, self._unsubscribe = self._unsubscribe, None
+        if unsubscribe is not None:
+            unsubscribe()
 
     @property
     def base(self) -> Params:
-        """The parameters as loaded (the preset's own, before any live change)."""
+        """The parameters as loaded (the preset's own, before any change made since)."""
         return self._base
+
+    def _follow(self, change: ParamsChanged) -> None:
+        """A ``param_changes`` message (the publisher's thread): move the base on a load."""
+        params, source = change.params, change.source
+        with self._lock:
+            if source in LOAD_SOURCES:
+                self._base = params
+            elif source.startswith(LESSON_STEP_PREFIX):
+                moved = {k: v for k, v in params.items() if not _same(v, self._accepted[k])}
+                try:
+                    self._base = self._base.replace(moved)
+                except ParamError:
+                    self._base = params
+            self._accepted = params
 
     @staticmethod
     def preset_names() -> tuple[str, ...]:
@@ -101,19 +208,68 @@ class Session:
         if not isinstance(name, str) or name not in self.preset_names():
             raise ParamError(f"{shorten(str(name))} is not one of the listed presets")
         params = presets.load(name)
-        self._base = params
-        self.runner.load(params, reason=f"preset '{params['name']}' loaded")
+        self.load_params(params, f"preset '{params['name']}' loaded")
         return params
 
+    def load_params(self, params: Params, reason: str, source: str = "preset") -> None:
+        """Load the whole set ``params`` (rebuild at t = 0) and make it the base.
+
+        For loaders whose ``source`` is not one of :data:`LOAD_SOURCES`; ``reason`` starts
+        the first event of the new run (:meth:`Runner.load`).
+        """
+        with self._lock:
+            self._base = params
+        self.runner.load(params, reason=reason, source=source)
+
+    # ------------------------------------------------------------------ modified values
+    def modified(self) -> dict[str, tuple[Any, Any]]:
+        """The accepted values that differ from :attr:`base`: key -> (base value, value)."""
+        return modified(self._base, self.runner.params)
+
+    def revert(self, keys: tuple[str, ...] | None = None) -> UpdateResult:
+        """Set ``keys`` (default: every modified key) back to the base's values.
+
+        Goes through :meth:`Runner.set_params` (source :data:`REVERT_SOURCE`): live values
+        at the next step, rebuild-only ones on Reset.
+
+        Raises
+        ------
+        ParamError
+            If a key is not modified, or its base value conflicts with another accepted
+            value (revert that one first, or revert all).
+        """
+        changed = self.modified()
+        keys = tuple(changed) if keys is None else keys
+        for key in keys:
+            if key not in changed:
+                raise ParamError(f"{shorten(str(key))} is not modified: it has the value of "
+                                 f"preset '{self._base['name']}'")
+        base = self._base
+        return self.runner.set_params({k: base[k] for k in keys}, REVERT_SOURCE)
+
+    # ------------------------------------------------------------------ plant change
+    def plant_change_target(self) -> tuple[float, ...]:
+        """W* of the one-click plant change: the running W* with W*₀ = −(the base's W*₀)
+        (0.8 if the base's is 0)."""
+        w = list(self.runner.sim_params["plant.W"])
+        w0 = float(self._base["plant.W"][0])
+        w[0] = -w0 if w0 != 0.0 else 0.8
+        return tuple(w)
+
+    def plant_changed(self) -> bool:
+        """True if the accepted W* differs from the base's."""
+        return not _same(self.runner.params["plant.W"], self._base["plant.W"])
+
     def perturb_plant(self, w: tuple[float, ...] | None = None,
-                      source: str = "plant change") -> tuple[float, ...]:
+                      source: str = PLANT_CHANGE_SOURCE) -> tuple[float, ...]:
         """Change the true weights W* while running; return the new W*.
 
         Parameters
         ----------
         w
-            New W*; by default the one-click demo: flip the sign of the constant term W*₀
-            (a trim change), which the switch test detects within a fraction of a second.
+            New W*; by default the one-click demo (:meth:`plant_change_target`): the base's
+            constant term W*₀ with its sign flipped (a trim change), which the switch test
+            detects within a fraction of a second. Doing it twice changes nothing more.
 
         Raises
         ------
@@ -121,18 +277,28 @@ class Session:
             If ``w`` is not a valid W*.
         """
         if w is None:
-            current = list(self.runner.sim_params["plant.W"])
-            current[0] = -current[0] if current[0] != 0.0 else 0.8
-            w = tuple(current)
+            w = self.plant_change_target()
         self.runner.set_params({"plant.W": tuple(w)}, source)
         return tuple(w)
 
     def restore_plant(self) -> tuple[float, ...]:
         """Set W* back to the value of the loaded preset."""
-        return self.perturb_plant(tuple(self._base["plant.W"]), source="plant restored")
+        return self.perturb_plant(tuple(self._base["plant.W"]), source=PLANT_RESTORED_SOURCE)
+
+    def prepare_new_run(self) -> tuple[float, ...] | None:
+        """Before a Reset or a restart: undo a plant change unless :attr:`keep_plant_change`.
+
+        Returns the W* that was undone, or None if nothing was.
+        """
+        if self.keep_plant_change or not self.plant_changed():
+            return None
+        changed = tuple(self.runner.params["plant.W"])
+        self.restore_plant()
+        return changed
 
     def save_preset(self, name: str) -> Path:
-        """Save the accepted parameters as user preset ``name``; return the file.
+        """Save the accepted parameters as user preset ``name``; return the file. The saved
+        set becomes the base (the panel shows it unmodified).
 
         Raises
         ------
@@ -144,4 +310,8 @@ class Session:
         if not isinstance(name, str) or not PRESET_NAME.fullmatch(name):
             raise ParamError(f"preset name {shorten(str(name))} is not allowed; use 1-64 "
                              "letters, digits, '-' or '_', starting with a letter or digit")
-        return presets.save_user(self.runner.params, name)
+        params = self.runner.params
+        path = presets.save_user(params, name)
+        with self._lock:
+            self._base = params.replace({"name": name})
+        return path
