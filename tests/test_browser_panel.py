@@ -118,7 +118,8 @@ def test_reset_undoes_the_plant_change(page: Any, served: tuple[Runner, Dashboar
     assert wait_for(lambda: float(w0.input_value()) == PAPER_W[0], 5.0), w0.input_value()
     page.get_by_text(re.compile(r"Reset restored the preset's W\* \(W\*₀ −0\.8 → 0\.8\)")
                      ).first.wait_for(timeout=5_000)
-    assert page.get_by_text(re.compile(r"Reset restores W\*")).count() == 0
+    assert wait_for(lambda: page.get_by_text(re.compile(r"Reset restores W\*")).count() == 0,
+                    5.0)  # the info line no longer warns
 
 
 def test_number_input_labels_point_at_their_inputs(page: Any) -> None:
