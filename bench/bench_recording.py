@@ -4,7 +4,10 @@ Runs, in one process, the simulation alone and the simulation with a :class:`Rec
 (file, and optionally the live gRPC stream with no viewer attached), a few times each, and
 prints a table: wall time of the loop, time spent in the recorder (opening, ``log`` calls
 and ``close``, measured directly; "fix" is opening + closing), the overhead ratio recorder /
-simulation, µs per sample of the ``log`` calls and the file size.
+simulation, µs per sample of the ``log`` calls and the file size. Then the share of the
+history-stack inspector (``/learning/rate`` and ``/learning/stack``, a
+:class:`~clmpc_app.recording.learning.LearningLog`): the batches' source matrices built with
+and without it, best of ``4 × repeats`` (CPU time, so that a busy machine blurs it less).
 
 Usage::
 
@@ -22,10 +25,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from clmpc_app import presets
-from clmpc_app.core.closed_loop import run
+from clmpc_app.core.closed_loop import Simulation, run
 from clmpc_app.core.params import Params
 from clmpc_app.core.records import StepRecord
 from clmpc_app.recording import Recorder
+from clmpc_app.recording.batch import source_matrix
+from clmpc_app.recording.learning import LearningLog
 
 TARGET = 0.15
 
@@ -89,6 +94,27 @@ def _row(name: str, runs: list[Sample]) -> str:
             f"{ratio:6.1%} | {(rec - fixed) / n * 1e6:6.2f} | {size_txt} |")
 
 
+def learning_share(params: Params, repeats: int, batch: int = 2000) -> tuple[float, float]:
+    """Best CPU time (s) of building a run's source matrices without and with the inspector."""
+    sim, records = Simulation(params), []
+    while not sim.done:
+        records.append(sim.step())
+    batches = [records[i:i + batch] for i in range(0, len(records), batch)]
+    thresholds = {"eps_tol": params["switch.eps_tol"], "eps_back": params["switch.eps_back"]}
+
+    def best(with_learning: bool) -> float:
+        times = []
+        for _ in range(repeats):
+            learning = LearningLog(params) if with_learning else None
+            t0 = time.process_time()
+            for b in batches:
+                source_matrix(b, thresholds, learning)
+            times.append(time.process_time() - t0)
+        return min(times)
+
+    return best(False), best(True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="paper")
@@ -124,6 +150,12 @@ def main() -> None:
     sim = statistics.median(s.sim_s for s in rec_file)
     print(f"\nloop with recording / loop alone: {loop_rec / sim_alone:.3f}; recorder time / "
           f"simulation time: {rec / sim:.1%} (target < {TARGET:.0%})")
+    without, with_ = learning_share(params, 4 * args.repeats)
+    sim_cpu = min(s.sim_s for s in plain)
+    print(f"history-stack inspector (rates, stack rows built, not sent): "
+          f"{(with_ - without) * 1e3:.1f} ms, "
+          f"{(with_ - without) / n * 1e6:.2f} µs per sample, {(with_ - without) / sim_cpu:.1%} "
+          f"of the fastest simulation alone ({sim_cpu:.3f} s wall)")
 
 
 if __name__ == "__main__":

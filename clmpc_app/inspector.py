@@ -103,11 +103,52 @@ class ObservedRate:
         pos = 0
         for b in sorted({*bad, *(int(i) for i in resets if 0 <= i < n)}):
             if pos < b:
-                out[pos:b] = self._fit(tt[pos:b].tolist(), y[pos:b].tolist())
+                out[pos:b] = self._fit_array(tt[pos:b], y[pos:b])
             self.reset()
             pos = b + 1 if not ok[b] else b
         if pos < n:
-            out[pos:] = self._fit(tt[pos:].tolist(), y[pos:].tolist())
+            out[pos:] = self._fit_array(tt[pos:], y[pos:])
+        return out
+
+    def _fit_array(self, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`_fit` on arrays, vectorized; equal to it up to rounding (~1e-13).
+
+        The window's sums are differences of cumulative sums taken in blocks: the window
+        that starts in block b (samples b·w … b·w + w − 1 of the window samples kept from
+        before followed by ``t``) is summed over that block and the next one, relative to the
+        block's first sample, so every sum stays as small as the running ones.
+        """
+        w, kept = self.window, len(self._t)
+        tt = np.concatenate((np.fromiter(self._t, np.float64, kept), t))
+        yy = np.concatenate((np.fromiter(self._y, np.float64, kept), y))
+        total = len(tt)
+        out = np.full(len(t), np.nan)
+        ends = np.arange(max(kept, w - 1), total)     # samples that close a full window
+        if ends.size:
+            starts = ends - (w - 1)
+            block = starts // w
+            idx = np.minimum(np.arange(block[-1] + 1)[:, None] * w + np.arange(2 * w),
+                             total - 1)
+            u = tt[idx] - tt[idx[:, :1]]
+            v = yy[idx] - yy[idx[:, :1]]
+            lo = starts - block * w
+            hi = lo + w
+
+            def window_sum(a: np.ndarray) -> np.ndarray:
+                c = np.cumsum(a, axis=1)
+                c = np.concatenate((np.zeros((len(c), 1)), c), axis=1)
+                return c[block, hi] - c[block, lo]
+
+            su, sv, suu, suv = (window_sum(a) for a in (u, v, u * u, u * v))
+            sxx = suu - su * su / w
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rate = -(suv - su * sv / w) / sxx
+            out[ends - kept] = np.where(sxx > 1e-12 * suu, rate, np.nan)
+        self._t.clear()
+        self._y.clear()
+        self._t.extend(tt[-w:].tolist())
+        self._y.extend(yy[-w:].tolist())
+        self._rebase()
         return out
 
     def _fit(self, t: list[float], y: list[float]) -> list[float]:
@@ -212,7 +253,8 @@ class RateTracker:
         return self.predicted, self.observed.push(rec.t, err)
 
     def push_many(self, records: Sequence[StepRecord], t: np.ndarray | None = None,
-                  w_err: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  w_err: np.ndarray | None = None, mode: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`push` for each of ``records``: predicted and observed rates (1/s), NaN
         where observed is None.
 
@@ -220,25 +262,28 @@ class RateTracker:
         ----------
         records
             Consecutive records.
-        t, w_err
-            Their times (s) and ‖W − W*‖ (:func:`weight_error`), if already at hand.
+        t, w_err, mode
+            Their times (s), ‖W − W*‖ (:func:`weight_error`) and modes, if already at hand.
         """
         n = len(records)
         if w_err is None:
             w_err = weight_error(np.array([r.W for r in records]).reshape(n, -1),
                                  np.array([r.W_true for r in records]).reshape(n, -1))
+        if mode is None:
+            mode = np.fromiter((r.mode for r in records), dtype=np.float64, count=n)
+        switched = np.flatnonzero(np.diff(mode, prepend=self._mode)).tolist()
+        marked = [i for i, r in enumerate(records) if r.stack is not None or r.events]
         predicted = np.empty(n)
         resets: list[int] = []
-        start, mode = 0, self._mode
-        for i, rec in enumerate(records):
-            if rec.stack is None and rec.mode == mode and not rec.events:
-                continue
+        start = 0
+        for i in sorted({*switched, *marked}):
+            rec = records[i]
             if rec.events and any(e.kind == "plant_change" for e in rec.events):
                 resets.append(i)
-            if rec.stack is not None or rec.mode != mode:
+            if rec.stack is not None or rec.mode != self._mode:
                 predicted[start:i] = self.predicted
                 self._update(rec)
-                start, mode = i, rec.mode
+                start = i
         predicted[start:] = self.predicted
         if t is None:
             t = np.fromiter((r.t for r in records), dtype=np.float64, count=n)

@@ -111,6 +111,8 @@ def test_observed_rate_stays_exact_over_long_runs():
 
 
 def test_push_many_equals_push_with_resets_and_bad_values():
+    """The vectorized batches (the recorder) against one sample at a time (the dashboard),
+    batches split mid-window, with resets and samples whose ln is undefined."""
     rng = np.random.default_rng(3)
     t = np.arange(2000) * 0.01
     err = np.exp(rng.normal(0.0, 1.0, 2000))
@@ -125,7 +127,8 @@ def test_push_many_equals_push_with_resets_and_bad_values():
         want.append(np.nan if r is None else r)
     got = np.concatenate([many.push_many(t[:900], err[:900], [300]),
                           many.push_many(t[900:], err[900:], [600, 601])])
-    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
     assert np.isnan(got[[50, 51, 52, 300, 700, 1500, 1538]]).all()
     assert np.isfinite(got[[49, 339, 1540]]).all()
 

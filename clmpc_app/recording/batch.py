@@ -84,7 +84,7 @@ SOURCE: tuple[str, ...] = (*COLUMNS, *_EXTRA, *DERIVED)
 _SOURCE_INDEX = {name: i for i, name in enumerate(SOURCE)}
 _ENTITY_COLUMNS = [np.array([_SOURCE_INDEX[n] for n in s.names]) for s in SERIES]
 _GET_EXTRA = attrgetter(*_EXTRA)
-_STEP, _T, _P_MAX = (_SOURCE_INDEX[k] for k in ("step", "t", "p_max"))
+_STEP, _T, _P_MAX, _MODE = (_SOURCE_INDEX[k] for k in ("step", "t", "p_max", "mode"))
 _W = np.array([_SOURCE_INDEX[f"W{i}"] for i in range(6)])
 _W_TRUE = np.array([_SOURCE_INDEX[f"Wtrue{i}"] for i in range(6)])
 _INDEX_FIELDS = [pa.field(TIMELINE_STEP, pa.int64()),
@@ -107,7 +107,7 @@ def source_matrix(records: Sequence[StepRecord], thresholds: Mapping[str, float]
         rates = np.full((n, 2), np.nan)
     else:
         rates = learning.rates(records, base[:, _T], weight_error(base[:, _W], base[:, _W_TRUE]),
-                               base[:, _P_MAX])
+                               base[:, _P_MAX], base[:, _MODE])
     derived = np.column_stack((-base[:, _P_MAX], np.full(n, thresholds["eps_tol"]),
                                np.full(n, thresholds["eps_back"]), rates))
     return np.hstack((base, derived))

@@ -48,9 +48,12 @@ class _Row:
     classes: np.ndarray | None = None
 
 
+_SIGNS = np.array([1.0, STACK_Y_SIGN])
+
+
 def _points(phi: Sequence[float], p: Sequence[float]) -> np.ndarray:
-    return np.column_stack((np.asarray(phi, dtype=np.float64),
-                            STACK_Y_SIGN * np.asarray(p, dtype=np.float64))).reshape(-1, 2)
+    """Stored states (φ deg, p deg/s) as (k, 2) view coordinates."""
+    return np.array((phi, p), dtype=np.float64).reshape(2, -1).T * _SIGNS
 
 
 def _bounds(p_max: float) -> np.ndarray:
@@ -85,7 +88,7 @@ class LearningLog:
         self.tracker.set_params(params)
 
     def rates(self, records: Sequence[StepRecord], t: np.ndarray, w_err: np.ndarray,
-              p_max: np.ndarray) -> np.ndarray:
+              p_max: np.ndarray, mode: np.ndarray) -> np.ndarray:
         """``(n, 2)``: predicted and observed rate (1/s) of each record; queues the stack rows
         of the batch (sent by :meth:`send`).
 
@@ -93,10 +96,10 @@ class LearningLog:
         ----------
         records
             The batch, in order.
-        t, w_err, p_max
-            Their times (s), ‖W − W*‖ and p_max (deg/s).
+        t, w_err, p_max, mode
+            Their times (s), ‖W − W*‖, p_max (deg/s) and modes.
         """
-        predicted, observed = self.tracker.push_many(records, t, w_err)
+        predicted, observed = self.tracker.push_many(records, t, w_err, mode)
         if self.has_stack:
             self._queue_stack(records)
             self._queue_bounds(records, p_max)
