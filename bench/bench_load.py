@@ -27,6 +27,7 @@ Afterwards a new client must still get the whole state and a live status line.
 Usage::
 
     python bench/bench_load.py [--seconds 60] [--clients 10] [--browsers 1] [--json FILE]
+                               [--compare clmrac,mrac,baseline]
     python bench/bench_load.py --resets 200 [--toggles 100] [--live]
 
 ``tests/test_load.py`` runs a shorter version of :func:`run_load` with assertions.
@@ -622,14 +623,16 @@ def _py_objects() -> int:
 
 
 def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: int = 0,
-             warmup: float = 5.0, notify_every: float = 0.5) -> LoadResult:
+             warmup: float = 5.0, notify_every: float = 0.5,
+             compare: tuple[str, ...] = ()) -> LoadResult:
     """Run the load described in the module docstring; return its figures.
 
     The clients first load the server for ``warmup`` seconds (one-time costs: viser's file
     cache, lazy imports, the allocator's high-water mark for as many connections as there are
     clients); "before" figures are taken after it, so that growth during the measured
     ``seconds`` means memory that is never given back. Nothing is asserted here;
-    ``tests/test_load.py`` and :func:`main` judge the result.
+    ``tests/test_load.py`` and :func:`main` judge the result. ``compare`` runs those
+    controllers in lockstep with the main run (the dashboard's Compare folder).
     """
     from clmpc_app import presets
     from clmpc_app.dashboard import Dashboard
@@ -644,7 +647,7 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
     bstats = [BrowserStats() for _ in range(browsers)]
     notified = 0
     with capture_faults() as faults:
-        runner = Runner(params, playing=True).start()
+        runner = Runner(params, playing=True, compared=compare).start()
         dash = Dashboard(runner, port=_free_port())
         ws_url = f"ws://127.0.0.1:{dash.port}"
         try:
@@ -964,6 +967,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="instead: press Reset N times on a recorded dashboard (run_resets)")
     ap.add_argument("--toggles", type=int, default=50, help="with --resets: Record toggles")
     ap.add_argument("--live", action="store_true", help="with --resets: also a gRPC stream")
+    ap.add_argument("--compare", default="",
+                    help="controllers compared in lockstep, e.g. clmrac,mrac,baseline")
     args = ap.parse_args(argv)
     if args.resets:
         resets = run_resets(args.resets, args.toggles, args.live)
@@ -979,8 +984,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.browsers and not os.path.exists(CHROMIUM):
         print(f"note: {CHROMIUM} not found, running without browsers", file=sys.stderr)
         args.browsers = 0
-    result = run_load(args.seconds, args.clients, args.browsers, args.seed)
-    print(f"clmpc dashboard load ({os.cpu_count()} CPUs, paper preset at 1×, 127.0.0.1)")
+    compare = tuple(c for c in args.compare.split(",") if c)
+    result = run_load(args.seconds, args.clients, args.browsers, args.seed, compare=compare)
+    also = f", compared with {', '.join(compare)}" if compare else ""
+    print(f"clmpc dashboard load ({os.cpu_count()} CPUs, paper preset at 1×{also}, 127.0.0.1)")
     print(table(result))
     for line in (result.exceptions + result.client_errors + result.browser_errors)[:20]:
         print(f"  {line}")
