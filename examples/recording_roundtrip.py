@@ -40,7 +40,8 @@ def main() -> None:
     rec = load_recording(path)
     print(f"entities with per-sample data: {len(rec.entities)}")
     for entity in sorted(rec.entities):
-        if entity.startswith("/events") or entity.startswith("/mpc/prediction"):
+        if entity.startswith(("/events", "/mpc/prediction", "/learning/stack/")) or \
+                entity == "/learning/stack":      # not scalars: text, line strips, points
             continue
         series = rec.scalars(entity)
         print(f"  {entity:24} {len(series.step):5} rows  series {', '.join(series.names)}")

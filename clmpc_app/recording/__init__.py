@@ -2,8 +2,9 @@
 
 Only this package imports rerun; it consumes the core's
 :class:`~clmpc_app.core.records.StepRecord` s. Contents of a recording (entities, series names,
-units, the MPC plan view): :mod:`clmpc_app.recording.layout`. Reading one back into numpy:
-:func:`load_recording`.
+units, the MPC plan view, the history-stack inspector): :mod:`clmpc_app.recording.layout`
+and :mod:`clmpc_app.recording.learning`. Reading one back into numpy: :func:`load_recording`
+(``.stack_frames()`` for the stack).
 
 API
 ---

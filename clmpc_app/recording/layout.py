@@ -6,36 +6,36 @@ drops a contracted one. Every per-sample entity is one multi-scalar ``rr.Scalars
 series are named (``rr.SeriesLines``, logged once as static) with the export column names,
 so a column of ``--export`` and a series of the recording correspond one to one.
 
-=========================  ====================================  ==========================
-entity                     series (names)                        unit
-=========================  ====================================  ==========================
-``/roll/angle``            phi, phi_rm, r                        deg
-``/roll/rate``             p, p_rm                               deg/s
-``/roll/rate_limits``      p_max, -p_max                         deg/s
-``/roll/measured``         phi_meas, p_meas                      deg, deg/s
-``/control/delta``         delta (applied)                       deg/s²
-``/control/delta_cmd``     delta_cmd (before saturation)         deg/s²
-``/control/delta_limits``  delta_min, delta_max                  deg/s²
-``/control/nu_ad``         nu_ad                                 deg/s²
-``/weights/W``             W0 … W5                               native
-``/weights/W_true``        Wtrue0 … Wtrue5 (W*)                  native
-``/mode``                  mode (0 adaptive, 1 MPC)              –
-``/learning/sigma_min``    sigma_min                             –
-``/learning/rank``         rank                                  –
-``/learning/stack_points`` stack_points                          –
-``/learning/rate/predicted`` predicted (Γ λ_min(Σφφᵀ)/p)         1/s
-``/learning/rate/observed`` observed (−d/dt ln‖W − W*‖, 1 s fit)   1/s
-``/switch/residual``       residual (window RMS)                 rad/s²
-``/switch/thresholds``     eps_tol, eps_back                     rad/s²
-``/mpc/qp_us``             qp_us (0 where no QP ran)             µs
-``/events``                rr.TextLog                            –
-``/mpc/prediction``        rr.LineStrips2D: φ, p, ν_avail plans  see below
-``/mpc/prediction/guides`` rr.LineStrips2D: r, ±p_max            see below
-``/learning/stack``        rr.Points2D: stored (φ, p)            deg, deg/s; see below
-``/learning/stack/replaced`` rr.Points2D: the last point replaced  deg, deg/s
-``/learning/stack/bounds`` rr.LineStrips2D: ±p_max               deg/s
-``/params``                rr.TextDocument (static): the preset  –
-=========================  ====================================  ==========================
+============================  ====================================  =====================
+entity                        series (names)                        unit
+============================  ====================================  =====================
+``/roll/angle``               phi, phi_rm, r                        deg
+``/roll/rate``                p, p_rm                               deg/s
+``/roll/rate_limits``         p_max, -p_max                         deg/s
+``/roll/measured``            phi_meas, p_meas                      deg, deg/s
+``/control/delta``            delta (applied)                       deg/s²
+``/control/delta_cmd``        delta_cmd (before saturation)         deg/s²
+``/control/delta_limits``     delta_min, delta_max                  deg/s²
+``/control/nu_ad``            nu_ad                                 deg/s²
+``/weights/W``                W0 … W5                               native
+``/weights/W_true``           Wtrue0 … Wtrue5 (W*)                  native
+``/mode``                     mode (0 adaptive, 1 MPC)              –
+``/learning/sigma_min``       sigma_min                             –
+``/learning/rank``            rank                                  –
+``/learning/stack_points``    stack_points                          –
+``/learning/rate/predicted``  predicted (Γ λ_min(Σφφᵀ)/p)           1/s
+``/learning/rate/observed``   observed (−d/dt ln‖W − W*‖, 1 s fit)  1/s
+``/switch/residual``          residual (window RMS)                 rad/s²
+``/switch/thresholds``        eps_tol, eps_back                     rad/s²
+``/mpc/qp_us``                qp_us (0 where no QP ran)             µs
+``/events``                   rr.TextLog                            –
+``/mpc/prediction``           rr.LineStrips2D: φ, p, ν_avail plans  see below
+``/mpc/prediction/guides``    rr.LineStrips2D: r, ±p_max            see below
+``/learning/stack``           rr.Points2D: stored (φ, p)            deg, deg/s; see below
+``/learning/stack/replaced``  rr.Points2D: the last point replaced  deg, deg/s
+``/learning/stack/bounds``    rr.LineStrips2D: ±p_max               deg/s
+``/params``                   rr.TextDocument (static): the preset  –
+============================  ====================================  =====================
 
 The MPC plan is drawn in a 2D view: x is the time ahead of the solve in hundredths of a
 second (:data:`PLAN_X_PER_S` units per second; the first point is the measured state at the
