@@ -142,7 +142,7 @@ class Dashboard:
                                      runner.params["sim.duration"])
             self.timeline.set_span(window_s)
             gui.add_markdown(SCENE_LEGEND, order=115.0)
-        with charts_panel.add_tab("Learning"):
+        with charts_panel.add_tab("Stack"):
             self.inspector = InspectorView(gui, runner.params)
         charts_panel.dock_left()
         charts_panel.set_width(560)
