@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import math
+import os
 import re
 import time
 from collections.abc import Iterator
@@ -29,6 +30,8 @@ from clmpc_app.runner import SPEED_FASTEST, ComparedRecord, Runner
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 LAPTOP = {"width": 1366, "height": 768}
+SCREENSHOT = helpers.ROOT / "docs" / "dashboard-compare.png"
+SCREENSHOT_VIEWPORT = {"width": 1600, "height": 1000}
 #: uPlot's MPC band: rgba(255, 140, 0, 0.16) over white.
 BAND = np.array([255, 245, 214])
 
@@ -188,7 +191,7 @@ def test_a_comparison_runs_beside_the_main_run(
         assert not dash.scene.compared["mrac"].visible
         table = page.locator("table", has_text="RMS φ−r")
         table.first.wait_for(timeout=10_000)
-        assert "clmrac" in table.first.inner_text() and "clmpc (main)" in \
+        assert "clmrac" in table.first.inner_text() and "clmpc*" in \
             table.first.inner_text()
         runner.wait_applied()
         data = dash.charts.fast[0].handle.data
@@ -202,6 +205,40 @@ def test_a_comparison_runs_beside_the_main_run(
     finally:
         unsubscribe()
         runner.set_compared([])
+
+
+def test_compare_screenshot_shows_three_runs_and_the_plan(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any, tmp_path: Any) -> None:
+    """The README's screenshot (rewritten only with CLMPC_UPDATE_SCREENSHOTS=1)."""
+    runner, dash, _ = served
+    runner.pause()
+    runner.set_compared(["clmrac", "mrac"])
+    try:
+        assert runner.wait_applied()
+        runner.set_speed(SPEED_FASTEST)
+        runner.play()
+        assert wait_for(lambda: runner.snapshot().t > 27.0, 60.0)
+        runner.set_speed(1.0)
+        assert wait_for(lambda: runner.snapshot().t > 28.5, 10.0)
+        runner.pause()
+        assert wait_for(lambda: dash.plans.latest() is not None, 5.0)
+        if not page.locator("table", has_text="RMS φ−r").first.is_visible():
+            page.get_by_text("Compare", exact=True).first.click()
+        page.locator("table", has_text="RMS φ−r").first.wait_for(timeout=10_000)
+        warning = page.locator(".mantine-Notification-root", has_text="Software WebGL")
+        if warning.count():
+            warning.first.locator("button").first.click()
+        page.get_by_text("plan: slack", exact=False).first.wait_for(timeout=10_000)
+        page.set_viewport_size(SCREENSHOT_VIEWPORT)
+        page.get_by_text("* main run", exact=False).first.scroll_into_view_if_needed()
+        time.sleep(1.5)
+        target = SCREENSHOT if os.environ.get("CLMPC_UPDATE_SCREENSHOTS") == "1" else \
+            tmp_path / SCREENSHOT.name
+        page.screenshot(path=str(target))
+        assert target.stat().st_size > 50_000
+    finally:
+        runner.set_compared([])
+        page.set_viewport_size(LAPTOP)
 
 
 def test_serve_waits_for_the_first_browser(page: Any) -> None:

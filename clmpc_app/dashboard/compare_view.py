@@ -101,24 +101,30 @@ class CompareTable:
             return out
 
     def html(self) -> str:
-        """The table as HTML (the main run first, in its colour)."""
-        since = (f"since t_split = {self.t_split:.2f} s (the main run's first switch to MPC)"
+        """The table as HTML (the main run first, in its colour; narrow enough for the side
+        panel, with the units in a note under it)."""
+        since = (f"since t_split = {self.t_split:.2f} s (first switch to MPC)"
                  if self.t_split is not None else "since t = 0 (no switch to MPC yet)")
-        head = "".join(f"<th style='text-align:right;padding:0 4px'>{h}</th>" for h in (
-            "RMS φ−r °", "≤ 2°", "p excess °/s", "δ excess", "‖W−W*‖"))
+        cell = "text-align:right;padding:0 3px;white-space:nowrap"
+        head = "".join(f"<th style='{cell}'>{h}</th>" for h in (
+            "RMS φ−r", "≤ 2°", "p exc.", "δ exc.", "‖W−W*‖"))
         body = []
         for ctrl, v in self.rows():
             color = MAIN_COLOR if ctrl == self.main else COMPARE_COLORS.get(ctrl, "#000")
-            name = html.escape(ctrl) + (" (main)" if ctrl == self.main else "")
+            name = html.escape(ctrl) + ("*" if ctrl == self.main else "")
             if v["diverged"]:
-                name += " ✗ diverged"
-            cells = (_f(v["rms"]), _pct(v["within"]), _f(v["p_excess"]), _f(v["d_excess"]),
-                     _f(v["w_err"], 3))
+                name += " ✗"
+            cells = (_f(v["rms"]), _pct(v["within"]), _f(v["p_excess"], 1),
+                     _f(v["d_excess"], 0), _f(v["w_err"], 3))
             body.append(f"<tr><td style='color:{color};font-weight:600'>{name}</td>" + "".join(
-                f"<td style='text-align:right;padding:0 4px'>{c}</td>" for c in cells) + "</tr>")
+                f"<td style='{cell}'>{c}</td>" for c in cells) + "</tr>")
+        note = ("* main run · ✗ diverged (stopped) · RMS of φ − r in deg, share of samples "
+                "within 2°, largest excess of |p| over p_max in deg/s and of δ_cmd over "
+                "[δ_min, δ_max] in deg/s², ‖W − W*‖ now")
         return (f"<div style='font-size:0.8em'><div>{html.escape(since)}</div>"
                 f"<table style='border-collapse:collapse;width:100%'><tr><th></th>{head}</tr>"
-                + "".join(body) + "</table></div>")
+                + "".join(body) + "</table>"
+                f"<div style='color:#868e96;font-size:0.9em'>{html.escape(note)}</div></div>")
 
 
 def _f(x: float | None, digits: int = 2) -> str:
@@ -126,7 +132,7 @@ def _f(x: float | None, digits: int = 2) -> str:
 
 
 def _pct(x: float | None) -> str:
-    return "–" if x is None else f"{100.0 * x:.1f} %"
+    return "–" if x is None else f"{100.0 * x:.0f} %"
 
 
 class ComparePanel:
