@@ -422,3 +422,24 @@ def test_reset_clears_the_events_and_puts_the_aircraft_back_at_x0(fresh: Dashboa
     assert wait_for(lambda: tuple(fresh.scene.aircraft.wxyz) == pytest.approx(
         roll_wxyz(presets.load("paper")["sim.x0"][0])), 5.0)
     fresh.panel.restore_plant()
+
+
+# ---------------------------------------------------------------- comparison scope
+def test_a_parameter_of_one_controller_says_so_while_comparing(fresh: Dashboard,
+                                                               client: Any) -> None:
+    runner = fresh.runner
+    runner.set_compared(["mrac"])
+    try:
+        assert runner.wait_applied()
+        send(client, uuid(client, control_label(SPEC_BY_KEY["mpc.q_phi"])), 7.0)
+        settle(fresh)
+        assert runner.params["mpc.q_phi"] == 7.0
+        assert wait_for(lambda: "means nothing for mrac" in fresh.panel.message.content)
+        fresh.panel.message.content = ""
+        send(client, uuid(client, control_label(SPEC_BY_KEY["limits.p_max"])), 70.0)
+        settle(fresh)
+        assert runner.params["limits.p_max"] == 70.0
+        time.sleep(0.2)
+        assert "means nothing" not in fresh.panel.message.content   # reaches every run
+    finally:
+        runner.set_compared([])

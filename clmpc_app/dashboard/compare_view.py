@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import viser
 
-from ..core.params import CONTROLLERS, ParamError, Params
+from ..compare import applies_to
+from ..core.params import CONTROLLERS, GROUPS, SPECS, ParamError, Params
 from ..core.records import StepRecord
 from ..runner import Runner
 from .plots import COMPARE_COLORS, MAIN_COLOR
@@ -127,6 +128,28 @@ class CompareTable:
                 f"<div style='color:#868e96;font-size:0.9em'>{html.escape(note)}</div></div>")
 
 
+def scope_text() -> str:
+    """Which parameters mean something for which controllers, from the spec and
+    :func:`clmpc_app.compare.applies_to` (markdown, for the Compare folder)."""
+    lines = []
+    for group in GROUPS:
+        specs = [s for s in SPECS if s.group == group and s.kind != "text"]
+        owners = {s.key: tuple(c for c in CONTROLLERS if applies_to(s.key, c)) for s in specs}
+        partial = [s for s in specs if owners[s.key] != CONTROLLERS]
+        if not partial:
+            continue
+        if len(partial) == len(specs) and len({owners[s.key] for s in specs}) == 1:
+            lines.append(f"{group}: {', '.join(owners[specs[0].key])} only")
+            continue
+        by: dict[tuple[str, ...], list[str]] = {}
+        for spec in partial:
+            by.setdefault(owners[spec.key], []).append(spec.symbol)
+        lines.extend(f"{', '.join(syms)} ({group}): {', '.join(who)} only"
+                     for who, syms in by.items())
+    return ("Parameters that mean something for some controllers only — " + "; ".join(lines)
+            + ". Everything else reaches every run.")
+
+
 def _f(x: float | None, digits: int = 2) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
@@ -166,6 +189,7 @@ class ComparePanel:
                 box.on_update(lambda e, c=ctrl: self._toggled(e, c))
                 self.boxes[ctrl] = box
             self.view = gui.add_html("")
+            self.scope = gui.add_markdown(scope_text())
         self._shown = ""
         self._version = -1
         self.sync(params["controller"], ())

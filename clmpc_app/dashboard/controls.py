@@ -471,6 +471,10 @@ class Controls:
             control.write(runner.params[key])
         if result.on_reset:
             self._on_message("on_reset", f"{key} is applied on Reset", client)
+        ignored = runner.ignored_by(key) if runner.compared else ()
+        if ignored:
+            self._on_message("info", f"{key} means nothing for {', '.join(ignored)}: it "
+                             "changes the other runs only", client)
         return result
 
     def settled(self, timeout: float = 5.0) -> bool:
