@@ -39,6 +39,8 @@ from .params import Params
 
 _SOLVED = 1  # osqp.SolverStatus.OSQP_SOLVED
 _SIGINT = 10  # osqp.SolverStatus.OSQP_SIGINT: a Ctrl-C arrived during the solve
+_SIGINT_SET = {signal.SIGINT}
+_MASKABLE = hasattr(signal, "pthread_sigmask")
 _INF = 1e30  # OSQP_INFTY: osqp treats bounds beyond it as infinite
 
 
@@ -295,19 +297,27 @@ class IncrementalMPC:
         t0 = time.perf_counter()
         q, lo, hi = self._solver_vectors(x, nu_prev, r, nu_lo, nu_hi, p_bound)
         fast = self._fast
-        if fast is not None:
-            fast.update_data_vec(q=q, l=lo, u=hi)
-            fast.solve()
-            info = fast.info
-            z = fast.solution.x
-        else:
-            self.solver.update(q=q, l=lo, u=hi)
-            res = self.solver.solve(raise_error=False)
-            info, z = res.info, res.x
+        # OSQP installs its own SIGINT handler during a solve and swallows a Ctrl-C that
+        # arrives then (also during polishing, after its last check). SIGINT is blocked
+        # around the solve instead, so it stays pending and reaches the application's
+        # handler when unblocked; the status check below is the fallback where the mask
+        # cannot be set.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGINT_SET) if _MASKABLE else None
+        try:
+            if fast is not None:
+                fast.update_data_vec(q=q, l=lo, u=hi)
+                fast.solve()
+                info = fast.info
+                z = fast.solution.x
+            else:
+                self.solver.update(q=q, l=lo, u=hi)
+                res = self.solver.solve(raise_error=False)
+                info, z = res.info, res.x
+        finally:
+            if mask is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         status_val, iterations = info.status_val, int(info.iter)
         if status_val == _SIGINT:
-            # OSQP installs its own SIGINT handler during a solve and swallows the signal;
-            # deliver it again so that Ctrl-C reaches the application's handler.
             signal.raise_signal(signal.SIGINT)
         us = (time.perf_counter() - t0) * 1e6
         self.solves += 1
