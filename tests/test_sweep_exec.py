@@ -138,6 +138,31 @@ def test_a_killed_worker_is_replaced_and_its_runs_are_redone(tmp_path):
     assert set(table["status"].to_pylist()) == {"ok"}
 
 
+def test_a_batch_submitted_after_a_worker_died_is_lost_not_raised():
+    """The pool can break between two waits (a worker killed meanwhile): submitting to it
+    then must give a lost batch that is run again, never an exception out of the sweep."""
+    from clmpc_app.sweep.backends import Batch, WorkerLost
+
+    start = presets.load("paper").replace({"sim.duration": 0.5}).as_dict()
+    backend = LocalBackend(1, start)
+    try:
+        backend.submit(Batch([(0, {})]))
+        assert [o[1][0]["run"] for o in backend.wait(60.0)] == [0]
+        (victim,) = psutil.Process().children()
+        victim.kill()
+        deadline = time.monotonic() + 30.0
+        while not getattr(backend._pool, "_broken", False) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert backend._pool._broken, "the pool never noticed its dead worker"
+        backend.submit(Batch([(1, {})]))            # raised BrokenProcessPool before
+        (outcome,) = backend.wait(10.0)
+        assert outcome[0].items == [(1, {})] and isinstance(outcome[1], WorkerLost)
+        backend.submit(Batch([(2, {})]))            # a fresh pool runs the next one
+        assert [o[1][0]["run"] for o in backend.wait(60.0)] == [2]
+    finally:
+        backend.close(cancel=True)
+
+
 def _dies_on_run_3(start, items):
     """A batch function whose run 3 kills its worker process, as a crashing run would."""
     if any(run == 3 for run, _ in items):

@@ -99,7 +99,12 @@ class LocalBackend:
             self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=self._ctx,
                                                 initializer=worker.init_local_worker,
                                                 initargs=(os.getpid(),))
-        self._futures[self._pool.submit(self._fn, self._start, batch.items)] = batch
+        try:
+            fut = self._pool.submit(self._fn, self._start, batch.items)
+        except BrokenProcessPool as exc:  # a worker died since the last wait(): so did this
+            fut = cf.Future()
+            fut.set_exception(exc)
+        self._futures[fut] = batch
 
     def wait(self, timeout: float) -> list[Outcome]:
         if not self._futures:
