@@ -126,8 +126,11 @@ def test_rate_chart_draws_both_rates_and_the_text_shows_full_rank(page) -> None:
     pg, view, _ = page
     rate, = (c for c in chart_info(pg) if c["title"].startswith("Convergence rate"))
     assert all(np.isfinite(rate["y"])) and rate["y"][1] > 0.1
-    img = canvas_pixels(pg, rate)
-    assert near(img, GREEN).sum() > 100 and near(img, BLUE).sum() > 100
+    def drawn() -> bool:   # a loaded machine may take a moment to paint the canvas
+        img = canvas_pixels(pg, rate)
+        return near(img, GREEN).sum() > 100 and near(img, BLUE).sum() > 100
+
+    assert helpers.wait_for(drawn, 10.0, 0.2), "a rate line is missing"
     text = pg.get_by_text("rank 6/6").inner_text()
     assert "σ-mod off" in text and "stored 10/10" in text
     assert pg.get_by_text(f"{view.predicted:.3g}", exact=True).count() == 1
