@@ -166,6 +166,7 @@ class Dashboard:
         self._initial: Params | None = None
         self._stop = threading.Event()
         self.ui_errors = 0
+        self._ticks = 0
         self._thread = threading.Thread(target=self._ui_loop, name="clmpc-ui", daemon=True)
         self._thread.start()
         if recorder is not None and record_path is not None:
@@ -277,7 +278,9 @@ class Dashboard:
                     view = self.timeline.update(snap.playing)
                     self._show_plan(view.live)
                     self.charts.update(view, self.slow_every)
-                    self.inspector.update()
+                    self._ticks += 1
+                    if self._ticks % self.slow_every == 0 or not snap.playing:
+                        self.inspector.update()   # at the slow charts' rate
             except Exception as exc:  # keep the UI alive, but say so
                 self.ui_errors += 1
                 traceback.print_exc(file=sys.stderr)

@@ -38,6 +38,8 @@ from .session import (
 from .summary import LearningSummary
 
 CURRENT = "(current)"
+#: Seconds between refreshes of the info and learning lines while the run plays.
+SLOW_TEXT_S = 0.5
 _MODE_COLORS = {0: "#1c7ed6", 1: "#e8590c"}
 _TOASTS = {
     "switch_to_mpc": ("Switch to MPC", "orange"),
@@ -637,12 +639,19 @@ class Panel:
         if snap.mode != shown["mode"]:
             shown["mode"] = snap.mode
             self.mode.content = mode_badge(snap.mode)
-        info = info_text(snap, self._waiting, self.plant_note())
-        if info != shown["info"]:
-            self.info.content = shown["info"] = info
-        learning = self.summary.text()
-        if learning != shown["learning"]:
-            self.learning.content = shown["learning"] = learning
+        # While playing, the info and summary lines (their numbers change every sample)
+        # refresh at most every SLOW_TEXT_S: every browser re-renders a markdown update.
+        now = time.monotonic()
+        due = not snap.playing or snap.playing != shown["playing"] or \
+            now - shown.get("text_at", -math.inf) >= SLOW_TEXT_S
+        if due:
+            shown["text_at"] = now
+            info = info_text(snap, self._waiting, self.plant_note())
+            if info != shown["info"]:
+                self.info.content = shown["info"] = info
+            learning = self.summary.text()
+            if learning != shown["learning"]:
+                self.learning.content = shown["learning"] = learning
         self.refresh_modified()
         if snap.playing != shown["playing"]:
             shown["playing"] = snap.playing

@@ -59,6 +59,8 @@ class Timeline:
         self._span: float | None = 20.0
         self._t_view: float | None = None
         self._marks: tuple[Mark, ...] = ()
+        self._calls = 0
+        self.live_every = 5
         self.mode = gui.add_button_group("View", VIEWS, order=order,
                                          hint="Last 20 s follows the run; Whole run shows it "
                                               "all, decimated to the chart's width.")
@@ -111,10 +113,18 @@ class Timeline:
 
     # ------------------------------------------------------------------ UI thread
     def update(self, playing: bool) -> View:
-        """Follow the run while it plays; refresh slider, marks and the line. Returns the view."""
+        """Follow the run while it plays; refresh slider, marks and the line. Returns the view.
+
+        While the run plays live, the slider and the line follow at ``live_every``-th calls
+        only (the status line already shows the time), which saves two messages per chart
+        update to every browser.
+        """
         if playing and self._t_view is not None:
             self.follow()
         view = self.view
+        self._calls += 1
+        if playing and view.t_end is None and self._calls % self.live_every:
+            return view
         t_now = self.history.t_last
         shown = t_now if view.t_end is None else view.t_end
         if view.t_end is None and not math.isclose(self.slider.value, shown, abs_tol=5e-3):
