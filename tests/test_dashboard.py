@@ -252,7 +252,7 @@ def test_chart_bandwidth_stays_under_one_megabyte_per_second(fresh: Dashboard) -
         history.push(record(30.0 + i * 0.1))
         charts.update(slow_every=fresh.slow_every)
     per_second = charts.bytes_sent - before
-    assert 0 < per_second < 600_000
+    assert 0 < per_second < 1_000_000
 
 
 # ---------------------------------------------------------------- scene

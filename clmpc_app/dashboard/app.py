@@ -95,7 +95,7 @@ class Dashboard:
                  recorder_factory: RecorderFactory = rerun_file_recorder,
                  allow_origins: Iterable[str] = (),
                  plot_hz: float = 10.0, scene_hz: float = 30.0, slow_every: int = 4,
-                 window_s: float = 20.0, points: int = 300,
+                 window_s: float = 20.0, points: int = 250,
                  wait_for_browser: bool = False) -> None:
         self.runner = runner
         self.session = Session(runner)
@@ -350,6 +350,7 @@ class Dashboard:
         if new_run is not None:  # events, timeline and the 3D view are per run
             self.panel.clear_events()
             self.timeline.new_run(float(new_run["sim.duration"]))
+            self.charts.new_run()
             self.compare.new_run(new_run["controller"], self.runner.compared, new_run)
             self._initial = new_run
         for _ in range(200):

@@ -14,6 +14,7 @@ the newest sample or at the time slider's time.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -21,7 +22,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 import viser
 import viser.uplot as up
-from viser._messages import GuiUpdateMessage
 
 from .history import COL, RunHistory
 
@@ -68,6 +68,9 @@ class _Chart:
     plan: tuple[str, ...] = ()     # plan columns appended after the history's columns
     order: float = 0.0
     spec: tuple = field(default=())
+    #: scale -> indices (into the data tuple) of its series, for the scales set from here
+    ranged: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
 def _line(label: str, color: str, dash: Sequence[float] | None = None,
@@ -111,7 +114,7 @@ def _fast_specs(main: str, compared: Sequence[str]) -> list[tuple]:
     p_c, p_s = cmp("p", "p")
     d_c, d_s = cmp("delta", "δ")
     deg = ({}, {"label": "deg", "size": 50})
-    nu_scales: dict[str, up.Scale] = {**_SCALES, "nu": {"auto": True}}
+    nu_scales: dict[str, up.Scale] = {**_SCALES, "nu": {}}
     return [
         ("Roll angle", ("phi", "phi_rm", "r", *phi_c, "mpc", *_MARK_COLUMNS), (
             _line(f"φ{tag}", MAIN_COLOR, width=2), _line("φ_rm", "#2ca02c", (6, 3)),
@@ -187,7 +190,7 @@ class Charts:
 
     def __init__(self, gui: viser.GuiApi, container: viser.GuiTabHandle, history: RunHistory,
                  main: str = "clmpc", *, height: int = 150, slow_height: int = 170,
-                 points: int = 300) -> None:
+                 points: int = 250) -> None:
         self.gui, self.container, self.history = gui, container, history
         self.height, self.slow_height, self.points = height, slow_height, points
         self._fast_key: tuple | None = None
@@ -198,20 +201,46 @@ class Charts:
         self.main = main
         self.plan: PlanOverlay | None = None
         self._plan_version = 0
+        self._fresh = True
         with container:
-            self.fast = [self._add(spec, self.height, order=100.0 + i)
+            self.fast = [self._add(spec, self.height, order=100.0 + i, ranged=True)
                          for i, spec in enumerate(_fast_specs(main, ()))]
             self.slow = [self._add(spec, self.slow_height, order=120.0 + i)
                          for i, spec in enumerate(_slow_specs())]
 
-    def _add(self, spec: tuple, height: int, order: float) -> _Chart:
+    def _add(self, spec: tuple, height: int, order: float, ranged: bool = False,
+             ranges: dict[str, tuple[float, float]] | None = None) -> _Chart:
+        """One chart. ``ranged``: its auto scales get fixed ranges from here (``ranges``, or
+        ±1 until the first data; see :meth:`_fit_ranges`), because its series have gaps."""
         title, columns, series, scales, axes, plan = spec
         empty = tuple(np.zeros(0) for _ in range(len(columns) + len(plan) + 1))
+        members: dict[str, tuple[int, ...]] = {}
+        if ranged:
+            for i, ser in enumerate(series, start=1):
+                name = ser.get("scale", "y")
+                if "range" not in scales.get(name, {}):
+                    members[name] = (*members.get(name, ()), i)
+            ranges = {n: (ranges or {}).get(n, (-1.0, 1.0)) for n in members}
+            scales = {**scales, **{n: {**scales.get(n, {}), "range": r}
+                                   for n, r in ranges.items()}}
         handle = self.gui.add_uplot(empty, (_X, *series), title=title, scales=scales,
                                     axes=axes, height=height, order=order,
                                     legend={"live": False}, padding=(14, 8, 0, 0),
                                     cursor={"drag": {"x": False, "y": False}})
-        return _Chart(handle, columns, plan, order, spec)
+        return _Chart(handle, columns, plan, order, spec, members, dict(ranges or {}))
+
+    def _rebuild(self, i: int, ranges: dict[str, tuple[float, float]]) -> _Chart:
+        """Replace fast chart ``i`` by one with the scale ``ranges`` (UI thread)."""
+        old = self.fast[i]
+        with self.container:
+            new = self._add(old.spec, self.height, old.order, ranged=True, ranges=ranges)
+        old.handle.remove()
+        self.fast[i] = new
+        return new
+
+    def new_run(self) -> None:
+        """A new run: the fast charts' ranges are fitted again from its data."""
+        self._fresh = True
 
     def set_compared(self, main: str, compared: Sequence[str]) -> None:
         """Show ``compared`` runs' series (UI thread): rebuilds the fast charts if changed."""
@@ -221,7 +250,7 @@ class Charts:
         self.main, self.compared = main, compared
         old = self.fast
         with self.container:
-            self.fast = [self._add(spec, self.height, order=chart.order)
+            self.fast = [self._add(spec, self.height, order=chart.order, ranged=True)
                          for spec, chart in zip(_fast_specs(main, compared), old, strict=True)]
         for chart in old:
             chart.handle.remove()
@@ -257,58 +286,87 @@ class Charts:
         sent = 0
         if fast:
             self._fast_key = key
-            for chart in self.fast:
-                sent += self._send(chart, data, plan)
+            fresh, self._fresh = self._fresh, False
+            for i in range(len(self.fast)):
+                sent += self._send(i, data, plan, fresh)
         if slow:
             self._slow_key = key
             for chart in self.slow:
-                sent += self._send(chart, data, None)
+                sent += self._send_slow(chart, data)
         self.bytes_sent += sent
         return True
 
-    def _send(self, chart: _Chart, data: np.ndarray, plan: PlanOverlay | None) -> int:
+    def _send(self, i: int, data: np.ndarray, plan: PlanOverlay | None, fresh: bool) -> int:
+        """Send fast chart ``i`` its view of ``data`` and the plan ahead of it."""
+        chart = self.fast[i]
         t = data[:, 0]
         cols = [_column(data, c) for c in chart.columns]
-        if chart.plan:
-            extra = _plan_columns(plan, t[-1] if len(t) else 0.0)
-            ahead = len(extra["t"])
-            if ahead:
-                t = np.concatenate([t, extra["t"]])
-                cols = [np.concatenate([c, np.full(ahead, c[-1] if name == "mpc" else np.nan)])
-                        for name, c in zip(chart.columns, cols, strict=True)]
-            for name in chart.plan:
-                past = np.full(len(data), np.nan)
-                if name in ("plan_phi", "plan_p") and plan is not None and ahead:
-                    past[-1] = data[-1, COL["phi" if name == "plan_phi" else "p"]]
-                cols.append(np.concatenate([past, extra[name]]) if ahead else past)
+        extra = _plan_columns(plan, t[-1] if len(t) else 0.0)
+        ahead = len(extra["t"])
+        if ahead:
+            t = np.concatenate([t, extra["t"]])
+            cols = [np.concatenate([c, np.full(ahead, c[-1] if name == "mpc" else np.nan)])
+                    for name, c in zip(chart.columns, cols, strict=True)]
+        for name in chart.plan:
+            past = np.full(len(data), np.nan)
+            if name in ("plan_phi", "plan_p") and plan is not None and ahead:
+                past[-1] = data[-1, COL["phi" if name == "plan_phi" else "p"]]
+            cols.append(np.concatenate([past, extra[name]]) if ahead else past)
         arrays = (t.copy(), *cols)
-        return send_data(chart.handle, arrays)
+        ranges = _fit_ranges(chart, arrays, grow=not fresh)
+        if ranges != chart.ranges:
+            chart = self._rebuild(i, ranges)
+        chart.handle.data = arrays
+        return sum(a.nbytes for a in arrays)
+
+    @staticmethod
+    def _send_slow(chart: _Chart, data: np.ndarray) -> int:
+        arrays = (data[:, 0].copy(), *(_column(data, c) for c in chart.columns))
+        chart.handle.data = arrays
+        return sum(a.nbytes for a in arrays)
 
 
-def send_data(handle: viser.GuiUplotHandle, arrays: tuple[np.ndarray, ...]) -> int:
-    """Set a chart's data, with NaN sent as null (a gap); return the bytes sent.
+def _fit_ranges(chart: _Chart, arrays: tuple[np.ndarray, ...],
+                grow: bool) -> dict[str, tuple[float, float]]:
+    """The fixed ranges the auto scales of a fast chart need for ``arrays``.
 
-    uPlot draws a gap at a null value but a single NaN poisons the auto-ranged scale of its
-    series (no axis, nothing drawn), and viser sends chart data as float64 only. Columns
-    without NaN go as they are; the others as lists with None. The handle keeps the arrays
-    (``handle.data`` reads them back, NaN and all). The bytes are msgpack's: 8 per float64
-    array element, 9 per float and 1 per null in a list.
+    The fast charts' series have gaps (NaN: the plan before now, the history after it, a
+    compared run that stopped, the marks). uPlot skips NaN when it draws, but one NaN in an
+    auto-ranged scale's series makes its range NaN and nothing is drawn; viser sends chart
+    data as float64, so NaN cannot become uPlot's null, and a chart whose scales change
+    is rebuilt by the browser anyway. So those scales get fixed ranges, chosen here on a
+    1-2-5 grid: with ``grow`` (during a run) a range only widens, so a chart is rebuilt a
+    few times per run at most; otherwise (a new run) it fits the data again.
     """
-    wire: list[np.ndarray | list[float | None]] = []
-    size = 0
-    for a in arrays:
-        gaps = np.isnan(a)
-        if not gaps.any():
-            wire.append(a)
-            size += a.nbytes
-        else:
-            wire.append([None if gap else v for v, gap in zip(a.tolist(), gaps, strict=True)])
-            size += len(a) + 8 * int((~gaps).sum())
-    impl = handle._impl
-    impl.props.data = arrays
-    impl.gui_api._websock_interface.queue_message(
-        GuiUpdateMessage(impl.uuid, {"data": tuple(wire)}))
-    return size
+    out = dict(chart.ranges)
+    for name, idx in chart.ranged.items():
+        values = np.concatenate([arrays[i] for i in idx])
+        values = values[np.isfinite(values)]
+        if not len(values):
+            continue
+        lo, hi = float(values.min()), float(values.max())
+        old = chart.ranges.get(name)
+        if grow and old is not None and old != (-1.0, 1.0):
+            if old[0] <= lo and hi <= old[1]:
+                continue
+            lo, hi = min(lo, old[0]), max(hi, old[1])
+        out[name] = nice_range(lo, hi)
+    return out
+
+
+def nice_range(lo: float, hi: float) -> tuple[float, float]:
+    """A range around [lo, hi] with 8 % margin, its ends on a 1-2-5 grid (for an axis)."""
+    if hi - lo < 1.0:   # a flat series (δ = 0 at rest): at least one unit around it
+        mid = 0.5 * (lo + hi)
+        lo, hi = mid - 0.5, mid + 0.5
+    span = hi - lo
+    lo, hi = lo - 0.08 * span, hi + 0.08 * span
+    step = 10.0 ** math.floor(math.log10((hi - lo) / 4.0))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        if (hi - lo) / (m * step) <= 8.0:
+            step *= m
+            break
+    return (round(math.floor(lo / step) * step, 10), round(math.ceil(hi / step) * step, 10))
 
 
 def _column(data: np.ndarray, name: str) -> np.ndarray:
