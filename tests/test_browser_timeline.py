@@ -68,6 +68,11 @@ def page(served: tuple[Runner, Dashboard, list[StepRecord]]) -> Iterator[Any]:
         context.close()
 
 
+def angle_times(dash: Dashboard) -> np.ndarray:
+    """The times the Roll angle chart holds now (its handle is replaced when it is rebuilt)."""
+    return dash.charts.fast[0].handle.data[0]
+
+
 def run_to_end(runner: Runner) -> None:
     runner.reset()
     assert runner.wait_applied()
@@ -111,13 +116,12 @@ def test_the_whole_run_view_shows_the_switch_after_speed_max(
     switch = next(e.t for r in seen for e in r.events if e.kind == "switch_to_mpc")
     page.get_by_role("button", name="Whole run").click()
     assert wait_for(lambda: dash.timeline.view.span is None, 5.0)
-    handle = dash.charts.fast[0].handle
-    assert wait_for(lambda: handle.data[0][0] == 0.0 and handle.data[0][-1] > 59.9, 10.0)
+    assert wait_for(lambda: angle_times(dash)[0] == 0.0 and angle_times(dash)[-1] > 59.9, 10.0)
     time.sleep(1.0)
     start, cover = band_fraction_start(page)
     assert start == pytest.approx(switch / 60.0, abs=0.03)
     page.get_by_role("button", name="Last 20 s").click()
-    assert wait_for(lambda: handle.data[0][0] >= 39.9, 10.0)
+    assert wait_for(lambda: angle_times(dash)[0] >= 39.9, 10.0)
     time.sleep(1.0)
     start, cover = band_fraction_start(page)
     assert start < 0.02 and cover > 0.95          # 40-60 s: all MPC
@@ -142,14 +146,13 @@ def test_scrubbing_shows_the_state_at_a_chosen_time(
     line.first.wait_for(timeout=10_000)
     assert f"φ {row[COL['phi']]:.1f}°" in line.first.inner_text()
     assert abs(row[COL["phi"]] - rec.phi) < 1.0
-    handle = dash.charts.fast[0].handle
-    assert wait_for(lambda: handle.data[0][-1] <= 12.5 + 1e-9, 10.0)
+    assert wait_for(lambda: angle_times(dash)[-1] <= 12.5 + 1e-9, 10.0)
     expected = np.array(roll_wxyz(float(row[COL["phi"]])))
     assert wait_for(lambda: np.allclose(dash.scene.aircraft.wxyz, expected, atol=1e-3), 5.0)
     assert not runner.snapshot().playing
     page.get_by_role("button", name="Now").click()
     assert wait_for(lambda: dash.timeline.view.t_end is None, 5.0)
-    assert wait_for(lambda: handle.data[0][-1] > 59.9, 5.0)
+    assert wait_for(lambda: angle_times(dash)[-1] > 59.9, 5.0)
 
 
 def test_reset_clears_plots_events_and_the_3d_view(
@@ -160,8 +163,7 @@ def test_reset_clears_plots_events_and_the_3d_view(
     page.get_by_text("switch to MPC", exact=False).first.wait_for(timeout=10_000)
     runner.pause()
     page.get_by_role("button", name="Reset").click()
-    handle = dash.charts.fast[0].handle
-    assert wait_for(lambda: len(handle.data[0]) == 1 and handle.data[0][0] == 0.0, 10.0)
+    assert wait_for(lambda: len(angle_times(dash)) == 1 and angle_times(dash)[0] == 0.0, 10.0)
     page.get_by_text("of this run appear here", exact=False).first.wait_for(timeout=10_000)
     events = page.get_by_text("switch to MPC: residual", exact=False)
     assert wait_for(lambda: events.count() == 0, 5.0)

@@ -121,3 +121,41 @@ def test_a_real_run_keeps_its_switch_and_full_rank_at_their_times() -> None:
     first_mpc = data[data[:, COL["mpc"]] == 1.0][0, 0]
     assert first_mpc == pytest.approx(switch)
     assert len(h) * h._buf.shape[1] * 8 < 4_000_000   # bounded memory
+
+
+# ---------------------------------------------------------------- the charts' fixed ranges
+def test_nice_ranges_cover_the_data_on_a_1_2_5_grid() -> None:
+    from clmpc_app.dashboard.plots import nice_range
+
+    for lo, hi in [(-3.0, 47.0), (-80.0, 80.0), (-650.0, 620.0), (0.0, 0.0), (22.5, 22.6)]:
+        a, b = nice_range(lo, hi)
+        assert a < lo and b > hi and b - a >= 1.0
+        assert np.isfinite(_grid(a, b)), (a, b)     # both ends on one 1-2-5 step
+
+
+def _grid(a: float, b: float) -> float:
+    import math
+    span = b - a
+    for m in (1.0, 2.0, 5.0):
+        for k in range(-3, 5):
+            step = m * 10.0 ** k
+            if abs(a / step - round(a / step)) < 1e-9 and abs(b / step - round(b / step)) < 1e-9 \
+                    and span / step <= 12:
+                return step
+    return math.nan
+
+
+def test_a_fast_chart_range_only_grows_during_a_run_and_refits_for_a_new_one() -> None:
+    from clmpc_app.dashboard.plots import _Chart, _fit_ranges
+
+    chart = _Chart(handle=None, columns=("phi",), ranged={"y": (1,)}, ranges={"y": (-1.0, 1.0)})
+    t = np.arange(3.0)
+    first = _fit_ranges(chart, (t, np.array([0.0, 10.0, np.nan])), grow=True)
+    assert first["y"][0] <= 0.0 and first["y"][1] >= 10.0     # NaN ignored, data covered
+    chart.ranges = first
+    assert _fit_ranges(chart, (t, np.array([1.0, 2.0, 3.0])), grow=True) == first
+    wider = _fit_ranges(chart, (t, np.array([-50.0, 2.0, 3.0])), grow=True)
+    assert wider["y"][0] <= -50.0 and wider["y"][1] >= 10.0
+    refit = _fit_ranges(chart, (t, np.array([1.0, 2.0, 3.0])), grow=False)
+    assert refit["y"][1] < first["y"][1]                       # a new run fits again
+    assert _fit_ranges(chart, (t, np.full(3, np.nan)), grow=True) == chart.ranges
