@@ -27,7 +27,7 @@ Afterwards a new client must still get the whole state and a live status line.
 Usage::
 
     python bench/bench_load.py [--seconds 60] [--clients 10] [--browsers 1] [--json FILE]
-                               [--compare clmrac,mrac,baseline]
+                               [--compare clmrac,mrac,baseline] [--browser-nice 10]
     python bench/bench_load.py --resets 200 [--toggles 100] [--live]
 
 ``tests/test_load.py`` runs a shorter version of :func:`run_load` with assertions.
@@ -624,7 +624,7 @@ def _py_objects() -> int:
 
 def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: int = 0,
              warmup: float = 5.0, notify_every: float = 0.5,
-             compare: tuple[str, ...] = ()) -> LoadResult:
+             compare: tuple[str, ...] = (), browser_nice: int = 0) -> LoadResult:
     """Run the load described in the module docstring; return its figures.
 
     The clients first load the server for ``warmup`` seconds (one-time costs: viser's file
@@ -633,6 +633,10 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
     ``seconds`` means memory that is never given back. Nothing is asserted here;
     ``tests/test_load.py`` and :func:`main` judge the result. ``compare`` runs those
     controllers in lockstep with the main run (the dashboard's Compare folder).
+    ``browser_nice`` lowers the browsers' CPU priority (``os.nice``): a headless Chromium
+    rendering the page in software takes about 1.5 cores, so five of them on the server's
+    own two cores measure the co-located browsers more than the server; in use, viewers'
+    browsers run on their own machines.
     """
     from clmpc_app import presets
     from clmpc_app.dashboard import Dashboard
@@ -669,7 +673,8 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
             pages = [subprocess.Popen(
                 [sys.executable, str(HERE), "--browser-worker", "--url", dash.url, "--seconds",
                  str(seconds), "--seed", str(seed + i)],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                preexec_fn=(lambda: os.nice(browser_nice)) if browser_nice else None)
                 for i in range(browsers)]
             next_note = time.monotonic()
             while worker.poll() is None and time.monotonic() < deadline + 60.0:
@@ -969,6 +974,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--live", action="store_true", help="with --resets: also a gRPC stream")
     ap.add_argument("--compare", default="",
                     help="controllers compared in lockstep, e.g. clmrac,mrac,baseline")
+    ap.add_argument("--browser-nice", type=int, default=0,
+                    help="run the browsers at this nice level (e.g. 10), see run_load")
     args = ap.parse_args(argv)
     if args.resets:
         resets = run_resets(args.resets, args.toggles, args.live)
@@ -985,8 +992,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"note: {CHROMIUM} not found, running without browsers", file=sys.stderr)
         args.browsers = 0
     compare = tuple(c for c in args.compare.split(",") if c)
-    result = run_load(args.seconds, args.clients, args.browsers, args.seed, compare=compare)
+    result = run_load(args.seconds, args.clients, args.browsers, args.seed, compare=compare,
+                      browser_nice=args.browser_nice)
     also = f", compared with {', '.join(compare)}" if compare else ""
+    if args.browser_nice:
+        also += f", browsers at nice {args.browser_nice}"
     print(f"clmpc dashboard load ({os.cpu_count()} CPUs, paper preset at 1×{also}, 127.0.0.1)")
     print(table(result))
     for line in (result.exceptions + result.client_errors + result.browser_errors)[:20]:
