@@ -610,11 +610,13 @@ def _wait(pred: Callable[[], bool], timeout: float) -> bool:
     return True
 
 
-def _spawn_clients(url: str, clients: int, seconds: float, seed: int) -> subprocess.Popen:
+def _spawn_clients(url: str, clients: int, seconds: float, seed: int,
+                   nice: int = 0) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, str(HERE), "--worker", "--url", url, "--clients", str(clients),
          "--seconds", str(seconds), "--seed", str(seed)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=(lambda: os.nice(nice)) if nice else None)
 
 
 def _py_objects() -> int:
@@ -633,10 +635,11 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
     ``seconds`` means memory that is never given back. Nothing is asserted here;
     ``tests/test_load.py`` and :func:`main` judge the result. ``compare`` runs those
     controllers in lockstep with the main run (the dashboard's Compare folder).
-    ``browser_nice`` lowers the browsers' CPU priority (``os.nice``): a headless Chromium
-    rendering the page in software takes about 1.5 cores, so five of them on the server's
-    own two cores measure the co-located browsers more than the server; in use, viewers'
-    browsers run on their own machines.
+    ``browser_nice`` lowers the CPU priority (``os.nice``) of the load generators, the
+    browsers and the measured websocket clients' process: a headless Chromium rendering the
+    page in software takes about 1.5 cores, so five of them on the server's own two cores
+    measure the co-located browsers more than the server; in use, viewers' browsers run on
+    their own machines.
     """
     from clmpc_app import presets
     from clmpc_app.dashboard import Dashboard
@@ -669,7 +672,7 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
             broadcast_before = _broadcast_size(dash.server)
             snap0, w0 = runner.snapshot(), time.monotonic()
             deadline = w0 + seconds
-            worker = _spawn_clients(ws_url, clients, seconds, seed)
+            worker = _spawn_clients(ws_url, clients, seconds, seed, browser_nice)
             pages = [subprocess.Popen(
                 [sys.executable, str(HERE), "--browser-worker", "--url", dash.url, "--seconds",
                  str(seconds), "--seed", str(seed + i)],
@@ -975,7 +978,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compare", default="",
                     help="controllers compared in lockstep, e.g. clmrac,mrac,baseline")
     ap.add_argument("--browser-nice", type=int, default=0,
-                    help="run the browsers at this nice level (e.g. 10), see run_load")
+                    help="run the browsers and clients at this nice level (e.g. 10)")
     args = ap.parse_args(argv)
     if args.resets:
         resets = run_resets(args.resets, args.toggles, args.live)
@@ -996,7 +999,7 @@ def main(argv: list[str] | None = None) -> int:
                       browser_nice=args.browser_nice)
     also = f", compared with {', '.join(compare)}" if compare else ""
     if args.browser_nice:
-        also += f", browsers at nice {args.browser_nice}"
+        also += f", load generators at nice {args.browser_nice}"
     print(f"clmpc dashboard load ({os.cpu_count()} CPUs, paper preset at 1×{also}, 127.0.0.1)")
     print(table(result))
     for line in (result.exceptions + result.client_errors + result.browser_errors)[:20]:
