@@ -90,3 +90,32 @@ def chromium() -> Iterator[Any]:
             yield browser
         finally:
             browser.close()
+
+
+@contextmanager
+def dashboard_page(url: str, viewport: dict[str, int]) -> Iterator[Any]:
+    """A headless Chromium page on the dashboard at ``url``, once its status line shows."""
+    import re
+
+    with chromium() as browser:
+        context = browser.new_context(viewport=viewport)
+        page = context.new_page()
+        page.goto(url)
+        page.get_by_text(re.compile(r"^t = \d+\.\d{2} s")).first.wait_for(timeout=30_000)
+        try:
+            yield page
+        finally:
+            context.close()
+
+
+def labelled_input(page: Any, label: str) -> Any:
+    """The input a ``<label>`` with text ``label`` points to (its ``for`` attribute)."""
+    uid = page.evaluate(
+        """(label) => {
+            for (const el of document.querySelectorAll('label')) {
+                if (el.textContent.trim() === label) return el.getAttribute('for');
+            }
+            return null;
+        }""", label)
+    assert uid, f"no label {label!r}"
+    return page.locator(f'input[id="{uid}"]')

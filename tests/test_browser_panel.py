@@ -44,30 +44,12 @@ def served() -> Iterator[tuple[Runner, Dashboard]]:
 
 @pytest.fixture(scope="module")
 def page(served: tuple[Runner, Dashboard]) -> Iterator[Any]:
-    with helpers.chromium() as browser:
-        context = browser.new_context(viewport=VIEWPORT)
-        p = context.new_page()
-        p.goto(served[1].url)
-        p.get_by_text(re.compile(r"^t = \d+\.\d{2} s")).first.wait_for(timeout=30_000)
+    with helpers.dashboard_page(served[1].url, VIEWPORT) as p:
         yield p
-        context.close()
-
-
-def labelled_input(page: Any, label: str) -> Any:
-    """The input a ``<label>`` with text ``label`` points to (its ``for`` attribute)."""
-    uid = page.evaluate(
-        """(label) => {
-            for (const el of document.querySelectorAll('label')) {
-                if (el.textContent.trim() === label) return el.getAttribute('for');
-            }
-            return null;
-        }""", label)
-    assert uid, f"no label {label!r}"
-    return page.locator(f'input[id="{uid}"]')
 
 
 def shown_box(page: Any, folder: str, label: str) -> Any:
-    box = labelled_input(page, label)
+    box = helpers.labelled_input(page, label)
     if not box.is_visible():
         page.locator("form").get_by_text(folder, exact=True).first.click()
     box.wait_for(timeout=10_000)

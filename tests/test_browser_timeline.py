@@ -59,13 +59,8 @@ def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
 
 @pytest.fixture(scope="module")
 def page(served: tuple[Runner, Dashboard, list[StepRecord]]) -> Iterator[Any]:
-    with helpers.chromium() as browser:
-        context = browser.new_context(viewport=LAPTOP)
-        p = context.new_page()
-        p.goto(served[1].url)
-        p.get_by_text(re.compile(r"^t = \d+\.\d{2} s")).first.wait_for(timeout=30_000)
+    with helpers.dashboard_page(served[1].url, LAPTOP) as p:
         yield p
-        context.close()
 
 
 def angle_times(dash: Dashboard) -> np.ndarray:

@@ -48,26 +48,8 @@ def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
 
 @pytest.fixture(scope="module")
 def page(served: tuple[Runner, Dashboard, list[StepRecord]]) -> Iterator[Any]:
-    with helpers.chromium() as browser:
-        context = browser.new_context(viewport=LAPTOP)
-        p = context.new_page()
-        p.goto(served[1].url)
-        p.get_by_text(re.compile(r"^t = \d+\.\d{2} s")).first.wait_for(timeout=30_000)
+    with helpers.dashboard_page(served[1].url, LAPTOP) as p:
         yield p
-        context.close()
-
-
-def number_box(page: Any, label: str) -> Any:
-    """The input of the number widget labelled ``label`` (found through its label's id)."""
-    uid = page.evaluate(
-        """(label) => {
-            for (const el of document.querySelectorAll('label')) {
-                if (el.textContent.trim() === label) return el.getAttribute('for');
-            }
-            return null;
-        }""", label)
-    assert uid, f"no label {label!r}"
-    return page.locator(f'input[id="{uid}"]')
 
 
 def open_folder(page: Any, name: str) -> None:
@@ -77,7 +59,7 @@ def open_folder(page: Any, name: str) -> None:
 
 def shown_box(page: Any, folder: str, label: str) -> Any:
     """The number box labelled ``label``, its folder opened if it is closed."""
-    box = number_box(page, label)
+    box = helpers.labelled_input(page, label)
     if not box.is_visible():
         open_folder(page, folder)
     box.wait_for(timeout=10_000)

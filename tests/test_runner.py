@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import pytest
 
 from clmpc_app import presets
 from clmpc_app.core.closed_loop import Simulation
-from clmpc_app.core.params import ParamError, Params
+from clmpc_app.core.params import ParamError
 from clmpc_app.core.records import Event, StepRecord
 from clmpc_app.runner import SPEED_FASTEST, ParamsChanged, Rebuilt, Runner, check_speed
 
@@ -24,21 +24,6 @@ def wait_for(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
             return True
         time.sleep(0.005)
     return pred()
-
-
-@pytest.fixture
-def make_runner() -> Iterator[Callable[..., Runner]]:
-    made: list[Runner] = []
-
-    def make(params: Params | None = None, **kw) -> Runner:
-        runner = Runner(params or presets.load("paper"), **kw).start()
-        made.append(runner)
-        return runner
-
-    yield make
-    for runner in made:
-        runner.stop()
-        assert not runner.alive
 
 
 def test_live_value_reaches_the_simulation_at_the_next_step(make_runner) -> None:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
-from collections.abc import Callable, Iterator
 from typing import Any
 
 import helpers
@@ -51,21 +50,6 @@ def noisy() -> Params:
     """The paper preset with sensor noise (so "same noise sequence" is tested too), 8 s: the
     history stack reaches full rank on the way."""
     return presets.load("paper").replace({"sim.duration": 8.0, "plant.noise": (0.02, 0.1)})
-
-
-@pytest.fixture
-def make_runner() -> Iterator[Callable[..., Runner]]:
-    made: list[Runner] = []
-
-    def make(params: Params, **kw: Any) -> Runner:
-        runner = Runner(params, **kw).start()
-        made.append(runner)
-        return runner
-
-    yield make
-    for runner in made:
-        runner.stop()
-        assert not runner.alive
 
 
 class Collector:

@@ -4,8 +4,6 @@ record carries a switch, switch back or full-rank event, then paused right after
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Iterator
-from typing import Any
 
 import helpers
 import pytest
@@ -13,25 +11,10 @@ import pytest
 from clmpc_app import presets, run
 from clmpc_app.core.params import ParamError, Params
 from clmpc_app.core.records import StepRecord
-from clmpc_app.runner import SEEK_KINDS, SPEED_FASTEST, ComparedRecord, Runner
+from clmpc_app.runner import SEEK_KINDS, SPEED_FASTEST, ComparedRecord
 from clmpc_app.runner_pacing import Pacer
 
 wait_for = helpers.wait_for
-
-
-@pytest.fixture
-def make_runner() -> Iterator[Callable[..., Runner]]:
-    made: list[Runner] = []
-
-    def make(params: Params | None = None, **kw: Any) -> Runner:
-        runner = Runner(params or presets.load("paper"), **kw).start()
-        made.append(runner)
-        return runner
-
-    yield make
-    for runner in made:
-        runner.stop()
-        assert not runner.alive
 
 
 @pytest.fixture(scope="module")
