@@ -140,7 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--record", metavar="FILE.rrd", help="record the session to a file")
     serve.add_argument("--rerun-port", type=int, metavar="N",
                        help="serve a live rerun gRPC stream on 127.0.0.1:N")
-    serve.add_argument("--paused", action="store_true", help="start paused")
+    serve.add_argument("--paused", action="store_true",
+                       help="start paused (default: play at 1× when the first browser connects)")
     serve.add_argument("--sweep", metavar="DIR",
                        help="list the runs of the sweep in DIR and replay one (docs/sweeps.md)")
     serve.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
