@@ -152,7 +152,10 @@ def reset_through_the_browser(s: Served, client: Any, speed: float) -> None:
     assert runner.wait_applied()
     snap = runner.snapshot()
     assert snap.error is None and snap.t == 0.0 and snap.step == 0 and not snap.playing
-    assert panel.message.content == "", panel.message.content  # the message is cleared
+    # the error message is cleared (a recording may say at once which file the new run
+    # goes to: that is information, not the stale error)
+    assert "⚠" not in panel.message.content and "press Reset" not in panel.message.content, \
+        panel.message.content
     assert client.pump(lambda c: c.status() == "t = 0.00 s · adaptive" and not any(
         "press Reset" in h for h in c.html()), 5.0), (client.status(), client.html())
     runner.set_speed(speed)
