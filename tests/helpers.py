@@ -73,13 +73,41 @@ def browser_unavailable(reason: str) -> None:
     pytest.skip(reason)
 
 
+def require_chromium() -> None:
+    """Skip (or, in CI, fail) a browser test when Debian's Chromium is missing."""
+    if not CHROMIUM.exists():
+        browser_unavailable(f"{CHROMIUM} not found (Debian package 'chromium'; never "
+                            "downloaded)")
+
+
+@contextmanager
+def served_dashboard(preset: str = "paper", **runner_kw: Any) -> Iterator[tuple[Any, Any]]:
+    """A started :class:`Runner` on ``preset`` (``runner_kw``: ``playing``, ``speed``, …) and
+    a :class:`Dashboard` serving it on a free port, for a browser test; stopped afterwards.
+    Skipped (failed in CI) without Chromium, before anything starts."""
+    from clmpc_app import presets
+    from clmpc_app.dashboard import Dashboard
+    from clmpc_app.runner import Runner
+
+    require_chromium()
+    runner = Runner(presets.load(preset), **runner_kw).start()
+    try:
+        dash = Dashboard(runner, port=free_port())
+    except BaseException:
+        runner.stop()
+        raise
+    try:
+        yield runner, dash
+    finally:
+        runner.stop()
+        dash.stop()
+
+
 @contextmanager
 def chromium() -> Iterator[Any]:
     """A headless Debian Chromium driven by Playwright (skipped, or failed in CI, if either
     is missing)."""
-    if not CHROMIUM.exists():
-        browser_unavailable(f"{CHROMIUM} not found (Debian package 'chromium'; never "
-                            "downloaded)")
+    require_chromium()
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:

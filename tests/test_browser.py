@@ -19,9 +19,8 @@ from urllib.parse import urlsplit
 
 import helpers
 import pytest
-from helpers import free_port, port_is_free
+from helpers import port_is_free
 
-from clmpc_app import presets
 from clmpc_app.core.records import MODE_MPC
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.panel import status_text
@@ -29,15 +28,11 @@ from clmpc_app.runner import SPEED_FASTEST, Runner
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-CHROMIUM, CHROMIUM_ARGS = helpers.CHROMIUM, helpers.CHROMIUM_ARGS
 ROOT = Path(__file__).resolve().parents[1]
 SCREENSHOT = ROOT / "docs" / "dashboard.png"
 STATUS_RE = re.compile(r"^t = (\d+\.\d{2}) s · (adaptive|MPC)$")
 VIEWPORT = {"width": 1280, "height": 800}
 SCREENSHOT_VIEWPORT = {"width": 1600, "height": 1000}
-
-
-_unavailable = helpers.browser_unavailable
 
 
 
@@ -50,13 +45,8 @@ def wait_for(pred: Callable[[], Any], timeout: float = 10.0, every: float = 0.02
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[Runner, Dashboard]]:
-    if not CHROMIUM.exists():
-        _unavailable(f"{CHROMIUM} not found (Debian package 'chromium'; never downloaded)")
-    runner = Runner(presets.load("paper"), playing=True).start()
-    dash = Dashboard(runner, port=free_port())
-    yield runner, dash
-    runner.stop()
-    dash.stop()
+    with helpers.served_dashboard("paper", playing=True) as served:
+        yield served
 
 
 @pytest.fixture(scope="module")

@@ -11,9 +11,7 @@ from typing import Any
 
 import helpers
 import pytest
-from helpers import free_port
 
-from clmpc_app import presets
 from clmpc_app.core.params import PAPER_W, SPEC_BY_KEY
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.controls import control_label
@@ -32,14 +30,8 @@ def wait_for(pred: Callable[[], Any], timeout: float = 10.0) -> Any:
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[Runner, Dashboard]]:
-    if not helpers.CHROMIUM.exists():
-        helpers.browser_unavailable(f"{helpers.CHROMIUM} not found (Debian package "
-                                    "'chromium'; never downloaded)")
-    runner = Runner(presets.load("paper"), playing=False).start()
-    dash = Dashboard(runner, port=free_port())
-    yield runner, dash
-    runner.stop()
-    dash.stop()
+    with helpers.served_dashboard("paper", playing=False) as served:
+        yield served
 
 
 @pytest.fixture(scope="module")

@@ -38,23 +38,17 @@ BAND = np.array([255, 245, 214])
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
-    if not helpers.CHROMIUM.exists():
-        helpers.browser_unavailable(f"{helpers.CHROMIUM} not found (Debian package "
-                                    "'chromium'; never downloaded)")
-    runner = Runner(presets.load("paper"), playing=False).start()
-    dash = Dashboard(runner, port=free_port())
-    seen: list[StepRecord] = []
+    with helpers.served_dashboard("paper", playing=False) as (runner, dash):
+        seen: list[StepRecord] = []
 
-    def keep(rec: StepRecord) -> None:
-        if rec.t == 0.0:
-            seen.clear()        # the records of the current run only
-        seen.append(rec)
+        def keep(rec: StepRecord) -> None:
+            if rec.t == 0.0:
+                seen.clear()        # the records of the current run only
+            seen.append(rec)
 
-    unsubscribe = runner.records.subscribe(keep)
-    yield runner, dash, seen
-    unsubscribe()
-    runner.stop()
-    dash.stop()
+        unsubscribe = runner.records.subscribe(keep)
+        yield runner, dash, seen
+        unsubscribe()
 
 
 @pytest.fixture(scope="module")

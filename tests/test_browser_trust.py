@@ -12,9 +12,7 @@ from typing import Any
 
 import helpers
 import pytest
-from helpers import free_port
 
-from clmpc_app import presets
 from clmpc_app.core.params import SPEC_BY_KEY
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard
@@ -23,7 +21,6 @@ from clmpc_app.runner import Runner
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-CHROMIUM, CHROMIUM_ARGS = helpers.CHROMIUM, helpers.CHROMIUM_ARGS
 LAPTOP = {"width": 1366, "height": 768}
 
 
@@ -33,17 +30,11 @@ def wait_for(pred: Callable[[], Any], timeout: float = 10.0, every: float = 0.02
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
-    if not CHROMIUM.exists():
-        helpers.browser_unavailable(f"{CHROMIUM} not found (Debian package 'chromium'; "
-                                    "never downloaded)")
-    runner = Runner(presets.load("paper"), playing=False).start()
-    dash = Dashboard(runner, port=free_port())
-    seen: list[StepRecord] = []
-    unsubscribe = runner.records.subscribe(seen.append)
-    yield runner, dash, seen
-    unsubscribe()
-    runner.stop()
-    dash.stop()
+    with helpers.served_dashboard("paper", playing=False) as (runner, dash):
+        seen: list[StepRecord] = []
+        unsubscribe = runner.records.subscribe(seen.append)
+        yield runner, dash, seen
+        unsubscribe()
 
 
 @pytest.fixture(scope="module")

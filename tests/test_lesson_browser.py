@@ -20,7 +20,7 @@ from typing import Any
 import helpers
 import pytest
 from helpers import free_port
-from test_browser import CHROMIUM, VIEWPORT, _unavailable
+from test_browser import VIEWPORT
 
 from clmpc_app import figures, lessons, presets
 from clmpc_app.dashboard import Dashboard
@@ -137,14 +137,9 @@ def test_collector_keeps_the_current_run_and_makes_the_figures():
 # ---------------------------------------------------------------------- in the browser
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[Runner, Dashboard]]:
-    if not CHROMIUM.exists():
-        _unavailable(f"{CHROMIUM} not found (Debian package 'chromium'; never downloaded)")
-    runner = Runner(presets.load(LESSON), playing=False, speed=SPEED_FASTEST).start()
-    dash = Dashboard(runner, port=free_port())     # opens the lesson at t = 0
-    runner.play()
-    yield runner, dash
-    runner.stop()
-    dash.stop()
+    with helpers.served_dashboard(LESSON, playing=False, speed=SPEED_FASTEST) as served:
+        served[0].play()     # the dashboard opened the lesson at t = 0
+        yield served
 
 
 @pytest.fixture(scope="module")
