@@ -307,7 +307,7 @@ class Dashboard:
             self._initial = None
         if rec is not None:
             self.scene.update(rec.phi, rec.phi_rm, rec.r)
-            row = self.history.row_at(rec.t)
+            row = self.history.row_at(rec.t) if self._compared_shown else None
             if row is not None:
                 for ctrl in self._compared_shown:
                     self.scene.update_compared(ctrl, row[COL[f"phi.{ctrl}"]])
