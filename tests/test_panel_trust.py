@@ -259,6 +259,20 @@ def test_plant_change_twice_is_once_and_restore_goes_back(fresh: Dashboard) -> N
     assert not panel.restore_plant() and "already" in panel.message.content
 
 
+def reset_and_step(dash: Dashboard) -> list[StepRecord]:
+    """Press Reset (the panel's) and take two samples; return the new run's records."""
+    seen: list[StepRecord] = []
+    unsubscribe = dash.runner.records.subscribe(seen.append)
+    try:
+        dash.panel.reset_run()
+        dash.runner.step(2)
+        assert dash.runner.wait_applied()
+        assert wait_for(lambda: len(seen) >= 2)
+    finally:
+        unsubscribe()
+    return seen
+
+
 def test_reset_undoes_the_plant_change_by_default(fresh: Dashboard) -> None:
     runner, panel = fresh.runner, fresh.panel
     assert "restores the preset's W*" in panel.reset.hint
@@ -266,15 +280,7 @@ def test_reset_undoes_the_plant_change_by_default(fresh: Dashboard) -> None:
     runner.step(10)
     assert runner.wait_applied()
     assert wait_for(lambda: panel.summary.state().t == pytest.approx(0.09))
-    seen: list[StepRecord] = []
-    unsubscribe = runner.records.subscribe(seen.append)
-    try:
-        panel.reset_run()
-        runner.step(2)
-        assert runner.wait_applied()
-        assert wait_for(lambda: len(seen) >= 2)
-    finally:
-        unsubscribe()
+    seen = reset_and_step(fresh)
     assert runner.params["plant.W"] == PAPER_W
     assert runner.sim_params["plant.W"] == PAPER_W
     assert seen[0].t == 0.0 and seen[0].W_true == PAPER_W
@@ -292,15 +298,9 @@ def test_with_keep_checked_the_next_run_has_the_changed_plant(fresh: Dashboard) 
     panel.perturb_plant()
     panel.update(runner.snapshot())
     assert "Reset keeps the plant change" in panel.info.content
-    seen: list[StepRecord] = []
-    unsubscribe = runner.records.subscribe(seen.append)
     try:
-        panel.reset_run()
-        runner.step(2)
-        assert runner.wait_applied()
-        assert wait_for(lambda: len(seen) >= 2)
+        seen = reset_and_step(fresh)
     finally:
-        unsubscribe()
         panel.keep_plant.value = False
     assert seen[0].t == 0.0 and seen[0].W_true[0] == -PAPER_W[0]
     assert runner.params["plant.W"][0] == -PAPER_W[0]
