@@ -3,6 +3,7 @@ the run history, the compared runs and the MPC plan ahead of now, exactly."""
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Iterator
 
 import numpy as np
@@ -13,6 +14,7 @@ from helpers import free_port
 from clmpc_app import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.records import MODE_MPC
+from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.history import COL, RunHistory
 from clmpc_app.dashboard.plan_view import overlay_of
 from clmpc_app.dashboard.plots import Charts, View
@@ -85,3 +87,26 @@ def test_compared_runs_get_their_own_series(charts) -> None:
     assert "φ · clmpc" in labels and "φ · mrac" in labels
     rows = history.view(span=None, points=250)
     np.testing.assert_allclose(_series(angle, "phi.mrac"), rows[:, COL["phi.mrac"]])
+
+
+def test_chart_bandwidth_stays_under_one_megabyte_per_second(charts) -> None:
+    """One second of a real-time run in MPC, with the plan drawn, at the dashboard's chart
+    rate: what the charts send stays under 1 MB (a chart sent whole, or too many points per
+    update, would exceed it)."""
+    ch, history = charts
+    defaults = inspect.signature(Dashboard).parameters
+    plot_hz, slow_every = defaults["plot_hz"].default, defaults["slow_every"].default
+    sim = Simulation(presets.load("paper"))
+    rec = None
+    while rec is None or rec.mode != MODE_MPC or rec.t < 30.0:
+        rec = sim.step()
+        history.push(rec)
+    steps_per_tick = round(1.0 / (plot_hz * sim.params["sim.dt"]))
+    before = ch.bytes_sent
+    for _ in range(int(plot_hz)):
+        for _ in range(steps_per_tick):
+            rec = sim.step()
+            history.push(rec)
+        ch.set_plan(overlay_of(rec))
+        assert ch.update(View(), slow_every=slow_every)
+    assert 0 < ch.bytes_sent - before < 1_000_000

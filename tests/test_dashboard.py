@@ -242,19 +242,6 @@ def test_switch_events_are_logged(fresh: Dashboard) -> None:
     assert content.index("switch back to adaptive") < content.index("switch to MPC")
 
 
-def test_chart_bandwidth_stays_under_one_megabyte_per_second(fresh: Dashboard) -> None:
-    history, charts = fresh.history, fresh.charts
-    for k in range(3000):
-        history.push(record(k * 0.01))
-    before = charts.bytes_sent
-    ticks = int(fresh.plot_hz)
-    for i in range(ticks):
-        history.push(record(30.0 + i * 0.1))
-        charts.update(slow_every=fresh.slow_every)
-    per_second = charts.bytes_sent - before
-    assert 0 < per_second < 1_000_000
-
-
 # ---------------------------------------------------------------- scene
 def test_mesh_is_a_delta_wing_fighter_with_parts() -> None:
     parts = load_obj(static_path(MESH_FILE))
