@@ -200,9 +200,8 @@ def test_divergence_pauses_visibly_is_recorded_and_reset_recovers(serve) -> None
 
 
 def test_failed_qps_are_counted_logged_recorded_and_the_run_continues(serve) -> None:
-    # 10 ADMM iterations are too few: once in MPC mode (switch at 26.93 s) QPs fail. The
-    # Savitzky-Golay estimator pins that timing: with the Kalman smoother's earlier switch
-    # (22.78 s) the held inputs let this scenario diverge at 29 s.
+    # 10 ADMM iterations (100 on the cold retry) are too few: once in MPC mode (switch at
+    # 26.93 s, pinned by the Savitzky-Golay estimator) most QPs fail.
     s = serve(presets.load("paper").replace({"mpc.max_iter": 10, "sim.duration": 40.0,
                                              "adaptive.derivative": "smoother"}))
     s.runner.play()

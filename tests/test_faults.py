@@ -12,8 +12,8 @@ from clmpc_app.core.params import Params
 
 
 def test_failed_qps_fall_back_to_the_last_input_and_are_counted_and_logged():
-    # the Savitzky-Golay estimator pins the switch at 26.93 s; with the Kalman smoother's
-    # earlier switch (22.78 s) the held inputs let this scenario diverge at 29 s
+    # 10 ADMM iterations (100 on the cold retry) are too few for most solves; the
+    # Savitzky-Golay estimator pins the switch at 26.93 s
     p = presets.load("paper").replace({"mpc.max_iter": 10, "sim.duration": 40.0,
                                        "adaptive.derivative": "smoother"})
     result = run(p)

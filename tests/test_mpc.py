@@ -133,3 +133,31 @@ def test_osqp_workspace_is_set_up_once_and_only_updated():
     first = mpc.solve(np.array([0.3, -0.2]), 0.1, -0.4, -1.0, 1.0, 1.0).iterations
     again = mpc.solve(np.array([0.3, -0.2]), 0.1, -0.4, -1.0, 1.0, 1.0).iterations
     assert again < first                             # warm-started from the same workspace
+
+
+# A state right at the roll-rate bound with the slack at zero and the bound active along the
+# horizon (logged 23 s after p_max was cut to 40 deg/s in MPC mode on the paper run): a
+# degenerate optimum ADMM needs ~900 iterations for from a cold start.
+DEGENERATE = ((-0.514169256547817, 0.6861475935516983), -0.19891784115361272,
+              0.7853981633974483, -3.0697375967199836, 2.1662501592630052, 0.6841690667817771)
+
+
+def test_a_failed_solve_is_retried_cold_with_ten_times_the_iterations():
+    reference = IncrementalMPC(A_M, B_M, MPCSettings(max_iter=100_000)).solve(*DEGENERATE)
+    assert reference.ok and not reference.retried and reference.iterations > 300
+    mpc = IncrementalMPC(A_M, B_M, MPCSettings(max_iter=300))
+    sol = mpc.solve(*DEGENERATE)
+    assert sol.ok and sol.retried and mpc.retries == 1 and mpc.failures == 0
+    assert 300 < sol.iterations <= 300 + 3000  # both attempts, the retry within 10×
+    np.testing.assert_allclose(sol.nu_plan, reference.nu_plan, atol=1e-9)
+    assert mpc.solver._solver.get_settings().max_iter == 300  # the limit is restored
+    easy = mpc.solve(np.array([0.05, 0.0]), 0.05, 0.1, -10.0, 10.0, 10.0)
+    assert easy.ok and not easy.retried and mpc.retries == 1
+
+
+def test_a_solve_that_fails_again_after_the_retry_is_a_failure():
+    mpc = IncrementalMPC(A_M, B_M, MPCSettings(max_iter=20))
+    sol = mpc.solve(*DEGENERATE)
+    assert not sol.ok and sol.retried and sol.status == "max iter reached"
+    assert sol.iterations == 20 + 200 and mpc.failures == 1
+    np.testing.assert_array_equal(sol.nu_plan, np.full(mpc.nc, DEGENERATE[1]))

@@ -268,8 +268,9 @@ class Controller:
             else:
                 self.qp_failures += 1
                 events.append(Event(t, k, "qp_failure",
-                                    f"QP failure ({sol.status}, {sol.iterations} iterations): "
-                                    "holding the last feasible input", "WARN"))
+                                    f"QP failure ({sol.status} after a cold retry, "
+                                    f"{sol.iterations} iterations): holding the last feasible "
+                                    "input", "WARN"))
         self._mpc_phase = (self._mpc_phase + 1) % self.mpc_every
         self._nu_avail = nu_avail = min(max(self._nu_avail, lo), hi)
         return nu_fb + kb * nu_avail - nu_ad, prediction, qp_us  # eq. (12), ν = δ

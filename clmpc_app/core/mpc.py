@@ -42,6 +42,7 @@ _SIGINT = 10  # osqp.SolverStatus.OSQP_SIGINT: a Ctrl-C arrived during the solve
 _SIGINT_SET = {signal.SIGINT}
 _MASKABLE = hasattr(signal, "pthread_sigmask")
 _INF = 1e30  # OSQP_INFTY: osqp treats bounds beyond it as infinite
+RETRY_ITER_FACTOR = 10  # a failed solve is retried cold with this many times max_iter
 
 
 def discretize(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -114,9 +115,12 @@ class MPCSolution:
     slack
         s, rad/s.
     iterations
-        ADMM iterations.
+        ADMM iterations (of both attempts when retried).
     solve_us
-        Wall time of update + solve, µs.
+        Wall time of update + solve (+ retry), µs.
+    retried
+        True if the first attempt failed and the QP was solved again from a cold start
+        (:meth:`IncrementalMPC._retry`); ``ok`` is the outcome of the retry.
     """
 
     ok: bool
@@ -126,6 +130,7 @@ class MPCSolution:
     slack: float
     iterations: int
     solve_us: float
+    retried: bool = False
 
     @property
     def du(self) -> np.ndarray:
@@ -202,6 +207,7 @@ class IncrementalMPC:
         self._fast = getattr(self.solver, "_solver", None)
         self.solves = 0
         self.failures = 0
+        self.retries = 0
         self.last_args: tuple[Sequence[float], float, float, float, float, float] | None = None
 
     def _incremental_qp(self, cost_rows: np.ndarray, rate_rows: np.ndarray,
@@ -296,29 +302,12 @@ class IncrementalMPC:
         self.last_args = (x, nu_prev, r, nu_lo, nu_hi, p_bound)
         t0 = time.perf_counter()
         q, lo, hi = self._solver_vectors(x, nu_prev, r, nu_lo, nu_hi, p_bound)
-        fast = self._fast
-        # OSQP installs its own SIGINT handler during a solve and swallows a Ctrl-C that
-        # arrives then (also during polishing, after its last check). SIGINT is blocked
-        # around the solve instead, so it stays pending and reaches the application's
-        # handler when unblocked; the status check below is the fallback where the mask
-        # cannot be set.
-        mask = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGINT_SET) if _MASKABLE else None
-        try:
-            if fast is not None:
-                fast.update_data_vec(q=q, l=lo, u=hi)
-                fast.solve()
-                info = fast.info
-                z = fast.solution.x
-            else:
-                self.solver.update(q=q, l=lo, u=hi)
-                res = self.solver.solve(raise_error=False)
-                info, z = res.info, res.x
-        finally:
-            if mask is not None:
-                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-        status_val, iterations = info.status_val, int(info.iter)
-        if status_val == _SIGINT:
-            signal.raise_signal(signal.SIGINT)
+        status_val, iterations, z = self._solve_masked(q, lo, hi)
+        retried = status_val not in (_SOLVED, _SIGINT)
+        if retried:
+            self.retries += 1
+            status_val, more, z = self._retry()
+            iterations += more
         us = (time.perf_counter() - t0) * 1e6
         self.solves += 1
         # "solved" means finite residuals below tolerance, so z is finite; the applied
@@ -326,11 +315,58 @@ class IncrementalMPC:
         if status_val != _SOLVED or z is None or not math.isfinite(z[0]):
             self.failures += 1
             return MPCSolution(False, _status_text(status_val), nu_prev, np.full(nc, nu_prev),
-                               0.0, iterations, us)
+                               0.0, iterations, us, retried)
         nu_plan = z[:nc].copy()
         if self.coordinates == "increment":
             nu_plan = nu_prev + np.cumsum(nu_plan)
-        return MPCSolution(True, "solved", nu_prev, nu_plan, float(z[nc]), iterations, us)
+        return MPCSolution(True, "solved", nu_prev, nu_plan, float(z[nc]), iterations, us,
+                           retried)
+
+    def _solve_masked(self, q: np.ndarray | None = None, lo: np.ndarray | None = None,
+                      hi: np.ndarray | None = None) -> tuple[int, int, np.ndarray | None]:
+        """One OSQP solve (after updating q, l, u where given): (status, iterations, z)."""
+        fast = self._fast
+        # OSQP installs its own SIGINT handler during a solve and swallows a Ctrl-C that
+        # arrives then (also during polishing, after its last check). SIGINT is blocked
+        # around the solve instead, so it stays pending and reaches the application's
+        # handler when unblocked; the status check in :meth:`solve` is the fallback where
+        # the mask cannot be set.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGINT_SET) if _MASKABLE else None
+        try:
+            if fast is not None:
+                if q is not None:
+                    fast.update_data_vec(q=q, l=lo, u=hi)
+                fast.solve()
+                info, z = fast.info, fast.solution.x
+            else:
+                if q is not None:
+                    self.solver.update(q=q, l=lo, u=hi)
+                res = self.solver.solve(raise_error=False)
+                info, z = res.info, res.x
+        finally:
+            if mask is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        status_val = int(info.status_val)
+        if status_val == _SIGINT:
+            signal.raise_signal(signal.SIGINT)
+        return status_val, int(info.iter), z
+
+    def _retry(self) -> tuple[int, int, np.ndarray | None]:
+        """Solve the same QP once more from a cold start with ``RETRY_ITER_FACTOR`` times the
+        iteration limit.
+
+        ADMM warm-started from the previous plan can stall when the roll-rate bound is
+        active along most of the horizon with the slack at zero (a degenerate optimum, e.g.
+        right after p_max is cut in MPC mode): 4000 iterations run out where a cold start
+        converges in 900–10 000. The retry runs only after a failed solve.
+        """
+        nz, nrow = self.constraints.shape[1], self.constraints.shape[0]
+        self.solver.warm_start(x=np.zeros(nz), y=np.zeros(nrow))
+        self.solver.update_settings(max_iter=self.settings.max_iter * RETRY_ITER_FACTOR)
+        try:
+            return self._solve_masked()
+        finally:
+            self.solver.update_settings(max_iter=self.settings.max_iter)
 
     def predict_plan(self, x: Sequence[float] | np.ndarray, nu_plan: np.ndarray,
                      scale: float = 1.0) -> np.ndarray:

@@ -325,7 +325,8 @@ SPECS: tuple[ParamSpec, ...] = (
        _MPC, live=True, retunes=("adaptive_law",), lo=0.0, hi=100.0, step=0.1, slider=(0.0, 20.0)),
     _p("mpc.eps", 1e-5, "float", "", "ε_OSQP", "OSQP absolute and relative tolerance.", _MPC,
        lo=1e-10, hi=1e-2, step=1e-6),
-    _p("mpc.max_iter", 4000, "int", "", "max_iter", "OSQP iteration limit.", _MPC,
+    _p("mpc.max_iter", 4000, "int", "", "max_iter",
+       "OSQP iteration limit (a failed solve is retried cold with 10×).", _MPC,
        lo=10, hi=1_000_000, step=100),
 )
 
