@@ -201,9 +201,11 @@ def test_divergence_pauses_visibly_is_recorded_and_reset_recovers(serve) -> None
 
 def test_failed_qps_are_counted_logged_recorded_and_the_run_continues(serve) -> None:
     # 10 ADMM iterations (100 on the cold retry) are too few: once in MPC mode (switch at
-    # 26.93 s, pinned by the Savitzky-Golay estimator) most QPs fail.
+    # 26.93 s, pinned by the Savitzky-Golay estimator) most QPs fail; no fallback to the
+    # adaptive law, so every failure holds the last input.
     s = serve(presets.load("paper").replace({"mpc.max_iter": 10, "sim.duration": 40.0,
-                                             "adaptive.derivative": "smoother"}))
+                                             "adaptive.derivative": "smoother",
+                                             "switch.qp_fallback": 0}))
     s.runner.play()
     assert wait_for(lambda: s.runner.snapshot().t > 32.0, 30.0)
     s.runner.pause()

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from clmpc_app import metrics, presets
 from clmpc_app.core.closed_loop import run
@@ -15,7 +16,8 @@ def test_failed_qps_fall_back_to_the_last_input_and_are_counted_and_logged():
     # 10 ADMM iterations (100 on the cold retry) are too few for most solves; the
     # Savitzky-Golay estimator pins the switch at 26.93 s
     p = presets.load("paper").replace({"mpc.max_iter": 10, "sim.duration": 40.0,
-                                       "adaptive.derivative": "smoother"})
+                                       "adaptive.derivative": "smoother",
+                                       "switch.qp_fallback": 0})
     result = run(p)
     m = metrics.compute(result)
     assert m["switch_times"], "the run must reach MPC for this test to mean anything"
@@ -27,6 +29,33 @@ def test_failed_qps_fall_back_to_the_last_input_and_are_counted_and_logged():
     mpc = c["mode"] == 1
     assert np.all(np.abs(c["delta_cmd"][mpc]) <= 600.0 + 1e-9)
     assert not m["diverged"]
+    assert m["switch_back_times"] == [], "qp_fallback = 0: the MPC holds on"
+    assert mpc[-1], "still in MPC mode at the end"
+
+
+def test_repeated_qp_failures_switch_back_to_the_adaptive_law_and_keep_the_stack():
+    p = presets.load("paper").replace({"mpc.max_iter": 10, "sim.duration": 40.0})
+    n, dt, dt_mpc = p["switch.qp_fallback"], p["sim.dt"], p["mpc.dt"]
+    assert n == 5
+    result = run(p)
+    events = result.trace.events
+    back = next(e for e in events if e.kind == "switch_back")
+    assert back.text == "switch back to adaptive: 5 QP failures in a row; history stack kept"
+    entered = max(e.t for e in events if e.kind == "switch_to_mpc" and e.t < back.t)
+    failed = [e.t for e in events if e.kind == "qp_failure" and entered <= e.t < back.t]
+    # at the sample after the 5th failure of 5 consecutive solves (one every Δt_MPC)
+    assert len(failed) >= n
+    np.testing.assert_allclose(np.diff(failed[-n:]), dt_mpc, atol=1e-9)
+    assert not np.isclose(failed, failed[-n] - dt_mpc, atol=1e-9).any(), "not n + 1"
+    assert back.t == pytest.approx(failed[-1] + dt)
+    c = result.columns
+    k = back.step
+    assert c["mode"][k - 1] == 1 and c["mode"][k] == 0
+    assert c["rank"][k] == 6, "a solver failure says nothing against the model: stack kept"
+    # the dwell time holds before the supervisor may switch to MPC again
+    again = [e.t for e in events if e.kind == "switch_to_mpc" and e.t > back.t]
+    assert again and again[0] - back.t >= p["switch.dwell"] - 1e-9
+    assert not metrics.compute(result)["diverged"]
 
 
 def test_divergence_reported_in_metrics_summary_and_events(tmp_path):

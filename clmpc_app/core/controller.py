@@ -4,7 +4,8 @@ adaptive element and the bumpless transfer between the laws.
 Per sample the closed loop calls :meth:`Controller.command` with the measurement; it
 
 1. asks the supervisor (eq. 11, switch back) for a mode change and applies it with a bumpless
-   transfer (a decaying offset on δ, so that δ is continuous at the switch);
+   transfer (a decaying offset on δ, so that δ is continuous at the switch); after
+   ``switch.qp_fallback`` failed QPs in a row it switches back to the adaptive law itself;
 2. computes δ_cmd by the adaptive law of eq. (6), δ = ν_rm + K e − ν_ad, or by the MPC law of
    eq. (12), δ = ν_fb + K_B ν_avail − ν_ad, with ν_avail from a QP every Δt_MPC, held in
    between and clipped every step to the input bounds of eq. (14).
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -54,6 +56,8 @@ class ControlSettings:
         Per-step factor of the bumpless-transfer offset, exp(−Δt/τ) (0: no transfer).
     purge_on_back
         Empty the history stack when switching back to adaptive control.
+    qp_fallback
+        Switch back to adaptive control after this many failed QPs in a row (0: never).
     """
 
     k: tuple[float, float]
@@ -66,6 +70,7 @@ class ControlSettings:
     saturate: bool
     bump_decay: float
     purge_on_back: bool
+    qp_fallback: int = 0
 
     @classmethod
     def from_params(cls, params: Params) -> ControlSettings:
@@ -79,7 +84,8 @@ class ControlSettings:
                    d_min=params["limits.delta_min"] * RAD,
                    d_max=params["limits.delta_max"] * RAD, saturate=params["limits.saturate"],
                    bump_decay=math.exp(-params["sim.dt"] / tau) if tau > 0 else 0.0,
-                   purge_on_back=params["switch.purge_on_back"])
+                   purge_on_back=params["switch.purge_on_back"],
+                   qp_fallback=int(params["switch.qp_fallback"]))
 
     def actuate(self, delta_cmd: float) -> float:
         """The δ that reaches the plant: δ_cmd, saturated if ``saturate``."""
@@ -149,6 +155,7 @@ class Controller:
             self.install_mpc(MPCSettings.from_params(params))
         self.qp_solves = 0
         self.qp_failures = 0
+        self._failed_in_row = 0   # QP failures since the last solved QP or switch
         self._nu_avail = 0.0
         self._mpc_phase = 0
         self._bump = 0.0          # decaying offset added to δ after a switch, rad/s²
@@ -189,8 +196,11 @@ class Controller:
             (δ_cmd rad/s², ν_ad rad/s², the MPC's plan or None, QP time µs or 0); switch
             and QP-failure events are appended to ``events``.
         """
-        decision = self.supervisor.decide(t, self.stack.rank >= N_BASIS)
         s, ref = self.settings, self.ref
+        decision: Decision | Literal["fallback"] = self.supervisor.decide(
+            t, self.stack.rank >= N_BASIS)
+        if self.mode == MODE_MPC and 0 < s.qp_fallback <= self._failed_in_row:
+            decision = "fallback"  # the QP failed n_QP times in a row: back to the law
         self._bx = bx = basis_tuple(phi_m, p_m)
         nu_ad = dot6(self.w, bx)
         k0, k1 = s.k
@@ -212,12 +222,15 @@ class Controller:
         self._e = (ref.phi - phi_m, ref.p - p_m)
         return delta_cmd, nu_ad, prediction, qp_us
 
-    def _switch(self, decision: Decision, t: float, k: int, phi_m: float, p_m: float,
-                r: float, delta_adapt: float, nu_fb: float, nu_ad: float,
-                events: list[Event]) -> float:
-        """Apply the supervisor's ``decision``; return the adaptive law's δ afterwards."""
+    def _switch(self, decision: Decision | Literal["fallback"], t: float, k: int,
+                phi_m: float, p_m: float, r: float, delta_adapt: float, nu_fb: float,
+                nu_ad: float, events: list[Event]) -> float:
+        """Apply the supervisor's ``decision`` or the QP-failure ``"fallback"`` (a switch
+        back that keeps the stack: the model is not in doubt); return the adaptive law's δ
+        afterwards."""
         sup, stack, s = self.supervisor, self.stack, self.settings
-        sup.commit(decision, t)
+        sup.commit("back" if decision == "fallback" else decision, t)
+        self._failed_in_row = 0
         if decision == "to_mpc":
             self.mode = MODE_MPC
             self._nu_avail = (delta_adapt + self._bump - nu_fb + nu_ad) / s.kb
@@ -229,12 +242,16 @@ class Controller:
             return delta_adapt
         self.mode = MODE_ADAPTIVE
         delta_prev = nu_fb + s.kb * self._nu_avail - nu_ad  # eq. (12)
-        text = (f"switch back to adaptive: residual RMS {sup.rms:.4f} > "
-                f"eps_back {sup.settings.eps_back:g} rad/s^2")
+        if decision == "fallback":
+            text = (f"switch back to adaptive: {s.qp_fallback} QP failures in a row; "
+                    "history stack kept")
+        else:
+            text = (f"switch back to adaptive: residual RMS {sup.rms:.4f} > "
+                    f"eps_back {sup.settings.eps_back:g} rad/s^2")
         self.ref.reset(phi_m, p_m)
         delta_adapt = self.ref.accel(r) - nu_ad
         self._bump = delta_prev + self._bump - delta_adapt
-        if s.purge_on_back:
+        if s.purge_on_back and decision == "back":
             stack.purge()
             text += "; history stack purged"
         events.append(Event(t, k, "switch_back", text, "WARN"))
@@ -261,12 +278,14 @@ class Controller:
             qp_us = sol.solve_us
             self.qp_solves += 1
             if sol.ok:
+                self._failed_in_row = 0
                 self._nu_avail = float(sol.nu_plan[0])
                 prediction = Prediction.deferred(planner, t, x, sol.nu_plan,
                                                  sol.slack * DEG, lo * DEG, hi * DEG,
                                                  s.p_plan * DEG, qp_us)
             else:
                 self.qp_failures += 1
+                self._failed_in_row += 1
                 events.append(Event(t, k, "qp_failure",
                                     f"QP failure ({sol.status} after a cold retry, "
                                     f"{sol.iterations} iterations): holding the last feasible "

@@ -296,6 +296,10 @@ SPECS: tuple[ParamSpec, ...] = (
        slider=(0.1, 2.0), log=True),
     _p("switch.purge_on_back", True, "bool", "", "purge",
        "Empty the history stack when switching back.", _SW, live=True, retunes=("control",)),
+    _p("switch.qp_fallback", 5, "int", "", "n_QP",
+       "Switch back to adaptive control after this many failed QPs in a row (0: never); "
+       "the stack is kept.", _SW, live=True, retunes=("control",), lo=0, hi=1000, step=1,
+       slider=(0, 20)),
     _p("switch.bumpless_tau", 0.2, "float", "s", "τ_bump",
        "Time constant of the decaying offset that makes δ continuous at a switch.", _SW,
        live=True, retunes=("control",), lo=0.0, hi=5.0, step=0.05),
