@@ -268,11 +268,14 @@ def test_pushes_on_a_runner_thread_while_the_ui_thread_updates(make_view) -> Non
     while not sim.done:
         records.append(sim.step())
     errors: list[BaseException] = []
+    updated = threading.Semaphore(0)
 
     def runner() -> None:
         try:
             for i, rec in enumerate(records):
                 view.push(rec)
+                if i % 400 == 399:  # let the UI thread in at least once per 400 pushes
+                    assert updated.acquire(timeout=30.0), "the UI thread stopped updating"
                 if i == 1000:
                     view.clear(params)      # a Reset from the runner thread, mid-stream
                     for again in records[: i + 1]:
@@ -284,10 +287,12 @@ def test_pushes_on_a_runner_thread_while_the_ui_thread_updates(make_view) -> Non
     thread.start()
     updates = 0
     while thread.is_alive():
-        updates += view.update()
+        if view.update():
+            updates += 1
+            updated.release()
     thread.join()
     view.update()
-    assert not errors and updates > 1
+    assert not errors and updates >= len(records) // 400
     np.testing.assert_allclose(points(view, "stored"), stack_points(sim), rtol=1e-12)
     assert view.rate.data[0][-1] == pytest.approx(20.0)
     assert np.all(np.diff(view.rate.data[0]) > 0.0)
