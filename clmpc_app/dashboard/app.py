@@ -29,6 +29,7 @@ from . import recorder_link
 from .compare_view import ComparePanel, table_limits
 from .controls import Controls
 from .figures_button import FiguresButton
+from .frames import MalformedFrames
 from .guard import OriginPolicy, UpdateGuard, parse_origin, start_server
 from .history import COL, RunHistory
 from .inspector_view import InspectorView
@@ -101,7 +102,9 @@ class Dashboard:
         self.session = Session(runner)
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
         self.origins = OriginPolicy(host, allow_origins)
-        self.server = server = start_server(self.origins, host=host, port=port, label=TITLE)
+        self.frames = MalformedFrames()
+        self.server = server = start_server(self.origins, host=host, port=port, label=TITLE,
+                                            frames=self.frames)
         refuse_share_requests(server)
         try:
             self.guard = UpdateGuard(server, self._refused_value)

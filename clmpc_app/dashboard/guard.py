@@ -1,6 +1,8 @@
 """What the dashboard accepts from the network: who may connect, and which widget values.
 
-Two checks sit in front of viser 1.1.1, which has neither (docs/dashboard-security.md):
+Two checks sit in front of viser 1.1.1, which has neither (docs/dashboard-security.md),
+and a third behind its frame decoder (:mod:`.frames`: a malformed message closes its
+connection with one log line):
 
 - :class:`OriginPolicy`, applied to every HTTP request and websocket handshake before viser
   sees it: a browser's request carries the ``Origin`` of the page that makes it, and only
@@ -37,6 +39,8 @@ from urllib.parse import urlsplit
 
 import viser
 from viser import _messages
+
+from .frames import MalformedFrames, closing_on_malformed
 
 #: The hosts that mean "this machine, loopback only".
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -215,12 +219,15 @@ _SERVE_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
-def _origin_checked_serve(policy: OriginPolicy) -> Iterator[list[bool]]:
+def _origin_checked_serve(policy: OriginPolicy,
+                          frames: MalformedFrames) -> Iterator[list[bool]]:
     """While active, viser's ``websockets.asyncio.server.serve`` calls get the policy.
 
     viser starts its websockets server on its own thread inside ``ViserServer()``, passing
     its static-file handler as ``process_request``; the wrapper puts the policy in front of
-    it. Yields a list that is non-empty once the wrapper was used.
+    it, and wraps viser's connection handler so that a malformed message closes its
+    connection with one log line (:mod:`.frames`). Yields a list that is non-empty once the
+    wrapper was used.
     """
     import websockets.asyncio.server as ws_server
 
@@ -231,7 +238,7 @@ def _origin_checked_serve(policy: OriginPolicy) -> Iterator[list[bool]]:
         kwargs["process_request"] = _guarded_process_request(
             policy, kwargs.get("process_request"))
         used.append(True)
-        return original(handler, *args, **kwargs)
+        return original(closing_on_malformed(handler, frames), *args, **kwargs)
 
     with _SERVE_LOCK:
         ws_server.serve = serve  # type: ignore[assignment,misc]
@@ -241,16 +248,17 @@ def _origin_checked_serve(policy: OriginPolicy) -> Iterator[list[bool]]:
             ws_server.serve = original  # type: ignore[misc]
 
 
-def start_server(policy: OriginPolicy, *, host: str, port: int,
-                 label: str) -> viser.ViserServer:
-    """A :class:`viser.ViserServer` that applies ``policy`` to every request.
+def start_server(policy: OriginPolicy, *, host: str, port: int, label: str,
+                 frames: MalformedFrames | None = None) -> viser.ViserServer:
+    """A :class:`viser.ViserServer` that applies ``policy`` to every request and closes a
+    connection that sends a malformed message (counted in ``frames``).
 
     Raises
     ------
     RuntimeError
         If the policy cannot be installed (another viser version): nothing is served.
     """
-    with _origin_checked_serve(policy) as used:
+    with _origin_checked_serve(policy, frames or MalformedFrames()) as used:
         server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
     policy.port = server.get_port()
     if not used:
