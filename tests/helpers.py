@@ -85,11 +85,19 @@ def served_dashboard(preset: str = "paper", **runner_kw: Any) -> Iterator[tuple[
     """A started :class:`Runner` on ``preset`` (``runner_kw``: ``playing``, ``speed``, …) and
     a :class:`Dashboard` serving it on a free port, for a browser test; stopped afterwards.
     Skipped (failed in CI) without Chromium, before anything starts."""
+    require_chromium()
+    with dashboard_on(preset, **runner_kw) as served:
+        yield served
+
+
+@contextmanager
+def dashboard_on(preset: str = "paper", **runner_kw: Any) -> Iterator[tuple[Any, Any]]:
+    """A started :class:`Runner` on ``preset`` and a :class:`Dashboard` serving it on a free
+    port (no browser needed); stopped afterwards."""
     from clmpc_app import presets
     from clmpc_app.dashboard import Dashboard
     from clmpc_app.runner import Runner
 
-    require_chromium()
     runner = Runner(presets.load(preset), **runner_kw).start()
     try:
         dash = Dashboard(runner, port=free_port())

@@ -8,14 +8,12 @@ from collections.abc import Iterator
 
 import msgspec
 import pytest
-from helpers import bench_module, free_port, wait_for
+from helpers import bench_module, dashboard_on, wait_for
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from clmpc_app import presets
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.frames import CLOSE_MALFORMED, MalformedFrames, from_consumer
-from clmpc_app.runner import Runner
 
 bench_load = bench_module("bench_load")
 MALFORMED = {
@@ -29,11 +27,8 @@ MALFORMED = {
 
 @pytest.fixture(scope="module")
 def dash() -> Iterator[Dashboard]:
-    runner = Runner(presets.load("paper")).start()
-    d = Dashboard(runner, port=free_port())
-    yield d
-    runner.stop()
-    d.stop()
+    with dashboard_on("paper") as (_runner, d):
+        yield d
 
 
 def replay(ws) -> list[dict]:

@@ -11,7 +11,7 @@ from typing import Any
 
 import helpers
 import pytest
-from helpers import bench_module, free_port
+from helpers import bench_module, dashboard_on, free_port
 
 import clmpc_app
 from clmpc_app import lessons, metrics, presets
@@ -33,11 +33,8 @@ def wait_for(pred: Callable[[], Any], timeout: float = 10.0) -> Any:
 
 @pytest.fixture(scope="module")
 def dash() -> Iterator[Dashboard]:
-    runner = Runner(presets.load("paper")).start()
-    d = Dashboard(runner, port=free_port())
-    yield d
-    runner.stop()
-    d.stop()
+    with dashboard_on("paper") as (_runner, d):
+        yield d
 
 
 @pytest.fixture
