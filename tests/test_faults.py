@@ -192,3 +192,19 @@ def test_ctrl_c_during_an_osqp_solve_reaches_python():
         signal.signal(signal.SIGINT, previous)
     assert eaten > 0, "no signal landed inside a solve: the test did not test anything"
     assert missed == 0
+
+
+def test_a_live_qp_fallback_reaches_the_running_controller():
+    from clmpc_app.core.closed_loop import Simulation
+
+    p = presets.load("paper").replace({"mpc.max_iter": 10, "switch.qp_fallback": 0})
+    sim = Simulation(p)
+    failures = 0
+    while failures < 10:
+        rec = sim.step()
+        failures += sum(e.kind == "qp_failure" for e in rec.events)
+        assert not any(e.kind == "switch_back" for e in rec.events)
+    sim.set_params({"switch.qp_fallback": 3})
+    steps = 3 * round(p["mpc.dt"] / p["sim.dt"]) + 1
+    backs = [e for _ in range(steps) for e in sim.step().events if e.kind == "switch_back"]
+    assert len(backs) == 1 and "QP failures in a row" in backs[0].text

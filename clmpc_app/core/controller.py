@@ -230,7 +230,7 @@ class Controller:
         afterwards."""
         sup, stack, s = self.supervisor, self.stack, self.settings
         sup.commit("back" if decision == "fallback" else decision, t)
-        self._failed_in_row = 0
+        failed, self._failed_in_row = self._failed_in_row, 0
         if decision == "to_mpc":
             self.mode = MODE_MPC
             self._nu_avail = (delta_adapt + self._bump - nu_fb + nu_ad) / s.kb
@@ -243,7 +243,7 @@ class Controller:
         self.mode = MODE_ADAPTIVE
         delta_prev = nu_fb + s.kb * self._nu_avail - nu_ad  # eq. (12)
         if decision == "fallback":
-            text = (f"switch back to adaptive: {s.qp_fallback} QP failures in a row; "
+            text = (f"switch back to adaptive: {failed} QP failures in a row; "
                     "history stack kept")
         else:
             text = (f"switch back to adaptive: residual RMS {sup.rms:.4f} > "
