@@ -149,6 +149,9 @@ def test_a_failed_solve_is_retried_cold_with_ten_times_the_iterations():
     sol = mpc.solve(*DEGENERATE)
     assert sol.ok and sol.retried and mpc.retries == 1 and mpc.failures == 0
     assert 300 < sol.iterations <= 300 + 3000  # both attempts, the retry within 10×
+    # from a cold start (with the ρ adapted so far), not a continuation of the stalled
+    # iterate, which would need the uninterrupted solve's iterations in all
+    assert sol.iterations < reference.iterations
     np.testing.assert_allclose(sol.nu_plan, reference.nu_plan, atol=1e-9)
     assert mpc.solver._solver.get_settings().max_iter == 300  # the limit is restored
     easy = mpc.solve(np.array([0.05, 0.0]), 0.05, 0.1, -10.0, 10.0, 10.0)

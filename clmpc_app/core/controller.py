@@ -70,7 +70,7 @@ class ControlSettings:
     saturate: bool
     bump_decay: float
     purge_on_back: bool
-    qp_fallback: int = 0
+    qp_fallback: int
 
     @classmethod
     def from_params(cls, params: Params) -> ControlSettings:

@@ -357,8 +357,9 @@ class IncrementalMPC:
 
         ADMM warm-started from the previous plan can stall when the roll-rate bound is
         active along most of the horizon with the slack at zero (a degenerate optimum, e.g.
-        right after p_max is cut in MPC mode): 4000 iterations run out where a cold start
-        converges in 900–10 000. The retry runs only after a failed solve.
+        right after p_max is cut in MPC mode): 4000 iterations ran out where a cold start,
+        with the step size ρ adapted so far, converged in 400–2 200 (continuing the stalled
+        iterate needed up to twice that). The retry runs only after a failed solve.
         """
         nz, nrow = self.constraints.shape[1], self.constraints.shape[0]
         self.solver.warm_start(x=np.zeros(nz), y=np.zeros(nrow))
