@@ -18,6 +18,37 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def assert_same_metrics(got: dict[str, Any], want: dict[str, Any], rel: float = 1e-12,
+                        skip: tuple[str, ...] = ()) -> None:
+    """Two metrics documents agree: numbers (and lists of them) to ``rel``, NaN equal to NaN,
+    everything else (strings, booleans, None) exactly. ``pytest.approx`` takes numbers only
+    (since pytest 9.2 a string as its expected value is a TypeError), so the kinds are told
+    apart here rather than handed to it."""
+    assert got.keys() == want.keys(), sorted(set(got) ^ set(want))
+    for key, value in want.items():
+        if key in skip:
+            continue
+        assert_same_value(got[key], value, rel, key)
+
+
+def assert_same_value(got: Any, want: Any, rel: float = 1e-12, where: Any = "") -> None:
+    """One metrics value: see :func:`assert_same_metrics`."""
+    if isinstance(want, bool) or want is None or isinstance(want, str):
+        assert got == want and type(got) is type(want), (where, got, want)
+    elif isinstance(want, int | float):
+        assert isinstance(got, int | float) and not isinstance(got, bool), (where, got)
+        assert got == pytest.approx(want, rel=rel, nan_ok=True), (where, got, want)
+    elif isinstance(want, list | tuple):
+        assert isinstance(got, list | tuple) and len(got) == len(want), (where, got, want)
+        for i, (g, w) in enumerate(zip(got, want, strict=True)):
+            assert_same_value(g, w, rel, (where, i))
+    elif isinstance(want, dict):
+        assert isinstance(got, dict), (where, got)
+        assert_same_metrics(got, want, rel)
+    else:
+        raise AssertionError(f"{where}: cannot compare a {type(want).__name__}")
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import assert_same_value
 
 from clmpc_app import export, figures, metrics, presets
 from clmpc_app.core.closed_loop import run
@@ -86,7 +87,7 @@ def test_figures_of_an_exported_run_match_the_preset(tmp_path, paper_run):
     for key in ("t_full_rank", "switch_times", "switch_back_times", "w_err_at_switch",
                 "w_err_final", "rms_cmd_pre", "rms_cmd_post", "frac_within_2deg_post",
                 "max_abs_p", "p_excess_max_mpc", "qp_solves", "steps"):
-        assert got[key] == pytest.approx(m[key]), key
+        assert_same_value(got[key], m[key], rel=1e-6, where=key)
     assert table_row(page, "full rank of the history stack") == [f"{m['t_full_rank']:.2f} s"]
     # Same data, same pictures: with the same title both routes give identical files.
     from_file.label, from_file.controller = "paper", "clmpc"

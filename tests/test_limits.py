@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 import pytest
-from helpers import bench_module
+from helpers import assert_same_metrics, bench_module
 
 from clmpc_app import metrics, presets
 from clmpc_app.cli import DEFAULT_MAX_SAMPLES, main
@@ -111,11 +111,8 @@ def test_streamed_metrics_equal_the_batch_metrics_at_any_chunk_size():
             online = metrics.Online(p)
             result = run(p, trace=Trace(keep=False, sinks=[online.add], chunk_rows=chunk))
             got = online.finish(result)
-            assert got.keys() == full.keys()
-            for key, value in full.items():
-                if key in ("wall_s", "realtime_factor", "qp_us_p50", "qp_us_p99"):
-                    continue
-                assert got[key] == pytest.approx(value, rel=1e-12, nan_ok=True), (name, key)
+            assert_same_metrics(got, full, rel=1e-12,
+                                skip=("wall_s", "realtime_factor", "qp_us_p50", "qp_us_p99"))
         if name == "plant_change":
             assert full["switch_back_times"] and full["rms_cmd_post"] is not None
         if name == "baseline":
