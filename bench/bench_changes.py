@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation, run
 from clmpc_app.core.params import PAPER_W
 

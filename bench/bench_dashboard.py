@@ -36,7 +36,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.runner import SPEED_FASTEST, Runner

@@ -38,7 +38,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # this checkout's sources, not an install
 
-from clmpc_app import metrics, presets  # noqa: E402
+from clmpc_app.analysis import metrics  # noqa: E402
+from clmpc_app.config import presets  # noqa: E402
 from clmpc_app.core.closed_loop import Simulation, run  # noqa: E402
 from clmpc_app.core.params import Params  # noqa: E402
 from clmpc_app.core.plant import uncertainty  # noqa: E402

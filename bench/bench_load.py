@@ -37,7 +37,7 @@ Usage::
 then whose Record toggle it switches off and on ``--toggles`` times; the server's thread
 count and RSS are sampled after a warm-up and at the end (:func:`run_resets`). It also
 measures a bare ``rr.RecordingStream`` opened and disconnected in a loop, with and without
-clmpc's :func:`clmpc_app.recording.streams.close_stream`. ``tests/test_recording_leaks.py``
+clmpc's :func:`clmpc_app.outputs.recording.streams.close_stream`. ``tests/test_recording_leaks.py``
 runs it with assertions.
 """
 
@@ -641,7 +641,7 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
     measure the co-located browsers more than the server; in use, viewers' browsers run on
     their own machines.
     """
-    from clmpc_app import presets
+    from clmpc_app.config import presets
     from clmpc_app.dashboard import Dashboard
     from clmpc_app.runner import Runner
 
@@ -853,7 +853,7 @@ def bare_stream_threads(n: int, release: bool, folder: Path) -> float:
     """Threads left per ``rr.RecordingStream`` opened on a file, flushed and disconnected."""
     import rerun as rr
 
-    from clmpc_app.recording.streams import close_stream
+    from clmpc_app.outputs.recording.streams import close_stream
 
     gc.collect()
     before = _threads()
@@ -881,9 +881,9 @@ def run_resets(resets: int = 100, toggles: int = 50, live: bool = False,
     """
     import tempfile
 
-    from clmpc_app import presets
+    from clmpc_app.config import presets
     from clmpc_app.dashboard import Dashboard
-    from clmpc_app.recording import Recorder
+    from clmpc_app.outputs.recording import Recorder
     from clmpc_app.runner import Runner
 
     threads_start = _threads()

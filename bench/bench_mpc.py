@@ -20,7 +20,7 @@ import time
 import daqp
 import numpy as np
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.mpc import IncrementalMPC, MPCSettings
 

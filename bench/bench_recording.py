@@ -6,7 +6,7 @@ prints a table: wall time of the loop, time spent in the recorder (opening, ``lo
 and ``close``, measured directly; "fix" is opening + closing), the overhead ratio recorder /
 simulation, µs per sample of the ``log`` calls and the file size. Then the share of the
 history-stack inspector (``/learning/rate`` and ``/learning/stack``, a
-:class:`~clmpc_app.recording.learning.LearningLog`): the batches' source matrices built with
+:class:`~clmpc_app.outputs.recording.learning.LearningLog`): the batches' source matrices built with
 and without it, best of ``4 × repeats`` (CPU time, so that a busy machine blurs it less).
 
 Usage::
@@ -24,13 +24,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation, run
 from clmpc_app.core.params import Params
 from clmpc_app.core.records import StepRecord
-from clmpc_app.recording import Recorder
-from clmpc_app.recording.batch import source_matrix
-from clmpc_app.recording.learning import LearningLog
+from clmpc_app.outputs.recording import Recorder
+from clmpc_app.outputs.recording.batch import source_matrix
+from clmpc_app.outputs.recording.learning import LearningLog
 
 TARGET = 0.15
 

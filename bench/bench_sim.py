@@ -32,7 +32,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tools")]  # this checkout's sources, not 
 
 import compiled_core  # noqa: E402
 
-from clmpc_app import presets  # noqa: E402
+from clmpc_app.config import presets  # noqa: E402
 from clmpc_app.core.closed_loop import Simulation  # noqa: E402
 
 TIMING = """

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 
 

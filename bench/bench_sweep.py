@@ -36,7 +36,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 
-from clmpc_app import metrics, presets  # noqa: E402
+from clmpc_app.analysis import metrics  # noqa: E402
+from clmpc_app.config import presets  # noqa: E402
 from clmpc_app.core.closed_loop import Simulation, run  # noqa: E402
 from clmpc_app.sweep import expand, parse  # noqa: E402
 from clmpc_app.sweep.backends import DaskBackend, LocalBackend  # noqa: E402

@@ -17,7 +17,9 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from clmpc_app import Params, metrics, presets, run
+from clmpc_app import Params, run
+from clmpc_app.analysis import metrics
+from clmpc_app.config import presets
 
 #: The overrides, as dotted keys of docs/parameters.md.
 OVERRIDES = {

@@ -17,7 +17,10 @@ import json
 import tempfile
 from pathlib import Path
 
-from clmpc_app import export, metrics, presets, run
+from clmpc_app import run
+from clmpc_app.analysis import metrics
+from clmpc_app.config import presets
+from clmpc_app.outputs import export
 
 
 def main() -> None:

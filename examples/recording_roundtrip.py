@@ -5,7 +5,7 @@ Usage::
     python examples/recording_roundtrip.py [OUT_DIR] [--duration 30]
 
 Writes OUT_DIR/run.rrd (default OUT_DIR: a new temporary folder; open the file with
-``rerun OUT_DIR/run.rrd``), then reads it with :func:`clmpc_app.recording.load_recording`
+``rerun OUT_DIR/run.rrd``), then reads it with :func:`clmpc_app.outputs.recording.load_recording`
 and checks the recorded roll angle against the run's own columns. The layout of a recording
 is in docs/contracts.md, "Recordings".
 """
@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from clmpc_app import presets, run
-from clmpc_app.recording import Recorder, load_recording
+from clmpc_app import run
+from clmpc_app.config import presets
+from clmpc_app.outputs.recording import Recorder, load_recording
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.params import Params
 from clmpc_app.runner import Runner
 

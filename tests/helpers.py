@@ -125,7 +125,7 @@ def served_dashboard(preset: str = "paper", **runner_kw: Any) -> Iterator[tuple[
 def dashboard_on(preset: str = "paper", **runner_kw: Any) -> Iterator[tuple[Any, Any]]:
     """A started :class:`Runner` on ``preset`` and a :class:`Dashboard` serving it on a free
     port (no browser needed); stopped afterwards."""
-    from clmpc_app import presets
+    from clmpc_app.config import presets
     from clmpc_app.dashboard import Dashboard
     from clmpc_app.runner import Runner
 

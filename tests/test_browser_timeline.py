@@ -20,7 +20,7 @@ import pytest
 from helpers import free_port, wait_for
 from PIL import Image
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.history import COL

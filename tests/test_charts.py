@@ -11,7 +11,7 @@ import pytest
 import viser
 from helpers import free_port
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.records import MODE_MPC
 from clmpc_app.dashboard import Dashboard

@@ -1,11 +1,12 @@
-"""Controllers side by side (clmpc_app.compare): same plant, command, state and noise."""
+"""Controllers side by side (clmpc_app.analysis.compare): same plant, command, state and noise."""
 
 import json
 
 import numpy as np
 import pytest
 
-from clmpc_app import compare, metrics, presets
+from clmpc_app.analysis import compare, metrics
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import run
 from clmpc_app.core.params import ParamError
 
@@ -120,7 +121,7 @@ def test_live_changes_reach_only_the_controllers_they_mean_something_for(noisy_p
 
 
 def _main(*argv):
-    from clmpc_app.cli import main
+    from clmpc_app.cli.main import main
 
     return main(list(argv))
 
@@ -173,7 +174,7 @@ def test_cli_compare_user_errors(arg, why, capsys):
 def test_cli_compare_records_the_compared_runs_under_compare(tmp_path):
     """The compared runs land under /compare/<ctrl>/ with the main run's entity names, their
     values equal the compared run's own export, and the table rows are /events at the end."""
-    from clmpc_app.recording import load_recording
+    from clmpc_app.outputs.recording import load_recording
 
     rrd, npz = tmp_path / "cmp.rrd", tmp_path / "cmp.npz"
     assert _main("run", "paper", "--duration", "25", "--compare", "clmrac", "--record", str(rrd),

@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from clmpc_app import presets
-from clmpc_app.compare import run_comparison
+from clmpc_app.analysis.compare import run_comparison
+from clmpc_app.config import presets
 from clmpc_app.core.params import SPECS
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard.compare_view import CompareTable, scope_text, table_limits

@@ -20,7 +20,7 @@ import pytest
 import viser
 from helpers import bench_module, free_port, port_is_free
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.params import GROUPS, SPEC_BY_KEY, SPECS, Params
 from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard
@@ -380,7 +380,7 @@ def test_clmpc_serve_stops_on_signal_and_frees_its_port(sig: signal.Signals) -> 
 
 def test_record_toggle_with_the_rerun_recorder(fresh: Dashboard, tmp_path: Path,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    recording = pytest.importorskip("clmpc_app.recording")
+    recording = pytest.importorskip("clmpc_app.outputs.recording")
     runner, panel = fresh.runner, fresh.panel
     monkeypatch.setattr(panel, "record_dir", tmp_path)
     path = tmp_path / "session.rrd"

@@ -32,13 +32,13 @@ import psutil
 import pytest
 from helpers import bench_module
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.params import Params
 from clmpc_app.core.records import MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.panel import status_text
-from clmpc_app.recording import Recorder, load_recording
+from clmpc_app.outputs.recording import Recorder, load_recording
 from clmpc_app.runner import SPEED_FASTEST, Runner
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -20,7 +20,7 @@ import helpers
 import pytest
 from helpers import bench_module, free_port
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.params import SPEC_BY_KEY, ParamError
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.controls import MAX_LIST_TEXT, format_list

@@ -18,7 +18,7 @@ import helpers
 import pytest
 from helpers import bench_module, free_port
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.params import SPEC_BY_KEY, SPECS, ParamSpec
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard

@@ -18,11 +18,13 @@ from types import ModuleType
 
 import pytest
 
-from clmpc_app import cli, metrics, presets
+from clmpc_app.analysis import metrics
+from clmpc_app.cli import main as cli
+from clmpc_app.config import presets
 from clmpc_app.core import closed_loop
 from clmpc_app.core.params import SPECS
 from clmpc_app.core.records import COLUMNS
-from clmpc_app.recording import layout
+from clmpc_app.outputs.recording import layout
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = sorted((ROOT / "docs").glob("*.md"))

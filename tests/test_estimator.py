@@ -354,7 +354,7 @@ def test_stored_points_and_the_residual_use_the_smoothed_state(kind):
     """With σ = (0.1°, 0.5 deg/s), the regressor of every stored point is φ(x̂_j) at the
     estimator's smoothed state, far closer to the true x_j than the measurement, and the switch
     residual of each sample is Wᵀφ(x̂_j) − Δ̂_j of the same point (``exact``: the true state)."""
-    from clmpc_app import presets
+    from clmpc_app.config import presets
     from clmpc_app.core.closed_loop import Simulation
     from clmpc_app.core.plant import basis_tuple, dot6
 

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.records import COLUMNS
-from clmpc_app.recording import load_recording
+from clmpc_app.outputs.recording import load_recording
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"

@@ -7,7 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from clmpc_app import metrics, presets
+from clmpc_app.analysis import metrics
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import run
 from clmpc_app.core.params import Params
 

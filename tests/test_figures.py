@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 from helpers import assert_same_value
 
-from clmpc_app import export, figures, metrics, presets
+from clmpc_app.analysis import figures, metrics
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import run
+from clmpc_app.outputs import export
 
 NAMES = [f"{n}.{ext}" for n in figures.FIGURES for ext in ("png", "svg")]
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard.history import COL, RunHistory

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from clmpc_app import presets
+from clmpc_app.analysis.inspector import ObservedRate, RateTracker, predicted_rate
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.records import MODE_MPC
-from clmpc_app.inspector import ObservedRate, RateTracker, predicted_rate
 
 
 def test_stack_views_show_exactly_the_stored_points():

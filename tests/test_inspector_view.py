@@ -19,7 +19,7 @@ import pytest
 import viser
 from helpers import free_port
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.params import Params
 from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC, StackView, StepRecord

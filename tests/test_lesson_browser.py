@@ -22,7 +22,9 @@ import pytest
 from helpers import free_port
 from test_browser import VIEWPORT
 
-from clmpc_app import figures, lessons, presets
+from clmpc_app.analysis import figures
+from clmpc_app.config import lessons, presets
+from clmpc_app.config.locate import builtin_root
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.figures_button import RunCollector, current_figures, download_name
 from clmpc_app.dashboard.lesson_panel import LessonPlayer, progress_text
@@ -249,7 +251,7 @@ def test_clmpc_serve_opens_a_lesson_file(browser, tmp_path):
     import subprocess
     import sys
 
-    source = (presets._builtin_root() / "lesson_5_plant_change.toml").read_text()
+    source = (builtin_root() / "lesson_5_plant_change.toml").read_text()
     mine = tmp_path / "my_lesson.toml"
     mine.write_text(source.replace('name = "lesson_5_plant_change"', 'name = "my_lesson"')
                     .replace('title = "A plant change in flight and the switch back"',

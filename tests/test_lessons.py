@@ -25,10 +25,11 @@ from functools import cache
 import numpy as np
 import pytest
 
-from clmpc_app import lessons, presets
+from clmpc_app.config import lessons, presets
+from clmpc_app.config.lessons import LessonRun
+from clmpc_app.config.locate import builtin_root
 from clmpc_app.core.params import ParamError, Params
 from clmpc_app.core.plant import N_BASIS
-from clmpc_app.lessons import LessonRun
 
 LESSONS = lessons.builtin_lessons()
 
@@ -336,7 +337,7 @@ def test_the_number_check_catches_an_unchecked_number(monkeypatch):
 def test_there_are_six_lessons_in_the_paper_order():
     assert LESSONS == [L1, L2, L3, L4, L5, L6]
     for name in presets.builtin_names():
-        text = (presets._builtin_root() / f"{name}.toml").read_text()
+        text = (builtin_root() / f"{name}.toml").read_text()
         assert ("[lesson]" in text) == name.startswith("lesson_"), name
 
 

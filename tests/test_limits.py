@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from helpers import assert_same_metrics, bench_module
 
-from clmpc_app import metrics, presets
-from clmpc_app.cli import DEFAULT_MAX_SAMPLES, main
+from clmpc_app.analysis import metrics
+from clmpc_app.cli.main import DEFAULT_MAX_SAMPLES, main
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import SampleBudgetError, run
 from clmpc_app.core.records import MAX_STREAM_EVENTS, Trace
 

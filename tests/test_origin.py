@@ -20,7 +20,7 @@ from helpers import bench_module, free_port
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.guard import OriginPolicy, parse_origin
 from clmpc_app.runner import Runner

@@ -24,9 +24,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clmpc_app import atomic, export, presets
-from clmpc_app.cli import MAX_ERROR_CHARS, error_line, main
+from clmpc_app.cli.main import MAX_ERROR_CHARS, error_line, main
+from clmpc_app.config import presets
 from clmpc_app.core.params import ParamError, Params
+from clmpc_app.outputs import export
+from clmpc_app.support import atomic
 
 CLMPC = f"{shlex.quote(sys.executable)} -m clmpc_app"
 

@@ -1,4 +1,4 @@
-"""The :class:`~clmpc_app.runner_pacing.Pacer` alone, with made-up times (no thread, no clock)."""
+"""The :class:`~clmpc_app.runner.pacing.Pacer` alone, with made-up times (no thread, no clock)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 
 from clmpc_app.core.params import ParamError
-from clmpc_app.runner_pacing import SPEED_FASTEST, Pacer, check_speed
+from clmpc_app.runner.pacing import SPEED_FASTEST, Pacer, check_speed
 
 
 def test_speed_is_validated() -> None:

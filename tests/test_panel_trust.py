@@ -14,7 +14,8 @@ import pytest
 from helpers import bench_module, dashboard_on, free_port
 
 import clmpc_app
-from clmpc_app import lessons, metrics, presets
+from clmpc_app.analysis import metrics
+from clmpc_app.config import lessons, presets
 from clmpc_app.core.params import PAPER_W
 from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard

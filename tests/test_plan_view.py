@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.controller import MPCPlanner
 from clmpc_app.core.mpc import MPCSolution

@@ -2,7 +2,7 @@
 
 import pytest
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.params import SPECS, ParamError, Params, coerce
 
 

@@ -1,7 +1,7 @@
 """rerun recordings: contents vs --export, events, live stream binding, interruption.
 
 Real rerun, no mocks: recordings are written by the recorder and read back with rerun's own
-reader (``rerun.chunk.RrdReader``, wrapped by :func:`clmpc_app.recording.load_recording`).
+reader (``rerun.chunk.RrdReader``, wrapped by :func:`clmpc_app.outputs.recording.load_recording`).
 """
 
 from __future__ import annotations
@@ -19,19 +19,19 @@ import numpy as np
 import psutil
 import pytest
 
-from clmpc_app import presets
-from clmpc_app.cli import main
+from clmpc_app.cli.main import main
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.records import COLUMNS, Prediction, StepRecord
-from clmpc_app.recording import (
+from clmpc_app.outputs.recording import (
     LOOPBACK,
     Recorder,
     RecorderError,
     load_blueprint_views,
     load_recording,
 )
-from clmpc_app.recording.layout import COLUMN_ENTITY, SERIES
-from clmpc_app.recording.recorder import partial_path
+from clmpc_app.outputs.recording.layout import COLUMN_ENTITY, SERIES
+from clmpc_app.outputs.recording.recorder import partial_path
 
 #: The entities of docs/contracts.md (contract) with their series count.
 CONTRACT = {
@@ -304,7 +304,7 @@ def test_interrupted_recording_is_readable(tmp_path: Path, sig: signal.Signals) 
 
 
 def test_core_does_not_import_rerun() -> None:
-    code = ("import sys, clmpc_app.core.closed_loop, clmpc_app.runner, clmpc_app.metrics; "
+    code = ("import sys, clmpc_app.core.closed_loop, clmpc_app.runner, clmpc_app.analysis.metrics; "
             "sys.exit('rerun' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 

@@ -18,10 +18,10 @@ from pathlib import Path
 import pytest
 from helpers import free_port
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
-from clmpc_app.recording import Recorder, load_recording
-from clmpc_app.recording.recorder import partial_path
+from clmpc_app.outputs.recording import Recorder, load_recording
+from clmpc_app.outputs.recording.recorder import partial_path
 
 ROOT = Path(__file__).resolve().parents[1]
 # a killed run's partial file has no footer, which rerun's reader warns about

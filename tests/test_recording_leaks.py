@@ -2,7 +2,7 @@
 
 rerun 0.46 kept 2 threads per dropped ``RecordingStream`` and 2 more per default blueprint,
 so every Reset of a recorded dashboard (a new run: new streams) left about 4 threads and
-2 MB behind (:mod:`clmpc_app.recording.streams`). The presses come over a real websocket,
+2 MB behind (:mod:`clmpc_app.outputs.recording.streams`). The presses come over a real websocket,
 the recording is a real rerun file (and a real gRPC stream), measured with psutil;
 ``bench/bench_load.py --resets`` prints the same figures.
 """
@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 from helpers import bench_module
 
-from clmpc_app import presets
-from clmpc_app.recording import Recorder, load_blueprint_views, load_recording
-from clmpc_app.recording.recorder import run_file
+from clmpc_app.config import presets
+from clmpc_app.outputs.recording import Recorder, load_blueprint_views, load_recording
+from clmpc_app.outputs.recording.recorder import run_file
 
 bench_load = bench_module("bench_load")
 

@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clmpc_app import presets
-from clmpc_app.cli import main
+from clmpc_app.analysis.inspector import RateTracker
+from clmpc_app.cli.main import main
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.records import MODE_MPC, StepRecord
-from clmpc_app.inspector import RateTracker
-from clmpc_app.recording import Recorder, load_blueprint_views, load_recording
+from clmpc_app.outputs.recording import Recorder, load_blueprint_views, load_recording
 
 STACK, REPLACED, BOUNDS = "/learning/stack", "/learning/stack/replaced", "/learning/stack/bounds"
 PREDICTED, OBSERVED = "/learning/rate/predicted", "/learning/rate/observed"

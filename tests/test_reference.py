@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clmpc_app import metrics, presets
+from clmpc_app.analysis import metrics
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import run
 
 REFERENCE = Path(__file__).parent / "data" / "paper_reference.json"

@@ -10,7 +10,7 @@ from collections.abc import Callable
 
 import pytest
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.params import ParamError
 from clmpc_app.core.records import Event, StepRecord

@@ -11,7 +11,8 @@ from typing import Any
 import helpers
 import pytest
 
-from clmpc_app import compare, presets
+from clmpc_app.analysis import compare
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation, run
 from clmpc_app.core.params import ParamError, Params
 from clmpc_app.core.records import Event, StepRecord

@@ -8,11 +8,12 @@ import threading
 import helpers
 import pytest
 
-from clmpc_app import presets, run
+from clmpc_app import run
+from clmpc_app.config import presets
 from clmpc_app.core.params import ParamError, Params
 from clmpc_app.core.records import StepRecord
 from clmpc_app.runner import SEEK_KINDS, SPEED_FASTEST, ComparedRecord
-from clmpc_app.runner_pacing import Pacer
+from clmpc_app.runner.pacing import Pacer
 
 wait_for = helpers.wait_for
 

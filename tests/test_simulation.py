@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from oracles import mpc_predict
 
-from clmpc_app import metrics, presets
+from clmpc_app.analysis import metrics
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation, SimulationError, run
 from clmpc_app.core.params import ParamError, Params
 

@@ -1,12 +1,12 @@
-"""The :class:`~clmpc_app.runner_staging.Staging` alone (no thread, no simulation)."""
+"""The :class:`~clmpc_app.runner.staging.Staging` alone (no thread, no simulation)."""
 
 from __future__ import annotations
 
 import pytest
 
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.params import SPEC_BY_KEY, ParamError
-from clmpc_app.runner_staging import Staging, UpdateResult
+from clmpc_app.runner.staging import Staging, UpdateResult
 
 
 @pytest.fixture

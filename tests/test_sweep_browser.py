@@ -16,12 +16,12 @@ import helpers
 import pytest
 from helpers import bench_module, free_port
 
-from clmpc_app import presets
+from clmpc_app.cli.sweep import params_from_sweep
+from clmpc_app.config import presets
 from clmpc_app.core.params import ParamError
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.sweep_browser import T_SWITCH, SweepCatalog, attach
 from clmpc_app.runner import Runner
-from clmpc_app.sweep.cli import params_from_sweep
 
 bench_load = bench_module("bench_load")
 
@@ -88,7 +88,7 @@ def test_the_catalog_rebuilds_each_run_exactly(folder: Path) -> None:
 
 
 def test_a_bad_sweep_folder_is_an_error_line(tmp_path: Path, capsys) -> None:
-    from clmpc_app.cli import main
+    from clmpc_app.cli.main import main
 
     assert main(["serve", "--sweep", str(tmp_path), "--port", str(free_port())]) == 2
     err = capsys.readouterr().err

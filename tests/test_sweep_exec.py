@@ -18,8 +18,8 @@ import psutil
 import pyarrow.parquet as pq
 import pytest
 
-from clmpc_app import presets
-from clmpc_app.cli import main
+from clmpc_app.cli.main import main
+from clmpc_app.config import presets
 from clmpc_app.sweep import worker
 from clmpc_app.sweep.backends import LocalBackend
 from clmpc_app.sweep.engine import StopFlag, Work, execute

@@ -1,11 +1,11 @@
-"""The runner's subscription mechanism (:class:`~clmpc_app.runner_topics.Topic`) alone."""
+"""The runner's subscription mechanism (:class:`~clmpc_app.runner.topics.Topic`) alone."""
 
 from __future__ import annotations
 
 import threading
 import time
 
-from clmpc_app.runner_topics import Topic
+from clmpc_app.runner.topics import Topic
 
 
 def test_subscribers_get_every_message_in_order_until_they_unsubscribe() -> None:

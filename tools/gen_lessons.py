@@ -22,7 +22,7 @@ TARGET = ROOT / "docs" / "lessons"
 
 sys.path.insert(0, str(ROOT))
 
-from clmpc_app import lessons  # noqa: E402
+from clmpc_app.config import lessons  # noqa: E402
 from clmpc_app.core.params import SPEC_BY_KEY  # noqa: E402
 
 UNTIL_TEXT = {

@@ -344,10 +344,10 @@ def get_spec(key: str) -> ParamSpec:
     try:
         return SPEC_BY_KEY[key]
     except KeyError:
-        raise ParamError(f"unknown key '{key}'{_suggest(key, SPEC_BY_KEY)}") from None
+        raise ParamError(f"unknown key '{key}'{suggest(key, SPEC_BY_KEY)}") from None
 
 
-def _suggest(word: str, candidates: Iterable[str]) -> str:
+def suggest(word: str, candidates: Iterable[str]) -> str:
     close = difflib.get_close_matches(word, list(candidates), n=1, cutoff=0.6)
     return f" (did you mean '{close[0]}'?)" if close else ""
 
@@ -395,7 +395,7 @@ def coerce(key: str, value: Any) -> Any:
             raise ParamError(f"{key}: expected a string, got {_show(value)}")
         if k == "choice" and value not in (spec.choices or ()):
             raise ParamError(f"{key} = {value!r} is not allowed; allowed: {spec.allowed()}"
-                             f"{_suggest(value, spec.choices or ())}")
+                             f"{suggest(value, spec.choices or ())}")
         return value
     if k == "vector":
         if not isinstance(value, list | tuple) or len(value) != spec.length:

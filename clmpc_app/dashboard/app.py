@@ -45,8 +45,8 @@ from .sweep_browser import attach as attach_sweep
 from .timeline import Timeline
 
 if TYPE_CHECKING:
-    from ..lessons import Lesson
-    from ..recording import Recorder
+    from ..config.lessons import Lesson
+    from ..outputs.recording import Recorder
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 #: What the 3D view shows (under the charts).
@@ -186,7 +186,7 @@ class Dashboard:
         return f"http://{host}:{self.port}/"
 
     def attach_recorder(self, recorder: RunRecorder) -> Callable[[], None]:
-        """Feed ``recorder`` (a :mod:`clmpc_app.recording` recorder) from the run.
+        """Feed ``recorder`` (a :mod:`clmpc_app.outputs.recording` recorder) from the run.
 
         It is flushed whenever the run pauses. Returns the function that detaches it.
         """
@@ -510,7 +510,7 @@ def _open_recorder(path: Path | None, port: int | None, params: Params) -> Recor
     """A rerun recorder writing ``path`` or serving ``port``; RuntimeError, readable, if not."""
     what = f"record to {path}" if path is not None else f"serve the rerun stream on port {port}"
     try:
-        from ..recording import Recorder
+        from ..outputs.recording import Recorder
 
         if path is not None:
             return Recorder.to_file(path, params)

@@ -2,7 +2,8 @@
 
 Checking a controller asks the :class:`~clmpc_app.runner.Runner` to run it in lockstep with
 the main run on the same plant, command, x(0) and noise (a restart at t = 0). The table is the
-one of ``clmpc run --compare`` (:mod:`clmpc_app.compare`), kept online: per controller, since
+one of ``clmpc run --compare`` (:mod:`clmpc_app.analysis.compare`), kept online: per
+controller, since
 the split time t_split (the main run's first switch to MPC; the whole run until then), the
 RMS of φ − r, the share of time within 2°, the largest roll-rate excess over p_max and input
 excess over [δ_min, δ_max], and ‖W − W*‖ now.
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 
 import viser
 
-from ..compare import applies_to
+from ..analysis.compare import applies_to
 from ..core.params import CONTROLLERS, GROUPS, SPECS, ParamError, Params
 from ..core.records import StepRecord
 from ..runner import Runner
@@ -130,7 +131,7 @@ class CompareTable:
 
 def scope_text() -> str:
     """Which parameters mean something for which controllers, from the spec and
-    :func:`clmpc_app.compare.applies_to` (markdown, for the Compare folder)."""
+    :func:`clmpc_app.analysis.compare.applies_to` (markdown, for the Compare folder)."""
     lines = []
     for group in GROUPS:
         specs = [s for s in SPECS if s.group == group and s.kind != "text"]

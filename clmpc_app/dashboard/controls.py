@@ -46,7 +46,7 @@ from typing import Any
 
 import viser
 
-from .. import presets
+from ..config import presets
 from ..core.params import GROUPS, SPECS, ParamError, Params, ParamSpec
 from ..runner import Runner, UpdateResult
 from .commit import SETTLE_S, SLIDER_SETTLE_S, Settler

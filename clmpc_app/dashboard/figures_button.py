@@ -2,7 +2,7 @@
 
 :class:`RunCollector` keeps every sample of the current run (from t = 0; a Reset or preset
 load starts a new one), subscribed to the runner's ``records`` and ``rebuilds`` topics.
-The button draws the four figures and ``index.html`` with :mod:`clmpc_app.figures` (the
+The button draws the four figures and ``index.html`` with :mod:`clmpc_app.analysis.figures` (the
 same code as ``clmpc figures``) and hands the browser that clicked one zip file,
 ``figures-PRESET-tSECONDS.zip`` (docs/figures.md).
 """
@@ -16,7 +16,7 @@ from typing import Any
 
 import viser
 
-from .. import figures
+from ..analysis import figures
 from ..core.records import Event, StepRecord, Trace
 from ..runner import Rebuilt, Runner
 

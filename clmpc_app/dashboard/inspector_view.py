@@ -3,7 +3,7 @@
 :class:`InspectorView` adds three elements to the current GUI container:
 
 - a markdown line: rank r/6, σ_min(Z), whether σ-modification is on (rank < 6 and κ > 0),
-  the stored points n/capacity, and the convergence rates of :mod:`clmpc_app.inspector`:
+  the stored points n/capacity, and the convergence rates of :mod:`clmpc_app.analysis.inspector`:
   predicted Γ λ_min(Σ_j φ(x_j) φ(x_j)ᵀ)/p and observed −d/dt ln‖W − W*‖, 1/s;
 - the phase plane (φ deg on x, p deg/s on y): the recent trajectory (dots, decimated), the
   current state, the stored points, the newest stored point (ring), the point the last
@@ -32,10 +32,10 @@ import numpy as np
 import viser
 import viser.uplot as up
 
+from ..analysis.inspector import ObservedRate, predicted_rate
 from ..core.adaptive_law import STACK_CONTROLLERS
 from ..core.params import Params
 from ..core.records import StackView, StepRecord
-from ..inspector import ObservedRate, predicted_rate
 
 #: Basis dimension m: full rank means rank m.
 RANK_FULL = 6

@@ -3,7 +3,7 @@
 :class:`LessonPlayer` holds the lesson state of the server (one for every browser, so a
 classroom projector and the students' laptops show the same step) and drives the
 :class:`~clmpc_app.runner.Runner` through its public commands: it enters a step the way
-:func:`clmpc_app.lessons.run` does (a rebuild with :meth:`Runner.load` for a step that resets
+:func:`clmpc_app.config.lessons.run` does (a rebuild with :meth:`Runner.load` for a step that resets
 or sets a value applied on Reset, else :meth:`Runner.set_params` of its live values), watches
 the ``records`` topic for the step's checkpoint and pauses the run on that very sample. So
 the dashboard shows the samples of the headless run.
@@ -29,10 +29,10 @@ from typing import Any
 
 import viser
 
-from .. import lessons, presets
+from ..config import lessons, presets
+from ..config.lessons import Lesson, Step
 from ..core.params import ParamError, Params
 from ..core.records import StepRecord
-from ..lessons import Lesson, Step
 from ..runner import SPEED_FASTEST, ParamsChanged, Rebuilt, Runner
 
 #: Source of the parameter changes a lesson makes (the runner's ``param_changes``).

@@ -22,7 +22,7 @@ from typing import Any
 
 import viser
 
-from .. import presets
+from ..config import presets
 from ..core.params import ParamError
 from ..core.records import MODE_NAMES, Event
 from ..runner import SEEK_KINDS, SPEED_FASTEST, Runner, Snapshot

@@ -1,6 +1,6 @@
 """Wiring a recorder to a :class:`~clmpc_app.runner.Runner`, through a typed Protocol.
 
-The dashboard never imports rerun itself: it reaches :class:`clmpc_app.recording.Recorder`
+The dashboard never imports rerun itself: it reaches :class:`clmpc_app.outputs.recording.Recorder`
 (or a test's stand-in) through :class:`RunRecorder`, and builds file recorders with a
 :data:`RecorderFactory`.
 """
@@ -14,11 +14,11 @@ from typing import Any, Protocol
 from ..core.params import Params
 from ..core.records import Event, StepRecord
 from ..runner import Runner
-from ..runner_topics import Unsubscribe
+from ..runner.topics import Unsubscribe
 
 
 class RunRecorder(Protocol):
-    """What the dashboard needs from a recorder (:class:`clmpc_app.recording.Recorder`)."""
+    """What the dashboard needs from a recorder (:class:`clmpc_app.outputs.recording.Recorder`)."""
 
     @property
     def path(self) -> Path | None:
@@ -61,7 +61,7 @@ RecorderFactory = Callable[[Path, Params], RunRecorder]
 
 def rerun_file_recorder(path: Path, params: Params) -> RunRecorder:
     """The default :data:`RecorderFactory`: a rerun file recording (imports rerun lazily)."""
-    from ..recording import Recorder
+    from ..outputs.recording import Recorder
 
     return Recorder.to_file(path, params)
 

@@ -5,7 +5,7 @@ The :class:`~clmpc_app.runner.Runner` only knows parameters; this module knows w
 come from and where files go. Every choice a browser makes is checked here, on the server,
 whatever the widget offered: a preset is loaded only if it is one of the listed names
 (built-in or saved user presets, never a path), a preset is saved only under a plain name in
-the user-preset folder (:func:`clmpc_app.presets.user_dir`), and a recording is written only
+the user-preset folder (:func:`clmpc_app.config.presets.user_dir`), and a recording is written only
 into the recordings folder (:func:`recording_target`).
 """
 
@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from .. import presets
+from ..config import presets
 from ..core.params import SPEC_BY_KEY, SPECS, ParamError, Params
 from ..runner import ParamsChanged, Runner, UpdateResult
 from .lesson_panel import SOURCE as LESSON_SOURCE
@@ -32,7 +32,7 @@ DEFAULT_RECORDINGS = "recordings"
 #: Longest recording file name (bytes): room for "-runN-M" and the partial suffix within the
 #: 255 bytes a file name may have.
 MAX_NAME = 160
-#: Suffix of the file a recording is written to until it is closed (clmpc_app.recording).
+#: Suffix of the file a recording is written to until it is closed (clmpc_app.outputs.recording).
 PARTIAL_SUFFIX = ".partial.rrd"
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from ..signals import SignalCatcher
+from ..support.signals import SignalCatcher
 from .backends import Batch, Outcome, Rows, WorkerLost
 from .expand import RunSpec, expand
 from .progress import Progress

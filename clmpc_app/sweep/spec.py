@@ -18,8 +18,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .. import presets
-from ..core.params import SPEC_BY_KEY, ParamError, Params, ParamSpec, _suggest, coerce, get_spec
+from ..config import presets
+from ..config.locate import NAME_RE, SWEEPS, locate
+from ..core.params import SPEC_BY_KEY, ParamError, Params, ParamSpec, coerce, get_spec, suggest
 
 #: Top-level keys of a sweep file.
 TOP_KEYS = ("name", "description", "base", "seed", "samples", "paired", "set", "grid", "random")
@@ -62,7 +63,7 @@ class Distribution:
     args: Mapping[str, Any]
 
     def as_json(self) -> dict[str, Any]:
-        return {"dist": self.dist, **{k: _jsonable(v) for k, v in self.args.items()}}
+        return {"dist": self.dist, **{k: jsonable(v) for k, v in self.args.items()}}
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,12 +121,12 @@ class Sweep:
         """
         return {
             "format": FORMAT,
-            "base": _jsonable(self.base.as_dict()),
+            "base": jsonable(self.base.as_dict()),
             "seed": self.seed,
             "samples": self.samples,
             "paired": self.paired,
-            "set": {k: _jsonable(self.set[k]) for k in sorted(self.set)},
-            "grid": {k: [_jsonable(v) for v in vs] for k, vs in self.grid.items()},
+            "set": {k: jsonable(self.set[k]) for k in sorted(self.set)},
+            "grid": {k: [jsonable(v) for v in vs] for k, vs in self.grid.items()},
             "random": {k: d.as_json() for k, d in self.random.items()},
         }
 
@@ -139,21 +140,18 @@ def digest(normalized: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
     if isinstance(value, tuple | list):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, Mapping):
-        return {k: _jsonable(v) for k, v in value.items()}
+        return {k: jsonable(v) for k, v in value.items()}
     return value
 
 
 def load(path: str | Path) -> Sweep:
     """Read and validate a sweep file, or a built-in sweep by name (``presets/sweeps``)."""
-    p = Path(path)
-    if not p.is_file() and not str(path).endswith(".toml") and "/" not in str(path):
-        builtin = presets._builtin_root() / "sweeps" / f"{path}.toml"
-        if builtin.is_file():
-            p = builtin
+    found = locate(str(path), folder=SWEEPS, user=False)
+    p = Path(path) if found is None else found.path
     if p.suffix != ".toml":
         raise SweepError(f"sweep file '{path}' must end in .toml")
     try:
@@ -179,10 +177,10 @@ def from_document(doc: Mapping[str, Any], source: str, folder: Path | None = Non
     """Validate a parsed sweep document (``base`` given: use it instead of loading one)."""
     for key in doc:
         if key not in TOP_KEYS:
-            raise SweepError(f"{source}: unknown key '{key}'{_suggest(key, TOP_KEYS)}; "
+            raise SweepError(f"{source}: unknown key '{key}'{suggest(key, TOP_KEYS)}; "
                              f"allowed: {', '.join(TOP_KEYS)}")
     name = _text(doc, "name", Path(source).stem, source)
-    if not presets.NAME_RE.match(name):
+    if not NAME_RE.match(name):
         raise SweepError(f"{source}: name = {name!r}: use 1-64 letters, digits, '-' or '_'")
     label = _text(doc, "base", "paper", source)
     if base is None:
@@ -308,7 +306,7 @@ def _distribution(key: str, table: Any, start: Any, source: str) -> Distribution
         raise SweepError(f"{where}: expected a table {{ dist = ..., ... }}, got {table!r}")
     dist = table["dist"]
     if dist not in DISTS:
-        raise SweepError(f"{where}: unknown distribution {dist!r}{_suggest(str(dist), DISTS)}; "
+        raise SweepError(f"{where}: unknown distribution {dist!r}{suggest(str(dist), DISTS)}; "
                          f"allowed: {', '.join(DISTS)}")
     spec = SPEC_BY_KEY[key]
     if spec.kind not in DIST_KINDS[dist]:

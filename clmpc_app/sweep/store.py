@@ -25,9 +25,9 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from ..atomic import write_bytes_atomic, write_text_atomic
 from ..core.params import SPEC_BY_KEY
-from .spec import FORMAT, Sweep, SweepError, _jsonable
+from ..support.atomic import write_bytes_atomic, write_text_atomic
+from .spec import FORMAT, Sweep, SweepError, jsonable
 
 MANIFEST = "manifest.json"
 RESULTS = "results.parquet"
@@ -239,8 +239,8 @@ def arrow_type(key: str) -> Any:
 def column_value(key: str, value: Any) -> Any:
     """A swept value as stored: vectors as lists, plant changes as JSON ``[[t, [W…]], …]``."""
     if SPEC_BY_KEY[key].kind == "changes":
-        return json.dumps(_jsonable(value))
-    return _jsonable(value)
+        return json.dumps(jsonable(value))
+    return jsonable(value)
 
 
 def rows_table(sweep_keys: Sequence[str], rows: Sequence[Mapping[str, Any]]) -> Any:

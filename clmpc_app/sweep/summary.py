@@ -29,8 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from ..atomic import write_bytes_atomic, write_text_atomic
 from ..core.params import SPEC_BY_KEY
+from ..support.atomic import write_bytes_atomic, write_text_atomic
+from .store import RESULTS, read_results
 
 #: Roll-rate excess in MPC that counts as a violation, deg/s (1 % of the paper's p_max).
 P_EXCESS_DEG_S = 0.8
@@ -371,8 +372,6 @@ def write(folder: Path | str, reuse: bool = False) -> tuple[dict[str, Any], Path
 
     ``reuse``: keep a summary already written after the last ``results.parquet``.
     """
-    from .store import RESULTS, read_results
-
     folder = Path(folder)
     old, index, results = folder / "summary" / "summary.json", folder / "summary" / \
         "index.html", folder / RESULTS

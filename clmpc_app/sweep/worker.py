@@ -17,7 +17,8 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from .. import __version__, metrics
+from .. import __version__
+from ..analysis import metrics
 from ..core.closed_loop import run as run_closed_loop
 from ..core.params import Params
 

@@ -21,8 +21,8 @@ from typing import BinaryIO
 
 import numpy as np
 
-from .atomic import AtomicFile, resolve, write_text_atomic
-from .core.records import COLUMNS
+from ..core.records import COLUMNS
+from ..support.atomic import AtomicFile, resolve, write_text_atomic
 
 __all__ = ["SUFFIXES", "ColumnWriter", "write_columns", "write_text_atomic"]
 

@@ -41,7 +41,7 @@ The MPC plan is drawn in a 2D view: x is the time ahead of the solve in hundredt
 second (:data:`PLAN_X_PER_S` units per second; the first point is the measured state at the
 solve), y is the value in deg, deg/s or deg. Rerun's 2D views point y down, so the strips store
 ``-value`` (:data:`PLAN_Y_SIGN`) and the plot reads the right way up;
-:meth:`~clmpc_app.recording.reader.LoadedRecording.plans` undoes it. In the viewer, scrub
+:meth:`~clmpc_app.outputs.recording.reader.LoadedRecording.plans` undoes it. In the viewer, scrub
 the timeline and the view shows the latest plan.
 
 The history stack is drawn in a 2D phase plane (x = φ in deg, y = −p in deg/s, the same
@@ -51,8 +51,8 @@ newest one marked by its class id (:data:`STACK_CLASSES`), colour and radius;
 ``/learning/stack/replaced`` the point that the last replacement removed from the stack (no
 longer stored; empty after a purge); ``/learning/stack/bounds`` the lines ±p_max (logged
 when p_max changes). Controllers without a history stack (mrac, baseline) log none of the
-three. :meth:`~clmpc_app.recording.reader.LoadedRecording.stack_frames` reads them back.
-The rates on ``/learning/rate/*`` are :class:`~clmpc_app.inspector.RateTracker` 's, every
+three. :meth:`~clmpc_app.outputs.recording.reader.LoadedRecording.stack_frames` reads them back.
+The rates on ``/learning/rate/*`` are :class:`~clmpc_app.analysis.inspector.RateTracker` 's, every
 sample (observed is NaN while its window fills and after a plant change).
 """
 
@@ -66,7 +66,8 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ..core.records import COLUMNS
+from ...config.presets import to_toml
+from ...core.records import COLUMNS
 
 TIMELINE_TIME = "sim_time"
 TIMELINE_STEP = "step"
@@ -227,8 +228,6 @@ def static_styling() -> tuple[tuple[str, Any], ...]:
 
 def params_document(params: Mapping[str, Any]) -> rr.TextDocument:
     """The run's parameters as a static TOML document (the preset that reproduces the run)."""
-    from ..presets import to_toml
-
     text = f"# parameters of this run\n\n```toml\n{to_toml(params)}```\n"  # type: ignore[arg-type]
     return rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN)
 

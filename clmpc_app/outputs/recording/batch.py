@@ -28,8 +28,8 @@ import pyarrow as pa
 import rerun as rr
 from rerun.chunk import Chunk
 
-from ..core.records import COLUMNS, Event, Prediction, StepRecord, materialize
-from ..inspector import weight_error
+from ...analysis.inspector import weight_error
+from ...core.records import COLUMNS, Event, Prediction, StepRecord, materialize
 from .layout import (
     DERIVED,
     EVENTS,

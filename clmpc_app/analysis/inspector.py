@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .core.records import MODE_MPC, StackView, StepRecord
+from ..core.records import MODE_MPC, StackView, StepRecord
 
 
 def predicted_rate(view: StackView, params: Mapping[str, Any], mode: int) -> float:

@@ -10,30 +10,25 @@ are saved atomically to :func:`user_dir`.
 from __future__ import annotations
 
 import math
-import os
 import re
 import tomllib
 from collections.abc import Mapping
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .atomic import write_text_atomic
-from .core.params import (
+from ..core.params import (
     SECTIONS,
     SPEC_BY_KEY,
     SPECS,
     ParamError,
     Params,
-    _suggest,
     check_inside_run,
     coerce,
+    suggest,
 )
-
-#: A preset name: 1-64 letters, digits, '-' or '_', starting with a letter or digit. Anchored
-#: with ``\A`` and ``\Z`` (not ``$``, which also matches before a trailing newline), so
-#: ``match`` and ``fullmatch`` agree.
-NAME_RE = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9_-]{0,63}\Z")
+from ..support.atomic import write_text_atomic
+from .lesson_schema import parse as parse_lesson
+from .locate import NAME_RE, builtin_names, locate, user_dir, user_names
 
 #: Deepest nesting of arrays and inline tables in a preset or a value (the deepest valid
 #: value, ``plant.changes``, needs 3): checked before the parser runs, far below the depth at
@@ -193,56 +188,25 @@ def read_preset_file(path: Path, source: str) -> str:
         raise ParamError(f"{source} cannot be read: {exc}") from None
 
 
-def _builtin_root() -> Path:
-    try:
-        root = resources.files("clmpc_app.builtin_presets")
-        path = Path(str(root))
-        if path.is_dir() and any(path.glob("*.toml")):
-            return path
-    except (ModuleNotFoundError, TypeError):
-        pass
-    return Path(__file__).resolve().parent.parent / "presets"
-
-
-def builtin_names() -> list[str]:
-    """Names of the built-in presets, sorted with ``paper`` first."""
-    names = sorted(p.stem for p in _builtin_root().glob("*.toml"))
-    return sorted(names, key=lambda n: (n != "paper", n))
-
-
-def user_dir() -> Path:
-    """Folder of user presets: ``$CLMPC_PRESET_DIR`` or ``~/.config/clmpc/presets``."""
-    env = os.environ.get("CLMPC_PRESET_DIR")
-    if env:
-        return Path(env).expanduser()
-    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(os.path.expanduser("~"), ".config")
-    return Path(base) / "clmpc" / "presets"
-
-
-def user_names() -> list[str]:
-    d = user_dir()
-    return sorted(p.stem for p in d.glob("*.toml")) if d.is_dir() else []
-
-
 def flatten(doc: Mapping[str, Any]) -> dict[str, Any]:
     """Turn a parsed TOML document into dotted keys, rejecting unknown keys and sections."""
     flat: dict[str, Any] = {}
     for key, value in doc.items():
         if isinstance(value, Mapping):
             if key not in SECTIONS:
-                raise ParamError(f"unknown section [{key}]{_suggest(key, SECTIONS)}")
+                raise ParamError(f"unknown section [{key}]{suggest(key, SECTIONS)}")
             for sub, v in value.items():
                 dotted = f"{key}.{sub}"
                 if dotted not in SPEC_BY_KEY:
                     names = [s.name for s in SPECS if s.section == key]
-                    raise ParamError(f"unknown key '{dotted}'{_suggest(sub, names)}".replace(
+                    raise ParamError(f"unknown key '{dotted}'{suggest(sub, names)}".replace(
                         "did you mean '", f"did you mean '{key}."))
                 flat[dotted] = v
         else:
             if key in SECTIONS:
                 raise ParamError(f"'{key}' must be a section [{key}], got {value!r}")
             if key not in SPEC_BY_KEY or "." in key:
-                raise ParamError(f"unknown key '{key}'{_suggest(key, SPEC_BY_KEY)}")
+                raise ParamError(f"unknown key '{key}'{suggest(key, SPEC_BY_KEY)}")
             flat[key] = value
     return flat
 
@@ -261,30 +225,24 @@ def from_toml(text: str, source: str = "preset") -> Params:
     except ParamError as exc:
         raise ParamError(f"{source}: {exc}") from None
     if lesson is not None:
-        from .lessons import parse
-
-        parse(lesson, params, source)
+        parse_lesson(lesson, params, source)
     return params
 
 
 def load(name_or_path: str) -> Params:
-    """Load a built-in preset by name, a saved user preset by name, or a TOML file by path."""
-    candidate = Path(name_or_path)
-    if name_or_path.endswith(".toml") or os.sep in name_or_path or candidate.is_file():
-        if candidate.suffix != ".toml":
+    """Load a built-in preset by name, a saved user preset by name, or a TOML file by path
+    (:func:`~.locate.locate`)."""
+    found = locate(name_or_path)
+    if found is None:
+        known = builtin_names() + user_names()
+        raise ParamError(f"unknown preset '{name_or_path}'{suggest(name_or_path, known)}; "
+                         f"built-in presets: {', '.join(builtin_names())}")
+    if found.kind == "path":
+        if found.path.suffix != ".toml":
             raise ParamError(f"preset file '{name_or_path}' must end in .toml")
-        text = read_preset_file(candidate, f"preset file '{name_or_path}'")
-        return from_toml(text, str(candidate))
-    builtin = _builtin_root() / f"{name_or_path}.toml"
-    if NAME_RE.fullmatch(name_or_path) and builtin.is_file():
-        return from_toml(read_preset_file(builtin, f"preset '{name_or_path}'"),
-                         f"preset '{name_or_path}'")
-    user = user_dir() / f"{name_or_path}.toml"
-    if NAME_RE.fullmatch(name_or_path) and user.is_file():
-        return from_toml(read_preset_file(user, str(user)), str(user))
-    known = builtin_names() + user_names()
-    raise ParamError(f"unknown preset '{name_or_path}'{_suggest(name_or_path, known)}; "
-                     f"built-in presets: {', '.join(builtin_names())}")
+        text = read_preset_file(found.path, f"preset file '{name_or_path}'")
+        return from_toml(text, str(found.path))
+    return from_toml(read_preset_file(found.path, found.source), found.source)
 
 
 def describe(name: str) -> str:

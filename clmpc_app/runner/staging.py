@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from .core.params import SPEC_BY_KEY, Params, get_spec
+from ..core.params import SPEC_BY_KEY, Params, get_spec
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,7 +1,7 @@
 """``clmpc sweep SWEEP.toml ...``, ``clmpc sweep summary DIR`` and ``--from-sweep DIR:RUN``.
 
-Registered by :func:`add_parser` in the ``clmpc`` command (``clmpc_app/cli.py``). Importing
-this module is cheap: pyarrow, matplotlib and Dask load only when a sweep runs.
+Registered by :func:`add_parser` in the ``clmpc`` command (:mod:`.main`). Importing this
+module is cheap: pyarrow, matplotlib and Dask load only when a sweep runs.
 """
 
 from __future__ import annotations
@@ -13,7 +13,13 @@ from pathlib import Path
 from typing import Any
 
 from ..core.params import Params
-from .spec import SweepError
+from ..sweep import spec, summary
+from ..sweep.backends import DaskBackend, LocalBackend
+from ..sweep.engine import run_sweep
+from ..sweep.expand import params_of, run_spec
+from ..sweep.spec import SweepError, from_normalized
+from ..sweep.store import RESULTS, read_manifest
+from .args import add_quiet
 
 MAX_WORKERS = 1024
 
@@ -35,7 +41,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="run on a Dask cluster, e.g. tcp://127.0.0.1:8786")
     p.add_argument("--batch-size", type=int, metavar="N",
                    help="runs per task (default: about eight tasks per worker, at most 20)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary text")
+    add_quiet(p, "no progress bar and no summary text")
     return p
 
 
@@ -77,10 +83,6 @@ def _check_options(args: argparse.Namespace) -> None:
 
 
 def sweep_main(args: argparse.Namespace) -> int:
-    from . import spec
-    from .backends import DaskBackend, LocalBackend
-    from .engine import run_sweep
-
     _check_options(args)
     sweep = spec.load(args.file)
     out = Path(args.out) if args.out else Path("sweeps") / sweep.name
@@ -104,9 +106,6 @@ def sweep_main(args: argparse.Namespace) -> int:
 
 
 def summary_main(folder: Path, quiet: bool, ran: int | None = None) -> int:
-    from . import summary
-    from .store import RESULTS
-
     result, index = summary.write(folder, reuse=ran == 0)
     if not quiet:
         print(summary.text(result))
@@ -118,10 +117,6 @@ def summary_main(folder: Path, quiet: bool, ran: int | None = None) -> int:
 
 def params_from_sweep(ref: str) -> Params:
     """The parameters of run RUN of the sweep in DIR, from ``"DIR:RUN"``."""
-    from .expand import params_of, run_spec
-    from .spec import from_normalized
-    from .store import read_manifest
-
     folder, sep, run = ref.rpartition(":")
     if not sep or not folder or not run.strip().isdigit():
         raise SweepError(f"--from-sweep {ref!r}: expected DIR:RUN, e.g. sweeps/eps_tol_gamma:3")

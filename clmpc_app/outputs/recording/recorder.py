@@ -18,17 +18,10 @@ from typing import Any, Literal
 
 import rerun as rr
 
-from ..atomic import resolve
-from ..core.records import Event, StepRecord
+from ...core.records import Event, StepRecord
+from ...support.atomic import resolve
 from .batch import SampleBuffer, send_batch, send_events
-from .layout import (
-    APPLICATION_ID,
-    COMPARE,
-    PARAMS_DOC,
-    blueprint,
-    params_document,
-    static_styling,
-)
+from .layout import APPLICATION_ID, COMPARE, PARAMS_DOC, blueprint, params_document, static_styling
 from .learning import LearningLog
 from .streams import close_stream, open_stream
 
@@ -84,7 +77,7 @@ def partial_path(target: Path) -> Path:
     """Where a recording to ``target`` is written until it is closed: ``NAME.partial.rrd``.
 
     After a SIGKILL (or a crash) this file holds the recording up to its last batch and is
-    readable (:func:`~clmpc_app.recording.load_recording` reads files without footer); the
+    readable (:func:`~clmpc_app.outputs.recording.load_recording` reads files without footer); the
     file ``target`` is as it was before the run. The next recording to ``target`` replaces it.
     """
     return target.with_name(f"{target.stem}.partial{target.suffix}")

@@ -2,8 +2,8 @@
 
 Only this package imports rerun; it consumes the core's
 :class:`~clmpc_app.core.records.StepRecord` s. Contents of a recording (entities, series names,
-units, the MPC plan view, the history-stack inspector): :mod:`clmpc_app.recording.layout`
-and :mod:`clmpc_app.recording.learning`. Reading one back into numpy: :func:`load_recording`
+units, the MPC plan view, the history-stack inspector): :mod:`clmpc_app.outputs.recording.layout`
+and :mod:`clmpc_app.outputs.recording.learning`. Reading one back into numpy: :func:`load_recording`
 (``.stack_frames()`` for the stack).
 
 API
@@ -35,10 +35,10 @@ API
 ``rec.new_run(params)``
     After a dashboard Reset / preset load (t restarts at 0): the live stream continues as a
     new recording in the same viewer, a file continues in ``NAME-run2.rrd``, … (never
-    replacing an existing file: :func:`~clmpc_app.recording.recorder.run_file`) so runs
+    replacing an existing file: :func:`~clmpc_app.outputs.recording.recorder.run_file`) so runs
     never overlay on the timeline. Each run opens with a "preset load: …" event at step 0.
     The previous run's streams are closed and their threads freed
-    (:mod:`clmpc_app.recording.streams`: rerun 0.46 keeps them otherwise).
+    (:mod:`clmpc_app.outputs.recording.streams`: rerun 0.46 keeps them otherwise).
 ``rec.set_params(params)``
     Live parameter changes that the plots show (switch thresholds ε_tol, ε_back).
 ``rec.flush()``
@@ -61,7 +61,7 @@ deliberately absent: the trace does not keep the MPC plans, an interrupted run h
 ``RunResult``, and it would only save the per-sample field extraction (about 2 µs).
 
 Atomic files: a recording to ``NAME.rrd`` is written to ``NAME.partial.rrd`` beside it and
-renamed onto ``NAME.rrd`` when it is closed (:func:`~clmpc_app.recording.recorder.publish`:
+renamed onto ``NAME.rrd`` when it is closed (:func:`~clmpc_app.outputs.recording.recorder.publish`:
 synced first; a replaced file keeps its mode; a symbolic link is followed). ``clmpc run`` and
 ``clmpc serve`` close their recordings on SIGINT / SIGTERM, with a "recording stopped:
 interrupted by SIGTERM" event. After a SIGKILL or a crash, ``NAME.rrd`` is the previous

@@ -6,19 +6,19 @@ boundary:
 
 - transport: :meth:`Runner.play`, :meth:`Runner.pause`, :meth:`Runner.step`,
   :meth:`Runner.reset` (rebuild from the accepted parameters at t = 0, play state kept),
-  :meth:`Runner.set_speed` — the timing is :class:`~clmpc_app.runner_pacing.Pacer`'s;
+  :meth:`Runner.set_speed` — the timing is :class:`~clmpc_app.runner.pacing.Pacer`'s;
 - parameters: :meth:`Runner.set_params` (live values at the next step, rebuild-only ones on
-  Reset — :class:`~clmpc_app.runner_staging.Staging`), :meth:`Runner.load` (a whole new
+  Reset — :class:`~clmpc_app.runner.staging.Staging`), :meth:`Runner.load` (a whole new
   parameter set, rebuilt at once), :meth:`Runner.note`;
 - comparison: :meth:`Runner.set_compared` (other controllers on the same plant, command,
   x(0) and noise, rebuilt at t = 0 and then stepped in lockstep with the main run —
-  :class:`~clmpc_app.runner_compare.ComparedRuns`), :meth:`Runner.ignored_by`;
+  :class:`~clmpc_app.runner.compared.ComparedRuns`), :meth:`Runner.ignored_by`;
 - seeking: :meth:`Runner.run_to_event` ("Run to next event": as fast as possible until a
   main-run record carries a switch, switch back or full-rank event, then paused);
-- consumers subscribe to five typed topics (:mod:`clmpc_app.runner_topics`):
+- consumers subscribe to five typed topics (:mod:`clmpc_app.runner.topics`):
   ``runner.records`` (every :class:`~clmpc_app.core.records.StepRecord` of the main run, on
   the simulation thread), ``runner.compared_records`` (every sample of every compared run,
-  as a :class:`~clmpc_app.runner_topics.ComparedRecord`, right after the main run's record
+  as a :class:`~clmpc_app.runner.topics.ComparedRecord`, right after the main run's record
   of that sample, on the simulation thread), ``runner.notices`` (runner-level
   :class:`~clmpc_app.core.records.Event` s that are in no record), ``runner.rebuilds`` and
   ``runner.param_changes``.
@@ -26,7 +26,7 @@ boundary:
 Lockstep: every step of the main simulation is followed, in the same step of the thread, by
 one step of each compared simulation still running, so all runs are always at the same
 sample; live values go to every run they mean something for
-(:func:`clmpc_app.compare.applies_to`), rebuild-only ones reach every run at the next
+(:func:`clmpc_app.analysis.compare.applies_to`), rebuild-only ones reach every run at the next
 rebuild. A compared run's records are exactly those of
 ``Simulation(compare.variant(params, controller))`` given the same live values at the same
 samples (the runner's own notes, e.g. "reset: restarted at t = 0", go to the main run only).
@@ -49,20 +49,14 @@ from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar, get_args
 
-from . import compare
-from .core.closed_loop import Simulation
-from .core.params import ParamError, Params, get_spec
-from .core.records import Event, EventKind, StepRecord
-from .runner_compare import ComparedRuns, ComparedStatus
-from .runner_pacing import SPEED_FASTEST, SPEED_MAX, SPEED_MIN, Pacer, check_speed
-from .runner_staging import Staging, UpdateResult
-from .runner_topics import ComparedRecord, ParamsChanged, Rebuilt, Topic
-
-__all__ = [
-    "SEEK_KINDS", "SPEED_FASTEST", "SPEED_MAX", "SPEED_MIN", "ComparedRecord",
-    "ComparedStatus", "ParamsChanged", "Rebuilt", "Runner", "Snapshot", "Topic",
-    "UpdateResult", "check_speed",
-]
+from ..analysis import compare
+from ..core.closed_loop import Simulation
+from ..core.params import ParamError, Params, get_spec
+from ..core.records import Event, EventKind, StepRecord
+from .compared import ComparedRuns, ComparedStatus
+from .pacing import Pacer, check_speed
+from .staging import Staging, UpdateResult
+from .topics import ComparedRecord, ParamsChanged, Rebuilt, Topic
 
 #: Event kinds "Run to next event" stops at by default: the switch to MPC, the switch back,
 #: and the history stack's first full rank.
@@ -408,7 +402,7 @@ class Runner:
         """Compare the main run with ``controllers`` from now on; restart at t = 0.
 
         Each compared run is the accepted parameters with only ``controller`` replaced
-        (:func:`clmpc_app.compare.variant`): the same plant, command, x(0) and noise. Like
+        (:func:`clmpc_app.analysis.compare.variant`): the same plant, command, x(0) and noise. Like
         :meth:`load` it rebuilds every run at t = 0 (play state kept); the first record of
         the new main run carries the event ``"compare clmrac, mrac: restarted at t = 0"``
         (``"compare off: …"`` for an empty list). Asking for the comparison already in
@@ -663,7 +657,8 @@ class Runner:
 
 
 def _parse_compared(controllers: Iterable[str], main: str) -> tuple[str, ...]:
-    """:func:`clmpc_app.compare.parse_controllers`, worded for the dashboard; () for none."""
+    """:func:`clmpc_app.analysis.compare.parse_controllers`, worded for the dashboard; ()
+    for none."""
     names = controllers if isinstance(controllers, str) else list(controllers)
     if not names or (isinstance(names, str) and not names.strip()):
         return ()

@@ -2,11 +2,11 @@
 
 A :class:`ComparedRuns` holds one :class:`~clmpc_app.core.closed_loop.Simulation` per compared
 controller, each built from the main run's parameters with only the controller replaced
-(:func:`clmpc_app.compare.variant`): the same plant, command, x(0) and noise sequence (the
+(:func:`clmpc_app.analysis.compare.variant`): the same plant, command, x(0) and noise sequence (the
 noise generator is seeded by ``sim.seed`` in every run alike). The
 :class:`~clmpc_app.runner.Runner` steps them right after each step of the main run
 (:meth:`ComparedRuns.step`) and hands them the live values that mean something for their
-controller (:meth:`ComparedRuns.set_params`, :func:`clmpc_app.compare.applies_to`), so each
+controller (:meth:`ComparedRuns.set_params`, :func:`clmpc_app.analysis.compare.applies_to`), so each
 compared run gives exactly the records of its own single run.
 
 Failure policy: a compared run never stops the main run. One that diverges stops on its own
@@ -14,7 +14,7 @@ Failure policy: a compared run never stops the main run. One that diverges stops
 dropped (state ``"failed"``); either way a notice says so. The next rebuild (Reset, preset
 load, a new comparison) builds every compared run afresh.
 
-Like :mod:`clmpc_app.runner_staging` it holds no thread and no lock: the runner calls it
+Like :mod:`clmpc_app.runner.staging` it holds no thread and no lock: the runner calls it
 under its own lock.
 """
 
@@ -24,10 +24,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from . import compare
-from .core.closed_loop import Simulation
-from .core.params import ParamError, Params
-from .core.records import Event, StepRecord
+from ..analysis import compare
+from ..core.closed_loop import Simulation
+from ..core.params import ParamError, Params
+from ..core.records import Event, StepRecord
 
 #: What a compared run is doing.
 ComparedState = Literal["running", "finished", "diverged", "failed"]
@@ -82,7 +82,7 @@ class ComparedRuns:
         The main run's parameters (the accepted ones at the rebuild).
     controllers
         Compared controllers, none of them the main one (validated by the caller with
-        :func:`clmpc_app.compare.parse_controllers`).
+        :func:`clmpc_app.analysis.compare.parse_controllers`).
     simulation
         Builds each simulation (``Simulation``, or a test's fault-injecting subclass).
     report

@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from ..core.closed_loop import RunResult, Simulation, run
+from ..core.params import CONTROLLERS, ParamError, Params, get_spec
+from ..core.records import StepRecord
 from . import metrics
-from .core.closed_loop import RunResult, Simulation, run
-from .core.params import CONTROLLERS, ParamError, Params, get_spec
-from .core.records import StepRecord
 
 #: Keys that mean something only for some controllers; every other key applies to all.
 _ONLY_FOR: dict[str, tuple[str, ...]] = {

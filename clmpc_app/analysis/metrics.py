@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from .core.closed_loop import RunResult
-from .core.params import Params
-from .core.plant import N_BASIS
-from .core.records import Event
+from ..core.closed_loop import RunResult
+from ..core.params import Params
+from ..core.plant import N_BASIS
+from ..core.records import Event
 
 
 def _f(x: float | np.floating | None) -> float | None:

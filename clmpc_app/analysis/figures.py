@@ -15,7 +15,7 @@ for a handout (docs/figures.md):
 The source is a preset (run here, headless; a lesson plays its steps and the figures show
 its last run) or an ``--export``-ed ``.npz`` (columns of ``core.records.COLUMNS``). With
 ``--compare CTRL,...`` the other controllers fly the same plant, command, initial state and
-noise (:mod:`clmpc_app.compare`) and are overlaid; for an ``.npz`` they are read from the
+noise (:mod:`clmpc_app.analysis.compare`) and are overlaid; for an ``.npz`` they are read from the
 sibling exports ``RUN.<ctrl>.npz`` that ``clmpc run --compare ... --export RUN.npz`` writes.
 
 Figures are drawn on :class:`matplotlib.figure.Figure` objects with no pyplot state, so the
@@ -24,7 +24,6 @@ dashboard can draw them from any thread.
 
 from __future__ import annotations
 
-import argparse
 import html
 import io
 import math
@@ -36,8 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from .core.params import ParamError, Params
-from .core.records import COLUMNS, Event, Trace
+from ..core.closed_loop import RunResult
+from ..core.params import ParamError, Params
+from ..core.records import COLUMNS, Event, Trace
+from ..support.atomic import write_bytes_atomic
+from . import metrics as metrics_mod
 
 #: The four figures, in the paper's order.
 FIGURES = ("fig2_performance", "fig3_weights", "fig4_phase", "fig5_input")
@@ -99,8 +101,6 @@ class FigureRun:
 # ---------------------------------------------------------------------- sources
 def from_result(result: Any, metrics: dict[str, Any] | None = None) -> FigureRun:
     """A finished :class:`~clmpc_app.core.closed_loop.RunResult` whose trace kept its columns."""
-    from . import metrics as metrics_mod
-
     p = result.params
     return FigureRun(p["name"], p["controller"], result.columns, p["limits.p_max"],
                      p["limits.delta_min"], p["limits.delta_max"],
@@ -158,13 +158,10 @@ def from_columns(columns: Mapping[str, np.ndarray], params: Params, label: str,
                  complete: bool = True) -> FigureRun:
     """A run given by its columns (an export, or what the dashboard collected).
 
-    The metrics come from the columns (:class:`clmpc_app.metrics.Online`), with the switch
+    The metrics come from the columns (:class:`clmpc_app.analysis.metrics.Online`), with the switch
     events of ``events`` or, if None, recovered from the ``mode`` column; limits and
     ``sim.dt`` from ``params``.
     """
-    from . import metrics as metrics_mod
-    from .core.closed_loop import RunResult
-
     online = metrics_mod.Online(params)
     online.add(columns, mode_events(columns) if events is None else events)
     qp = columns["qp_us"]
@@ -416,8 +413,6 @@ def _metadata(fmt: str) -> dict[str, Any]:
 
 def write(files: Mapping[str, bytes], out: Path) -> list[Path]:
     """Write ``files`` into the folder ``out`` (created if missing), each atomically."""
-    from .atomic import write_bytes_atomic
-
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, data in files.items():
@@ -437,96 +432,3 @@ def zip_bytes(files: Mapping[str, bytes], folder: str = "figures") -> bytes:
 
 
 # ---------------------------------------------------------------------- clmpc figures
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``figures`` subcommand to the ``clmpc`` parser's subparsers."""
-    p = subparsers.add_parser(
-        "figures", help="write the paper's Figs. 2-5 (PNG, SVG) and index.html of a run",
-        description="Run PRESET headless (or read RUN.npz written by 'clmpc run --export') "
-                    "and write fig2_performance, fig3_weights, fig4_phase, fig5_input as .png "
-                    "and .svg plus index.html into DIR.")
-    p.add_argument("source", metavar="PRESET|RUN.npz",
-                   help="a preset or lesson (name or .toml), or an exported .npz")
-    p.add_argument("--out", metavar="DIR", default="figures",
-                   help="output folder, created if missing (default: figures)")
-    p.add_argument("--compare", metavar="CTRL[,CTRL...]",
-                   help="overlay other controllers on the same plant, command and noise")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a parameter (for an .npz: the limits drawn, limits.*)")
-    p.add_argument("--duration", type=float, metavar="S", help="simulated time, s (presets)")
-    p.add_argument("--quiet", action="store_true", help="print nothing")
-    return p
-
-
-def _out_dir(text: str) -> Path:
-    out = Path(text)
-    if out.exists() and not out.is_dir():
-        raise ParamError(f"--out {text}: is a file, not a folder")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not out.exists() and not parent.is_dir():
-        raise ParamError(f"--out {text}: folder '{parent}' does not exist")
-    return out
-
-
-def _from_preset(args: argparse.Namespace) -> tuple[FigureRun, list[FigureRun], str]:
-    from . import cli, compare, lessons, metrics, presets
-
-    params = cli.apply_overrides(presets.load(args.source), args.set, args.duration)
-    cli.check_sample_budget(params, 1 + len((args.compare or "").split(",")))
-    lesson = lessons.load(args.source)
-    if lesson is not None:
-        if args.compare:
-            raise ParamError("--compare: a lesson changes its controller as it goes; compare "
-                             "the controllers of a plain preset instead")
-        played = lessons.run(lesson.with_params(params))
-        result = played.result
-        note = (f"Lesson “{lesson.title}”: the figures show its last run "
-                f"({len(played.segments)} run{'s' if len(played.segments) > 1 else ''} in "
-                "all).")
-        return from_result(result, metrics.compute(result)), [], note
-    if not args.compare:
-        from .core.closed_loop import run
-
-        result = run(params)
-        return from_result(result), [], ""
-    others = compare.parse_controllers(args.compare, params["controller"])
-    comp = compare.run_comparison(params, others)
-    runs = [from_result(r.result, r.metrics) for r in comp.runs]
-    return runs[0], runs[1:], ""
-
-
-def _from_npz(args: argparse.Namespace) -> tuple[FigureRun, list[FigureRun], str]:
-    from . import cli, compare
-
-    path = Path(args.source)
-    if args.duration is not None:
-        raise ParamError("--duration: an exported run has its own duration")
-    sets = dict(cli.parse_set(s) for s in args.set)
-    wrong = [k for k in sets if not k.startswith("limits.")]
-    if wrong:
-        raise ParamError(f"--set {wrong[0]}: for an exported run only the limits drawn "
-                         "(limits.p_max, limits.delta_min, limits.delta_max) can be set")
-    params = Params(sets)
-    main = from_npz(path, params)
-    compared = []
-    if args.compare:
-        for ctrl in compare.parse_controllers(args.compare, ""):
-            sibling = compare.compared_export(path, ctrl)
-            if not sibling.is_file():
-                raise ParamError(f"--compare {ctrl}: {sibling} does not exist (write it with "
-                                 f"'clmpc run PRESET --compare {ctrl} --export {path}')")
-            compared.append(from_npz(sibling, params, ctrl))
-    return main, compared, f"From the exported run {path.name}."
-
-
-def main(args: argparse.Namespace) -> int:
-    """``clmpc figures``; user errors raise :class:`ParamError` (an ``error:`` line, exit 2)."""
-    out = _out_dir(args.out)
-    if args.source.lower().endswith(".npz"):
-        main_run, compared, note = _from_npz(args)
-    else:
-        main_run, compared, note = _from_preset(args)
-    paths = write(render(main_run, compared, note), out)
-    if not args.quiet:
-        print(f"wrote {len(paths)} files to {out}/: "
-              + ", ".join(p.name for p in paths))
-    return 0

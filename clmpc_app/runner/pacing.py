@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections import deque
 
-from .core.params import ParamError
+from ..core.params import ParamError
 
 SPEED_MIN = 0.1
 SPEED_MAX = 10.0

@@ -1,7 +1,7 @@
 """The history-stack inspector in a recording: ``/learning/stack`` and ``/learning/rate``.
 
 One :class:`LearningLog` per recorded run (the main run, each compared run) holds what the
-batches need from one flush to the next: the :class:`~clmpc_app.inspector.RateTracker`
+batches need from one flush to the next: the :class:`~clmpc_app.analysis.inspector.RateTracker`
 (predicted and observed rates, every sample, as two more scalar entities of the batch), the
 last stack view (to find the point a replacement removed) and the last p_max. The stack
 entities are logged only on the samples where the stack changed (a few per second at most),
@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from ..core.adaptive_law import STACK_CONTROLLERS
-from ..core.records import StackView, StepRecord
-from ..inspector import RateTracker
+from ...analysis.inspector import RateTracker
+from ...core.adaptive_law import STACK_CONTROLLERS
+from ...core.records import StackView, StepRecord
 from .layout import (
     STACK,
     STACK_BOUNDS,

@@ -19,8 +19,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
-from .core.params import Params
-from .core.records import StepRecord
+from ..core.params import Params
+from ..core.records import StepRecord
 
 T = TypeVar("T")
 

@@ -1,0 +1,5 @@
+"""The ``clmpc`` command: ``run``, ``serve``, ``presets``, ``figures`` and ``sweep``."""
+
+from .main import main
+
+__all__ = ["main"]

@@ -1,0 +1,37 @@
+"""User errors of the ``clmpc`` command: one ``error:`` line on stderr, exit status 2."""
+
+from __future__ import annotations
+
+import argparse
+from typing import NoReturn
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A mistake in what the user asked for; printed as one ``error:`` line."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose mistakes are :class:`UserError` s (one line, no usage dump)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UserError(f"{message} (see '{self.prog} --help')")
+
+
+def shown(text: object, limit: int = 120) -> str:
+    """``text`` for a message: a long one keeps its start and end around "…"."""
+    s = str(text)
+    return s if len(s) <= limit else f"{s[:limit * 2 // 3]}…{s[-(limit // 3):]}"
+
+
+#: Longest ``error:`` line printed, in characters (a longer message is cut and ends in "…").
+MAX_ERROR_CHARS = 300
+
+
+def error_line(message: object, limit: int = MAX_ERROR_CHARS) -> str:
+    """``error: MESSAGE`` on one line (line breaks and control characters escaped), cut to
+    ``limit`` characters with a final "…"."""
+    raw = f"error: {message}"
+    text = "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in raw[:limit + 1])
+    return text if len(text) <= limit and len(raw) <= limit else text[:limit - 1] + "…"

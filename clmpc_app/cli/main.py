@@ -1,0 +1,43 @@
+"""The ``clmpc`` command (docs/contracts.md): the parser and the dispatch to the subcommands'
+modules (:mod:`.run`, :mod:`.serve`, :mod:`.list_presets`, :mod:`.figures`, :mod:`.sweep`).
+
+User errors print one ``error:`` line on stderr and exit with status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from ..core.params import ParamError
+from . import figures, list_presets, run, serve, sweep
+from .errors import EXIT_USAGE, Parser, UserError, error_line
+
+#: Subcommand → the function that carries it out (exit status).
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "run": run.cmd_run, "serve": serve.cmd_serve, "presets": list_presets.cmd_presets,
+    "sweep": sweep.main, "figures": figures.main,
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``clmpc`` parser with every subcommand."""
+    parser = Parser(prog="clmpc", description="Concurrent Learning Adaptive MPC on wing rock.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+    for module in (run, serve, list_presets, sweep, figures):
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``clmpc`` with ``argv`` (default: the process's arguments); the exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except (UserError, ParamError) as exc:
+        print(error_line(exc), file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,47 @@
+"""``clmpc serve``: the live dashboard (viser) on a preset or lesson."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from .args import add_set, apply_overrides, check_output, check_port, load_preset
+from .run import lesson_runner
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """Add ``serve`` to the ``clmpc`` parser's subparsers."""
+    serve = sub.add_parser("serve", help="start the live dashboard (viser)")
+    serve.add_argument("preset", nargs="?", default="paper", help="preset to open (paper)")
+    add_set(serve, "override a parameter (repeatable)")
+    serve.add_argument("--host", default="127.0.0.1",
+                       help="address to bind (127.0.0.1; anything else exposes the dashboard)")
+    serve.add_argument("--port", type=int, default=8080, help="HTTP port (8080)")
+    serve.add_argument("--record", metavar="FILE.rrd", help="record the session to a file")
+    serve.add_argument("--rerun-port", type=int, metavar="N",
+                       help="serve a live rerun gRPC stream on 127.0.0.1:N")
+    serve.add_argument("--paused", action="store_true",
+                       help="start paused (default: play at 1× when the first browser connects)")
+    serve.add_argument("--sweep", metavar="DIR",
+                       help="list the runs of the sweep in DIR and replay one (docs/sweeps.md)")
+    serve.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                       help="also accept browsers on this web origin, e.g. "
+                            "https://proxy.example (repeatable; default: same origin only)")
+    return serve
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """Check the arguments, then serve until interrupted. viser is imported only here (it
+    takes about half a second), so the other subcommands start without it."""
+    check_port(args.port, "--port")
+    check_port(args.rerun_port, "--rerun-port")
+    params = apply_overrides(load_preset(args.preset), args.set, None)
+    record = check_output(args.record, "--record", (".rrd",))
+    from ..dashboard import serve
+    from ..dashboard.sweep_browser import SweepCatalog
+
+    sweep = SweepCatalog(args.sweep) if args.sweep else None   # a bad DIR: an error line
+    lesson = getattr(lesson_runner(args.preset, params), "lesson", None)   # serve LESSON
+    return serve(params, host=args.host, port=args.port, record=record,
+                 rerun_port=args.rerun_port, paused=args.paused,
+                 allow_origins=args.allow_origin, sweep=sweep, lesson=lesson)
