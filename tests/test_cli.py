@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from clmpc_app.cli.main import main
+from clmpc_app.cli.command import main
 from clmpc_app.core.records import COLUMNS
 
 

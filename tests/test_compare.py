@@ -121,7 +121,7 @@ def test_live_changes_reach_only_the_controllers_they_mean_something_for(noisy_p
 
 
 def _main(*argv):
-    from clmpc_app.cli.main import main
+    from clmpc_app.cli.command import main
 
     return main(list(argv))
 

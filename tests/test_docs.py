@@ -19,7 +19,7 @@ from types import ModuleType
 import pytest
 
 from clmpc_app.analysis import metrics
-from clmpc_app.cli import main as cli
+from clmpc_app.cli import main as cli  # the module clmpc_app.cli.command
 from clmpc_app.config import presets
 from clmpc_app.core import closed_loop
 from clmpc_app.core.params import SPECS

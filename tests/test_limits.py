@@ -15,7 +15,8 @@ import pytest
 from helpers import assert_same_metrics, bench_module
 
 from clmpc_app.analysis import metrics
-from clmpc_app.cli.main import DEFAULT_MAX_SAMPLES, main
+from clmpc_app.cli.args import DEFAULT_MAX_SAMPLES
+from clmpc_app.cli.command import main
 from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import SampleBudgetError, run
 from clmpc_app.core.records import MAX_STREAM_EVENTS, Trace

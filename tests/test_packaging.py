@@ -24,4 +24,4 @@ def test_wheel_contains_presets_static_and_every_subpackage(tmp_path):
     for pkg in (ROOT / "clmpc_app").rglob("__init__.py"):
         rel = pkg.relative_to(ROOT).as_posix()
         assert rel in names, rel
-    assert "clmpc_app/config/presets.py" in names and "clmpc_app/cli/main.py" in names
+    assert "clmpc_app/config/presets.py" in names and "clmpc_app/cli/command.py" in names

@@ -19,7 +19,7 @@ import numpy as np
 import psutil
 import pytest
 
-from clmpc_app.cli.main import main
+from clmpc_app.cli.command import main
 from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.records import COLUMNS, Prediction, StepRecord

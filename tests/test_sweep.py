@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from clmpc_app.cli.main import main
+from clmpc_app.cli.command import main
 from clmpc_app.config import presets
 from clmpc_app.sweep import expand, parse, spec, store, summary
 from clmpc_app.sweep.progress import Progress

@@ -88,7 +88,7 @@ def test_the_catalog_rebuilds_each_run_exactly(folder: Path) -> None:
 
 
 def test_a_bad_sweep_folder_is_an_error_line(tmp_path: Path, capsys) -> None:
-    from clmpc_app.cli.main import main
+    from clmpc_app.cli.command import main
 
     assert main(["serve", "--sweep", str(tmp_path), "--port", str(free_port())]) == 2
     err = capsys.readouterr().err

@@ -18,7 +18,7 @@ import psutil
 import pyarrow.parquet as pq
 import pytest
 
-from clmpc_app.cli.main import main
+from clmpc_app.cli.command import main
 from clmpc_app.config import presets
 from clmpc_app.sweep import worker
 from clmpc_app.sweep.backends import LocalBackend

@@ -1,5 +1,5 @@
 """The ``clmpc`` command: ``run``, ``serve``, ``presets``, ``figures`` and ``sweep``."""
 
-from .main import main
+from .command import main
 
 __all__ = ["main"]

@@ -1,6 +1,6 @@
 """``clmpc sweep SWEEP.toml ...``, ``clmpc sweep summary DIR`` and ``--from-sweep DIR:RUN``.
 
-Registered by :func:`add_parser` in the ``clmpc`` command (:mod:`.main`). Importing this
+Registered by :func:`add_parser` in the ``clmpc`` command (:mod:`.command`). Importing this
 module is cheap: pyarrow, matplotlib and Dask load only when a sweep runs.
 """
 
