@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clmpc_app.cli.errors import MAX_ERROR_CHARS, error_line
 from clmpc_app.cli.command import main
+from clmpc_app.cli.errors import MAX_ERROR_CHARS, error_line
 from clmpc_app.config import presets
 from clmpc_app.core.params import ParamError, Params
 from clmpc_app.outputs import export
