@@ -1,5 +1,5 @@
 """``python -m clmpc_app`` is the ``clmpc`` command."""
 
-from .cli.main import main
+from .cli import main
 
 raise SystemExit(main())
