@@ -30,15 +30,15 @@ Usage::
                                [--compare clmrac,mrac,baseline] [--browser-nice 10]
     python bench/bench_load.py --resets 200 [--toggles 100] [--live]
 
-``tests/test_load.py`` runs a shorter version of :func:`run_load` with assertions.
+``tests/dashboard/test_load.py`` runs a shorter version of :func:`run_load` with assertions.
 
 ``--resets N`` measures something else: a recorded dashboard (file recording, and with
 ``--live`` a rerun gRPC stream too) whose Reset button a websocket client presses N times,
 then whose Record toggle it switches off and on ``--toggles`` times; the server's thread
 count and RSS are sampled after a warm-up and at the end (:func:`run_resets`). It also
 measures a bare ``rr.RecordingStream`` opened and disconnected in a loop, with and without
-clmpc's :func:`clmpc_app.outputs.recording.streams.close_stream`. ``tests/test_recording_leaks.py``
-runs it with assertions.
+clmpc's :func:`clmpc_app.outputs.recording.streams.close_stream`.
+``tests/dashboard/test_recording_leaks.py`` runs it with assertions.
 """
 
 from __future__ import annotations
@@ -633,7 +633,7 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
     cache, lazy imports, the allocator's high-water mark for as many connections as there are
     clients); "before" figures are taken after it, so that growth during the measured
     ``seconds`` means memory that is never given back. Nothing is asserted here;
-    ``tests/test_load.py`` and :func:`main` judge the result. ``compare`` runs those
+    ``tests/dashboard/test_load.py`` and :func:`main` judge the result. ``compare`` runs those
     controllers in lockstep with the main run (the dashboard's Compare folder).
     ``browser_nice`` lowers the CPU priority (``os.nice``) of the load generators, the
     browsers and the measured websocket clients' process: a headless Chromium rendering the

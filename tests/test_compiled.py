@@ -26,9 +26,10 @@ pytestmark = pytest.mark.slow
 
 #: The core's tests, run unchanged against the compiled build, except those marked
 #: ``patches_core`` (methods of compiled classes cannot be replaced).
-CORE_TESTS = ["test_plant.py", "test_learning.py", "test_estimator.py", "test_adaptive_law.py",
-              "test_supervisor.py", "test_simulation.py",
-              "test_reference.py", "test_runner.py", "test_recording.py"]
+CORE_TESTS = ["core/test_plant.py", "core/test_history_stack.py", "core/test_estimator.py",
+              "core/test_adaptive_law.py", "core/test_supervisor.py", "core/test_closed_loop.py",
+              "core/test_paper_reference.py", "runner/test_runner.py",
+              "outputs/test_recording.py"]
 
 PROBE = """
 import json, sys

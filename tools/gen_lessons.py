@@ -8,7 +8,7 @@ Usage::
 One page per built-in lesson (``presets/lesson_*.toml``): its title, summary, how to run it,
 the parameters its preset changes and every step with its markdown, its ``set`` values and
 its checkpoint; plus ``index.md`` listing the lessons and describing the lesson file format.
-``tests/test_lessons.py`` fails when a committed page differs from :func:`render`.
+``tests/config/test_lessons.py`` fails when a committed page differs from :func:`render`.
 """
 
 from __future__ import annotations
@@ -174,7 +174,7 @@ def index(all_lessons: list[lessons.Lesson]) -> str:
         "Open one with `clmpc serve LESSON` or the Preset dropdown: the Lesson panel at the "
         "top of the side panel shows the step's text with Back / Next, and every connected "
         "browser follows the same step. Every number a lesson quotes is checked against a "
-        "headless run by `tests/test_lessons.py`.", "",
+        "headless run by `tests/config/test_lessons.py`.", "",
         "| # | lesson | preset | steps |", "|---|---|---|---|", *rows, "",
         PANEL, FORMAT]).rstrip("\n") + "\n"
 

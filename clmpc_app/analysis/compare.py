@@ -23,6 +23,7 @@ import numpy as np
 from ..core.closed_loop import RunResult, Simulation, run
 from ..core.params import CONTROLLERS, ParamError, Params, get_spec
 from ..core.records import StepRecord
+from ..core.text import fixed, percent
 from . import metrics
 
 #: Keys that mean something only for some controllers; every other key applies to all.
@@ -159,9 +160,9 @@ class Comparison:
         for run_ in self.runs:
             row = run_.table
             rows.append((
-                run_.controller, _num(row["rms"]), _pct(row["within"]),
-                _num(row["p_excess_max_after"]), _num(row["delta_excess_max_after"]),
-                _num(row["w_err_final"], 3),
+                run_.controller, fixed(row["rms"]), percent(row["within"]),
+                fixed(row["p_excess_max_after"]), fixed(row["delta_excess_max_after"]),
+                fixed(row["w_err_final"], 3),
                 f"diverged at {run_.metrics['duration_s']:.2f} s" if run_.result.diverged
                 else ""))
         widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
@@ -175,14 +176,6 @@ class Comparison:
             if i == 0:
                 lines.append("  ".join("-" * w for w in widths))
         return "\n".join(lines)
-
-
-def _num(x: float | None, digits: int = 2) -> str:
-    return "-" if x is None else f"{x:.{digits}f}"
-
-
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100.0 * x:.1f} %"
 
 
 def run_comparison(params: Params, others: Sequence[str],

@@ -46,7 +46,7 @@ class ObservedRate:
     sample and the sums are recomputed about it in one pass (so u stays within two window
     lengths, v within the window's own spread, and the rounding that adding and subtracting
     accumulate is cleared): the slope equals the direct least-squares fit to ~1e-12 relative
-    however long the run (an hour at dt = 0.01 s, ``tests/test_inspector.py``).
+    however long the run (an hour at dt = 0.01 s, ``tests/analysis/test_inspector.py``).
 
     Parameters
     ----------

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import NoReturn
 
+from ..core.text import shorten
+
 EXIT_USAGE = 2
 
 
@@ -21,8 +23,7 @@ class Parser(argparse.ArgumentParser):
 
 def shown(text: object, limit: int = 120) -> str:
     """``text`` for a message: a long one keeps its start and end around "…"."""
-    s = str(text)
-    return s if len(s) <= limit else f"{s[:limit * 2 // 3]}…{s[-(limit // 3):]}"
+    return shorten(str(text), limit, middle=True)
 
 
 #: Longest ``error:`` line printed, in characters (a longer message is cut and ends in "…").

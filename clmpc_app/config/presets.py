@@ -9,7 +9,6 @@ are saved atomically to :func:`user_dir`.
 
 from __future__ import annotations
 
-import math
 import re
 import tomllib
 from collections.abc import Mapping
@@ -26,6 +25,7 @@ from ..core.params import (
     coerce,
     suggest,
 )
+from ..core.text import toml
 from ..support.atomic import write_text_atomic
 from .lesson_schema import parse as parse_lesson
 from .locate import NAME_RE, builtin_names, locate, user_dir, user_names
@@ -249,25 +249,12 @@ def describe(name: str) -> str:
     return load(name)["description"]
 
 
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isinf(value) or math.isnan(value):
-            raise ParamError(f"cannot save non-finite value {value}")
-        text = repr(value)
-        return text if any(c in text for c in ".en") else text + ".0"
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
-    if isinstance(value, tuple | list):
-        if value and isinstance(value[0], tuple) and len(value[0]) == 2 and isinstance(
-                value[0][1], tuple):  # plant.changes
-            return "[" + ", ".join(f"{{ t = {_toml_value(t)}, W = {_toml_value(w)} }}"
-                                   for t, w in value) + "]"
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+def toml_value(value: Any) -> str:
+    """``value`` as TOML that reads back exactly (:func:`~clmpc_app.core.text.toml`)."""
+    try:
+        return toml(value)
+    except ValueError as exc:          # a NaN or infinite float
+        raise ParamError(str(exc)) from None
 
 
 def to_toml(params: Params, only_changed: bool = False) -> str:
@@ -275,10 +262,10 @@ def to_toml(params: Params, only_changed: bool = False) -> str:
     values = params.as_dict()
     keep = set(params.changed()) | {"name", "description", "controller"} if only_changed \
         else set(values)
-    lines = [f"{s.key} = {_toml_value(values[s.key])}" for s in SPECS
+    lines = [f"{s.key} = {toml_value(values[s.key])}" for s in SPECS
              if s.section is None and s.key in keep]
     for section in SECTIONS:
-        body = [f"{s.name} = {_toml_value(values[s.key])}" for s in SPECS
+        body = [f"{s.name} = {toml_value(values[s.key])}" for s in SPECS
                 if s.section == section and s.key in keep]
         if body:
             lines += ["", f"[{section}]", *body]

@@ -37,6 +37,7 @@ from .params import SPEC_BY_KEY, ParamError, Params
 from .plant import N_BASIS, PlantSettings, WingRockPlant, basis_tuple, dot6, uncertainty
 from .records import Event, EventKind, StackView, StepRecord, Trace
 from .supervisor import Supervisor
+from .text import show
 
 DEG = 180.0 / math.pi
 RAD = math.pi / 180.0
@@ -185,7 +186,7 @@ class Simulation:
             blocks.update(SPEC_BY_KEY[key].retunes)
             if old != val:
                 kind: EventKind = "plant_change" if key == "plant.W" else "param_change"
-                events.append(Event(t, self.k, kind, f"{key}: {_fmt(old)} -> {_fmt(val)}"
+                events.append(Event(t, self.k, kind, f"{key}: {show(old)} -> {show(val)}"
                                     f" ({source})"))
         self.params = new
         if "plant" in blocks:
@@ -258,7 +259,7 @@ class Simulation:
         """Apply the scheduled true-plant changes due at ``t``."""
         for w_new in self.plant.due_changes(t):
             events.append(Event(t, k, "plant_change",
-                                f"plant change: W* -> {_fmt(w_new)} (scheduled)"))
+                                f"plant change: W* -> {show(w_new)} (scheduled)"))
             self.params = self.params.with_validated({"plant.W": w_new})
             self.plant.set_true_weights(w_new)
 
@@ -292,14 +293,6 @@ class Simulation:
         rec.events = rec.events + (Event(
             t + self.dt, k + 1, "divergence",
             f"divergence: {what} after t = {t:.2f} s; run stopped", "ERROR"),)
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, tuple):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
 
 
 @dataclass(slots=True)

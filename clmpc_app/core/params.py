@@ -17,6 +17,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from .text import shorten, show
+
 Kind = Literal["float", "int", "bool", "choice", "text", "vector", "segments", "changes"]
 
 CONTROLLERS = ("clmpc", "clmrac", "mrac", "baseline")
@@ -134,7 +136,7 @@ class ParamSpec:
             return "true or false"
         if self.kind == "text":
             return "a string"
-        rng = f"{_fmt(self.lo)} … {_fmt(self.hi)}"
+        rng = f"{_bound(self.lo)} … {_bound(self.hi)}"
         if self.kind == "vector":
             return f"a list of {self.length} numbers in {rng}"
         if self.kind == "int":
@@ -146,8 +148,8 @@ class ParamSpec:
         return f"a number in {rng}"
 
 
-def _fmt(x: float | None) -> str:
-    return "-inf" if x is None else f"{x:g}"
+def _bound(x: float | None) -> str:
+    return "-inf" if x is None else show(x)
 
 
 def _p(key: str, default: Any, kind: Kind, unit: str, symbol: str, help: str, group: str,
@@ -368,8 +370,7 @@ def _number(spec: ParamSpec, value: Any, what: str, integer: bool = False) -> fl
 
 
 def _show(value: Any) -> str:
-    text = repr(value) if isinstance(value, str) else str(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+    return shorten(show(value, digits=None, quote=True), 60)
 
 
 def coerce(key: str, value: Any) -> Any:

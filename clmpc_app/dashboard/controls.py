@@ -48,6 +48,7 @@ import viser
 
 from ..config import presets
 from ..core.params import GROUPS, SPECS, ParamError, Params, ParamSpec
+from ..core.text import show, toml
 from ..runner import Runner, UpdateResult
 from .commit import SETTLE_S, SLIDER_SETTLE_S, Settler
 from .guard import ValueCheck
@@ -118,12 +119,8 @@ def _round_sig(x: float, digits: int = LOG_DIGITS) -> float:
 
 
 def format_list(spec: ParamSpec, value: Any) -> str:
-    """TOML text of a ``segments`` or ``changes`` value."""
-    if spec.kind == "changes":
-        items = [f"{{ t = {t:g}, W = [{', '.join(f'{w:g}' for w in ws)}] }}" for t, ws in value]
-    else:
-        items = ["[" + ", ".join(f"{x:g}" for x in seg) + "]" for seg in value]
-    return "[" + ", ".join(items) + "]"
+    """TOML text of a ``segments`` or ``changes`` value (exact: it reads back the same)."""
+    return toml(value)
 
 
 def nesting_depth(text: str) -> int:
@@ -356,17 +353,9 @@ def conflict_hint(key: str, message: str, params: Params,
     for other in partners:
         value = params[other.key]
         staged = " (staged, applied on Reset)" if pending and other.key in pending else ""
-        parts.append(f"{other.symbol} is {_show(value)}{staged}")
+        parts.append(f"{other.symbol} is {show(value)}{staged}")
     first = " or ".join(o.symbol for o in partners)
     return f" {'; '.join(parts)}: change {first} first."
-
-
-def _show(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:g}"
-    if isinstance(value, tuple):
-        return "(" + ", ".join(_show(v) for v in value) + ")"
-    return str(value)
 
 
 def _list_check(spec: ParamSpec) -> ValueCheck:
@@ -463,7 +452,7 @@ class Controls:
             except ParamError as exc:
                 control.write(current[key])
                 listed = control.spec.kind in ("segments", "changes")
-                kept = "as it was" if listed else _show(current[key])
+                kept = "as it was" if listed else show(current[key])
                 text = f"refused: {exc}; {control.spec.symbol} stays {kept}."
                 text += conflict_hint(key, str(exc), current, runner.pending)
                 self._on_message("refused", text, client)

@@ -20,6 +20,8 @@ from typing import Any
 
 from ..config import presets
 from ..core.params import SPEC_BY_KEY, SPECS, ParamError, Params
+from ..core.text import shorten as text_shorten
+from ..core.text import show, with_minus
 from ..runner import ParamsChanged, Runner, UpdateResult
 from .lesson_panel import SOURCE as LESSON_SOURCE
 
@@ -66,8 +68,7 @@ def recording_target(text: str, folder: Path) -> Path:
 
 def shorten(text: str, limit: int = 80) -> str:
     """``repr(text)``, cut to about ``limit`` characters with "…" (for messages)."""
-    shown = repr(text)
-    return shown if len(shown) <= limit else shown[:limit - 1] + "…"
+    return text_shorten(repr(text), limit)
 
 
 #: ``param_changes`` sources that load a whole parameter set (:meth:`Runner.load`): a preset,
@@ -91,8 +92,7 @@ def number(x: Any) -> str:
     """A number as the panel shows it: ``%g``, with a real minus sign (``−0.8``)."""
     if isinstance(x, bool) or not isinstance(x, int | float):
         return str(x)
-    text = f"{x:g}"
-    return "−" + text[1:] if text.startswith("-") else text
+    return with_minus(show(x))
 
 
 def modified(base: Mapping[str, Any], params: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..core.params import ParamError, Params, check_consistency, coerce
+from ..core.text import show
 from .spec import Distribution, Sweep, SweepError, scaled
 
 
@@ -111,12 +112,5 @@ def run_spec(sweep: Sweep, run: int) -> RunSpec:
 
 def describe(values: Mapping[str, Any]) -> str:
     """``key = value, ...`` in the user's notation."""
-    return ", ".join(f"{k} = {_fmt(v)}" for k, v in values.items())
+    return ", ".join(f"{k} = {show(v, quote=True)}" for k, v in values.items())
 
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, tuple):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
-    if isinstance(value, float):
-        return f"{value:.6g}"
-    return repr(value) if isinstance(value, str) else str(value)

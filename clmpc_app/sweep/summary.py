@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..core.params import SPEC_BY_KEY
+from ..core.text import MISSING, fixed, percent, show
 from ..support.atomic import write_bytes_atomic, write_text_atomic
 from .store import RESULTS, read_results
 
@@ -111,14 +112,6 @@ class Axis:
     members: list[np.ndarray]     # per group: a mask over the runs
 
 
-def _format(value: Any) -> str:
-    if isinstance(value, list):
-        return "[" + ", ".join(_format(v) for v in value) + "]"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
-
-
 def axis_of(key: str, table: Any, normalized: Mapping[str, Any]) -> Axis:
     """Group the runs by ``key`` (module docstring)."""
     values = table[key].to_pylist()
@@ -127,7 +120,7 @@ def axis_of(key: str, table: Any, normalized: Mapping[str, Any]) -> Axis:
     random = normalized["random"].get(key)
     if key in normalized["grid"] or (random and random["dist"] == "choice"):
         levels = normalized["grid"][key] if key in normalized["grid"] else random["values"]
-        labels = [_format(v) for v in levels]
+        labels = [show(v, digits=4) for v in levels]
         index = {json.dumps(v): i for i, v in enumerate(levels)}
         x = np.array([index.get(json.dumps(v), -1) for v in values], dtype=float)
         return Axis(key, key, True, x, labels, [x == i for i in range(len(levels))])
@@ -184,16 +177,12 @@ _HEAD = ("runs", "switch t [s] median (p25-p75)", "no switch", "RMS after [deg]"
          "|W-W*| end", f"P(p excess > {P_EXCESS_DEG_S:g} deg/s in MPC)", "diverged", "failed")
 
 
-def _num(x: float | None, spec: str = ".2f") -> str:
-    return "—" if x is None else f"{x:{spec}}"
-
-
 def _cells(s: Mapping[str, Any]) -> list[str]:
-    t = "—" if s["t_switch_median"] is None else (
+    t = MISSING if s["t_switch_median"] is None else (
         f"{s['t_switch_median']:.2f} ({s['t_switch_p25']:.2f}-{s['t_switch_p75']:.2f})")
-    viol = "—" if s["p_violation"] is None else f"{100 * s['p_violation']:.0f} %"
-    return [str(s["runs"]), t, str(s["no_switch"]), _num(s["rms_cmd_post_median"]),
-            _num(s["w_err_final_median"], ".3f"), viol, str(s["diverged"]), str(s["failed"])]
+    viol = percent(s["p_violation"], 0)
+    return [str(s["runs"]), t, str(s["no_switch"]), fixed(s["rms_cmd_post_median"]),
+            fixed(s["w_err_final_median"], 3), viol, str(s["diverged"]), str(s["failed"])]
 
 
 def _grid_text(title: str, rows: Sequence[tuple[str, Mapping[str, Any]]]) -> list[str]:
@@ -323,7 +312,7 @@ def _heatmap(table: Any, runs: Runs, manifest: Mapping[str, Any], keys: list[str
     fig, (ax,) = _figure(1, 6.0)
     im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
     for (i, j), v in np.ndenumerate(grid):
-        ax.text(j, i, "—" if math.isnan(v) else f"{v:.1f}", ha="center", va="center",
+        ax.text(j, i, MISSING if math.isnan(v) else f"{v:.1f}", ha="center", va="center",
                 color="white", fontsize=9)
     ax.set_xticks(range(len(b.groups)), b.groups)
     ax.set_yticks(range(len(a.groups)), a.groups)

@@ -11,7 +11,7 @@ Here a stream is opened with :func:`open_stream`, which logs the blueprint throu
 blueprint stream per process (a fresh in-memory copy for each data stream), and closed with
 :func:`close_stream`, which sweeps the orphaned recordings once the stream is gone. N runs
 then leave the thread count where it was (``bench/bench_load.py --resets``,
-``tests/test_recording_leaks.py``).
+``tests/dashboard/test_recording_leaks.py``).
 
 This uses two of rerun's own internals (the ``rerun_bindings.set_sinks`` call that
 ``RecordingStream.set_sinks`` makes, and ``Blueprint._log_to_stream``), checked against

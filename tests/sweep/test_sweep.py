@@ -23,7 +23,7 @@ from clmpc_app.config import presets
 from clmpc_app.sweep import expand, parse, spec, store, summary
 from clmpc_app.sweep.progress import Progress
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 #: Metrics that measure the machine, not the run: excluded when rows are compared.
 TIMING = {"wall_s", "realtime_factor", "qp_us_p50", "qp_us_p99"}

@@ -471,7 +471,7 @@ def _gen_lessons():
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "tools" / "gen_lessons.py"
+    path = Path(__file__).resolve().parents[2] / "tools" / "gen_lessons.py"
     spec = importlib.util.spec_from_file_location("gen_lessons", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

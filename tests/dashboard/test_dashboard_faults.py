@@ -41,7 +41,7 @@ from clmpc_app.dashboard.panel import status_text
 from clmpc_app.outputs.recording import Recorder, load_recording
 from clmpc_app.runner import SPEED_FASTEST, Runner
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 LOOPBACK_IPS = {"127.0.0.1", "::1", "::ffff:127.0.0.1"}
 
 

@@ -16,7 +16,7 @@ from helpers import bench_module
 
 from clmpc_app.dashboard.history import RunHistory
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
 
 pytestmark = pytest.mark.slow

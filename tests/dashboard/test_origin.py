@@ -25,7 +25,7 @@ from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.guard import OriginPolicy, parse_origin
 from clmpc_app.runner import Runner
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 bench_load = bench_module("bench_load")
 
 

@@ -23,7 +23,7 @@ from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.outputs.recording import Recorder, load_recording
 from clmpc_app.outputs.recording.recorder import partial_path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 # a killed run's partial file has no footer, which rerun's reader warns about
 pytestmark = pytest.mark.filterwarnings("ignore:RRD file has no footer")
 CLMPC = [sys.executable, "-m", "clmpc_app"]

@@ -30,7 +30,7 @@ from clmpc_app.dashboard.panel import info_text, speed_label, status_text
 from clmpc_app.dashboard.scene import MESH_FILE, load_obj, roll_wxyz, static_path
 from clmpc_app.runner import SPEED_FASTEST, Runner, Snapshot
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 STATUS_RE = re.compile(r"^t = \d+\.\d{2} s · (adaptive|MPC)$")
 
 

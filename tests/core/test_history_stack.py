@@ -1,5 +1,5 @@
 """History stack: rank growth, novelty, σ_min-maximizing replacement, purge (the derivative
-estimators are tested in tests/test_estimator.py)."""
+estimators are tested in tests/core/test_estimator.py)."""
 
 import numpy as np
 import pytest

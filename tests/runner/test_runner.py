@@ -1,6 +1,6 @@
 """In-process tests of :mod:`clmpc_app.runner` (the thread): transport, parameter updates,
-subscriptions, failures. The pacer, the staging and the topics alone: tests/test_pacing.py,
-tests/test_staging.py, tests/test_topics.py."""
+subscriptions, failures. The pacer, the staging and the topics alone: tests/runner/test_pacing.py,
+tests/runner/test_staging.py, tests/runner/test_topics.py."""
 
 from __future__ import annotations
 

@@ -28,7 +28,7 @@ from clmpc_app.runner import SPEED_FASTEST, Runner
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCREENSHOT = ROOT / "docs" / "dashboard.png"
 STATUS_RE = re.compile(r"^t = (\d+\.\d{2}) s · (adaptive|MPC)$")
 VIEWPORT = {"width": 1280, "height": 800}

@@ -15,7 +15,7 @@ from clmpc_app.analysis import metrics
 from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import run
 
-REFERENCE = Path(__file__).parent / "data" / "paper_reference.json"
+REFERENCE = Path(__file__).resolve().parents[1] / "data" / "paper_reference.json"
 
 
 def current() -> dict:
