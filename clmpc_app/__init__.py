@@ -1,9 +1,11 @@
 """clmpc: Concurrent Learning Adaptive Model Predictive Control on the wing-rock problem.
 
 :mod:`clmpc_app.core` is the numerical core (one module per block of the paper's Fig. 1); it
-imports nothing from the rest of the package. The application around it: :mod:`.presets`
-(TOML files), :mod:`.metrics`, :mod:`.export`, :mod:`.runner` (the background thread),
-:mod:`.recording` (rerun), :mod:`.dashboard` (viser) and :mod:`.cli`.
+imports nothing from the rest of the package. The application around it is layered, each
+package importing only from those below it (docs/architecture.md): :mod:`.support`,
+:mod:`.config` (presets, lessons), :mod:`.analysis` (metrics, comparison, inspector,
+figures), :mod:`.outputs` (export, rerun recordings), :mod:`.runner` (the background
+thread), :mod:`.sweep`, :mod:`.dashboard` (viser) and :mod:`.cli`.
 """
 
 from .core import (
