@@ -3,7 +3,7 @@
 import pytest
 
 from clmpc_app.config import presets
-from clmpc_app.core.params import SPECS, ParamError, Params, coerce
+from clmpc_app.core.params import SPECS, ParamError, Params, coerce, get_spec
 
 
 def test_every_builtin_preset_loads_and_describes_itself():
@@ -74,8 +74,27 @@ def test_spec_is_complete_and_defaults_are_valid():
             assert spec.lo <= spec.default <= spec.hi and spec.step
 
 
-def test_design_minimum_bounds_are_admitted():
-    Params({"adaptive.stack_size": 200, "adaptive.rank_tol": 1e-4, "adaptive.kappa": 0.0,
-            "adaptive.gamma_w": 100.0, "sim.x0": [90.0, -90.0], "limits.p_max": 1000.0,
-            "limits.delta_max": 10000.0, "limits.delta_min": -10000.0})
-    Params({"adaptive.stack_size": 6, "adaptive.rank_tol": 0.5, "adaptive.gamma_wb": 0.0})
+#: Values the parameter spec must admit (docs/contracts.md, "Preset TOML"): each one alone.
+DESIGN_BOUNDS = [
+    ("adaptive.stack_size", 6), ("adaptive.stack_size", 200), ("adaptive.rank_tol", 1e-4),
+    ("adaptive.rank_tol", 0.5), ("adaptive.kappa", 0.0), ("adaptive.gamma_w", 0.0),
+    ("adaptive.gamma_w", 100.0), ("adaptive.gamma_wb", 0.0), ("adaptive.gamma_wb", 100.0),
+    ("sim.x0", (90.0, -90.0)), ("sim.x0", (-90.0, 90.0)), ("limits.p_max", 1000.0),
+    ("limits.delta_max", 10000.0), ("limits.delta_min", -10000.0),
+]
+
+
+@pytest.mark.parametrize(("key", "value"), DESIGN_BOUNDS, ids=lambda v: str(v))
+def test_design_minimum_bounds_are_admitted(key, value):
+    """Each documented extreme is accepted and kept as given, and lies inside the spec's
+    range (so a slider or a sweep can reach it too)."""
+    params = Params({key: value})
+    assert params[key] == value
+    spec = get_spec(key)
+    for x in value if isinstance(value, tuple) else (value,):
+        assert (spec.lo is None or spec.lo <= x) and (spec.hi is None or x <= spec.hi), spec
+
+
+def test_the_extremes_together_are_admitted():
+    together = dict(DESIGN_BOUNDS[1::2])
+    assert Params(together).as_dict().items() >= {k: v for k, v in together.items()}.items()
