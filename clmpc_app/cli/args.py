@@ -12,7 +12,7 @@ from typing import Any
 from ..config import presets
 from ..core.closed_loop import sample_count
 from ..core.params import ParamError, Params, get_spec
-from ..support.atomic import resolve
+from ..support.atomic import NotARegularFile, file_kind, resolve, writable_target
 from .errors import UserError, shown
 
 
@@ -93,6 +93,13 @@ def _check_writable(p: Path, flag: str) -> None:
         raise UserError(f"{flag} {shown(p)}{via}: folder '{shown(parent)}' does not exist")
     if target.is_dir():
         raise UserError(f"{flag} {shown(p)}{via}: is a folder")
+    try:
+        writable_target(p)
+    except NotARegularFile:
+        kind = "a symbolic link that loops" if not target.exists() else \
+            file_kind(target.stat().st_mode)
+        raise UserError(f"{flag} {shown(p)}{via}: is {kind}, not a regular file (an output "
+                        "only ever replaces a regular file)") from None
     if not os.access(parent, os.W_OK):
         raise UserError(f"{flag} {shown(p)}{via}: folder '{shown(parent)}' is not writable "
                         f"({_why_unwritable(parent)})")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import NoReturn
 
-from ..core.text import shorten
+from ..core.text import printable, shorten
 
 EXIT_USAGE = 2
 
@@ -34,5 +34,5 @@ def error_line(message: object, limit: int = MAX_ERROR_CHARS) -> str:
     """``error: MESSAGE`` on one line (line breaks and control characters escaped), cut to
     ``limit`` characters with a final "…"."""
     raw = f"error: {message}"
-    text = "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in raw[:limit + 1])
+    text = printable(raw[:limit + 1])
     return text if len(text) <= limit and len(raw) <= limit else text[:limit - 1] + "…"

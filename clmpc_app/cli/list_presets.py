@@ -8,6 +8,7 @@ from typing import Any
 
 from ..config import lessons, presets
 from ..config.locate import builtin_names, user_dir, user_names
+from ..core.text import printable
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -23,8 +24,8 @@ def cmd_presets(_args: argparse.Namespace) -> int:
         p = presets.load(name)
         lesson = lessons.load(name)
         about = p["description"] if lesson is None else f"lesson: {lesson.title}"
-        print(f"{name:<{width}}  {p['controller']:<8}  {about}")
+        print(printable(f"{name:<{width}}  {p['controller']:<8}  {about}"))
     user = user_names()
     if user:
-        print(f"\nuser presets in {user_dir()}: {', '.join(user)}")
+        print("\n" + printable(f"user presets in {user_dir()}: {', '.join(user)}"))
     return 0

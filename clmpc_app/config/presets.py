@@ -9,7 +9,10 @@ are saved atomically to :func:`user_dir`.
 
 from __future__ import annotations
 
+import errno
+import os
 import re
+import stat
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,7 +29,7 @@ from ..core.params import (
     suggest,
 )
 from ..core.text import toml
-from ..support.atomic import write_text_atomic
+from ..support.atomic import file_kind, write_text_atomic
 from .lesson_schema import parse as parse_lesson
 from .locate import NAME_RE, builtin_names, locate, user_dir, user_names
 
@@ -175,10 +178,19 @@ def parse_value(text: str, key: str | None = None, *, validate: bool = True) -> 
 def read_preset_file(path: Path, source: str) -> str:
     """The text of a preset file: a regular file of at most :data:`MAX_PRESET_BYTES`, UTF-8."""
     try:
-        if not path.is_file():
-            if not path.exists():
-                raise ParamError(f"{source} does not exist")
-            raise ParamError(f"{source} is not a regular file")
+        try:
+            mode = os.stat(path).st_mode
+        except FileNotFoundError:
+            if os.path.islink(path):
+                raise ParamError(f"{source} is a symbolic link to '{os.readlink(path)}', "
+                                 "which does not exist") from None
+            raise ParamError(f"{source} does not exist") from None
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise ParamError(f"{source} is a symbolic link that loops") from None
+            raise
+        if not stat.S_ISREG(mode):
+            raise ParamError(f"{source} is {file_kind(mode)}, not a regular file")
         with path.open("rb") as fh:
             data = fh.read(MAX_PRESET_BYTES + 1)
         if len(data) > MAX_PRESET_BYTES:
@@ -215,11 +227,11 @@ def from_toml(text: str, source: str = "preset") -> Params:
     """Parse and validate a preset document (limits of :func:`check_limits` first)."""
     doc = parse_toml(text, source)
     lesson = doc.pop("lesson", None)  # a lesson's steps: validated by lessons.parse below
-    flat = flatten(doc)
-    # With kind = "chirp" the default is no segments (docs/contracts.md).
-    if flat.get("command.kind") == "chirp" and "command.segments" not in flat:
-        flat["command.segments"] = []
     try:
+        flat = flatten(doc)
+        # With kind = "chirp" the default is no segments (docs/contracts.md).
+        if flat.get("command.kind") == "chirp" and "command.segments" not in flat:
+            flat["command.segments"] = []
         params = Params(flat)
         check_inside_run(params)
     except ParamError as exc:
@@ -272,19 +284,37 @@ def to_toml(params: Params, only_changed: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
-def save_user(params: Params, name: str) -> Path:
+def save_user(params: Params, name: str, overwrite: bool = False) -> Path:
     """Save ``params`` as user preset ``name`` atomically (write, then rename).
+
+    Names are compared without regard to case (``Paper`` is ``paper``), so that no file
+    system and no dropdown ever holds two presets that differ only in case.
+
+    Parameters
+    ----------
+    overwrite
+        Replace a saved user preset of that name; without it an existing one is refused.
 
     Raises
     ------
     ParamError
-        If the name is not a plain identifier (no paths) or is the name of a built-in preset.
+        If the name is not a plain identifier (no paths), is the name of a built-in preset,
+        or is a saved user preset's and ``overwrite`` is false.
     """
     if not NAME_RE.fullmatch(name):
         raise ParamError(f"preset name {name!r} is not allowed; use 1-64 letters, digits, "
                          "'-' or '_', starting with a letter or digit")
-    if name in builtin_names():
-        raise ParamError(f"preset name '{name}' is a built-in preset; choose another name")
+    builtin = {n.lower(): n for n in builtin_names()}.get(name.lower())
+    if builtin is not None:
+        same = "is" if builtin == name else f"differs only in case from '{builtin}', which is"
+        raise ParamError(f"preset name '{name}' {same} a built-in preset; choose another name")
+    saved = {n.lower(): n for n in user_names()}.get(name.lower())
+    if saved is not None and not (overwrite and saved == name):
+        if saved != name:
+            raise ParamError(f"preset name '{name}' differs only in case from the saved user "
+                             f"preset '{saved}'; use that name to replace it, or another one")
+        raise ParamError(f"a user preset '{name}' is saved already; choose another name, or "
+                         "save with overwrite to replace it")
     folder = user_dir()
     folder.mkdir(parents=True, exist_ok=True)
     target = (folder / f"{name}.toml").resolve()

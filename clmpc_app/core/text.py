@@ -72,6 +72,22 @@ def shorten(text: str, limit: int, middle: bool = False) -> str:
     return text[:limit - 1] + ELLIPSIS
 
 
+_TOML_ESCAPES = {"\\": "\\\\", '"': '\\"', "\b": "\\b", "\t": "\\t", "\n": "\\n",
+                 "\f": "\\f", "\r": "\\r"}
+
+
+def _control(c: str) -> bool:
+    """A character TOML does not allow raw in a basic string."""
+    return c < " " or c == "\x7f"
+
+
+def printable(text: str) -> str:
+    """``text`` safe for a terminal: every character that is not printable (escape
+    sequences, line breaks, other control characters) written as Python writes it
+    (``\\x1b``)."""
+    return "".join(c if c.isprintable() else ascii(c)[1:-1] for c in text)
+
+
 def toml(value: Any) -> str:
     """``value`` as a TOML value that reads back exactly (floats by ``repr``).
 
@@ -92,7 +108,8 @@ def toml(value: Any) -> str:
         text = repr(value)
         return text if any(c in text for c in ".en") else text + ".0"
     if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+        return '"' + "".join(_TOML_ESCAPES.get(c) or (f"\\u{ord(c):04x}" if _control(c) else c)
+                             for c in value) + '"'
     if isinstance(value, tuple | list):
         if value and isinstance(value[0], tuple) and len(value[0]) == 2 and isinstance(
                 value[0][1], tuple):  # plant.changes: [{ t = ..., W = [...] }, ...]

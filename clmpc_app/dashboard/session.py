@@ -296,9 +296,10 @@ class Session:
         self.restore_plant()
         return changed
 
-    def save_preset(self, name: str) -> Path:
+    def save_preset(self, name: str, overwrite: bool = False) -> Path:
         """Save the accepted parameters as user preset ``name``; return the file. The saved
-        set becomes the base (the panel shows it unmodified).
+        set becomes the base (the panel shows it unmodified). A saved user preset of that
+        name is replaced only with ``overwrite``.
 
         Raises
         ------
@@ -311,7 +312,7 @@ class Session:
             raise ParamError(f"preset name {shorten(str(name))} is not allowed; use 1-64 "
                              "letters, digits, '-' or '_', starting with a letter or digit")
         params = self.runner.params
-        path = presets.save_user(params, name)
+        path = presets.save_user(params, name, overwrite=bool(overwrite))
         with self._lock:
             self._base = params.replace({"name": name})
         return path

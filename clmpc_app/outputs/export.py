@@ -22,7 +22,7 @@ from typing import BinaryIO
 import numpy as np
 
 from ..core.records import COLUMNS
-from ..support.atomic import AtomicFile, resolve, write_text_atomic
+from ..support.atomic import AtomicFile, writable_target, write_text_atomic
 
 __all__ = ["SUFFIXES", "ColumnWriter", "write_columns", "write_text_atomic"]
 
@@ -117,7 +117,7 @@ class ColumnWriter:
                 self._csv = AtomicFile(self.path)
                 self._csv.write(",".join(self.columns).encode() + b"\n")
         elif self._parts is None:
-            target = resolve(self.path)
+            target = writable_target(self.path)
             self._parts = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".parts",
                                                 dir=target.parent))
             for i, _c in enumerate(self.columns):

@@ -8,12 +8,17 @@ SIGKILL) leaves the previous file as it was (or no file). The rules (docs/reliab
 - a new file gets the mode the umask gives (``0o666 & ~umask``, like ``open()``), a replaced
   file keeps the mode it had;
 - a symbolic link is followed: the file it points to is replaced (atomically, in its own
-  folder) and the link stays a link.
+  folder) and the link stays a link;
+- only a regular file is ever replaced: a target that is a device, a FIFO, a socket or a
+  folder (after following links), or a link that loops, is refused with
+  :class:`NotARegularFile` before anything is written (:func:`writable_target`), so an
+  output pointed at ``/dev/null`` through a link never leaves a file where the device was.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import secrets
 import stat
@@ -22,9 +27,53 @@ from types import TracebackType
 from typing import BinaryIO
 
 
+class NotARegularFile(OSError):
+    """The target of a write exists and is not a regular file, or is a link that loops."""
+
+
+#: What :func:`file_kind` calls each kind of file that is not a regular one.
+_KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+          (stat.S_ISSOCK, "a socket"))
+
+
 def resolve(path: Path | str) -> Path:
     """The file a write to ``path`` replaces: ``path`` with every symbolic link followed."""
     return Path(os.path.realpath(path))
+
+
+def file_kind(mode: int) -> str:
+    """``"a regular file"``, ``"a FIFO (named pipe)"``, … for an ``st_mode``."""
+    if stat.S_ISREG(mode):
+        return "a regular file"
+    return next((name for test, name in _KINDS if test(mode)), "not a regular file")
+
+
+def writable_target(path: Path | str) -> Path:
+    """The file a write to ``path`` replaces (links followed), if it may be replaced.
+
+    Raises
+    ------
+    NotARegularFile
+        If the target exists and is not a regular file (a device, a FIFO, a socket, a
+        folder), or ``path`` is a symbolic link that loops.
+    """
+    target = resolve(path)
+    try:
+        mode = os.stat(target).st_mode
+    except FileNotFoundError:
+        if os.path.islink(target):           # realpath stops at a loop: ELOOP on stat
+            raise NotARegularFile(f"{path}: is a symbolic link that loops") from None
+        return target
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise NotARegularFile(f"{path}: is a symbolic link that loops") from None
+        raise
+    if not stat.S_ISREG(mode):
+        via = f" (a link to '{target}')" if os.path.islink(path) else ""
+        raise NotARegularFile(f"{path}{via}: is {file_kind(mode)}, not a regular file; "
+                              "an output only ever replaces a regular file")
+    return target
 
 
 def temp_path(target: Path, suffix: str = ".tmp") -> Path:
@@ -50,7 +99,7 @@ class AtomicFile:
     """
 
     def __init__(self, path: Path | str) -> None:
-        self.target = resolve(path)
+        self.target = writable_target(path)
         try:
             mode: int | None = stat.S_IMODE(os.stat(self.target).st_mode)
         except FileNotFoundError:

@@ -117,9 +117,14 @@ def test_a_record_on_a_full_disk_is_an_error_line(tmp_path):
     """rerun reports a failed file sink as a RuntimeError when the recording is closed; its own
     log lines are silenced (RUST_LOG=off unless set), so stderr holds our one line."""
     out = in_small_tmpfs(tmp_path / "mnt", (
-        f'{CLMPC} run paper --quiet --record "$D/r.rrd"; echo "rc=$?"'), size="128k")
-    assert "rc=2" in out.stdout.splitlines(), out
-    assert "--record" in one_error_line(out.stderr)
+        f'{CLMPC} run paper --quiet --record "$D/r.rrd"; echo "rc=$?"; ls -A "$D"'),
+        size="128k")
+    lines = out.stdout.splitlines()
+    assert lines[0] == "rc=2", out
+    line = one_error_line(out.stderr)
+    assert "--record" in line and "No space left on device (ENOSPC)" in line, line
+    assert "no file was written" in line
+    assert lines[1:] == [], f"the unfinished recording stays on the full disk: {lines[1:]}"
 
 
 @pytest.mark.parametrize("flag, name, limit", [("--metrics", "m.json", 256),

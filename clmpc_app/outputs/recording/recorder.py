@@ -19,7 +19,7 @@ from typing import Any, Literal
 import rerun as rr
 
 from ...core.records import Event, StepRecord
-from ...support.atomic import resolve
+from ...support.atomic import writable_target
 from .batch import SampleBuffer, send_batch, send_events
 from .layout import APPLICATION_ID, COMPARE, PARAMS_DOC, blueprint, params_document, static_styling
 from .learning import LearningLog
@@ -30,7 +30,14 @@ LOOPBACK = "127.0.0.1"
 
 
 class RecorderError(RuntimeError):
-    """A recording cannot be started (port in use, already recording to a file, closed)."""
+    """A recording cannot be started (port in use, already recording to a file, closed), or
+    its file cannot be written (a full disk)."""
+
+
+#: Seconds between two checks that the file sink writes what it is sent (a blocking flush).
+WRITE_CHECK_S = 1.0
+#: How long such a check waits for the file writer, s.
+WRITE_TIMEOUT_S = 10.0
 
 
 @dataclass(slots=True)
@@ -65,12 +72,26 @@ class _Sink:
         self.stream = None
         try:
             close_stream(holder)
+        except RuntimeError as exc:         # the file is incomplete: nothing usable is kept
+            discard = True
+            raise RecorderError(write_failure(self.final, exc)) from None
         finally:
             if discard and self.partial is not None:
                 with contextlib.suppress(FileNotFoundError):
                     self.partial.unlink()
         if not discard and self.partial is not None and self.final is not None:
             publish(self.partial, self.final)
+
+
+def write_failure(target: Path | None, exc: BaseException) -> str:
+    """Why writing a recording to ``target`` failed, in words: rerun only says that its
+    writer thread stopped, so a full file system is looked up here."""
+    if target is not None:
+        with contextlib.suppress(OSError):
+            fs = os.statvfs(target.parent)
+            if fs.f_bavail == 0 or fs.f_favail == 0:
+                return "No space left on device (ENOSPC)"
+    return str(exc) or type(exc).__name__
 
 
 def partial_path(target: Path) -> Path:
@@ -190,7 +211,9 @@ class Recorder:
         self._learning = LearningLog(params)                # /learning/stack, /learning/rate
         self._compared_learning: dict[str, LearningLog] = {}
         self._last: StepRecord | None = None   # the last sample logged
-        self._last_flush = time.perf_counter()
+        self._last_flush = self._last_check = time.perf_counter()
+        #: Why the file recording failed (see :meth:`_check_file_locked`), or None.
+        self.failure: str | None = None
         self._closed = False
         self.connect_hint: str | None = None
         self.files: list[Path] = []
@@ -249,7 +272,7 @@ class Recorder:
         self.connect_hint = f"rerun --connect {self.url}"
 
     def _open_file(self, path: Path) -> _Sink:
-        final = resolve(path)  # a symbolic link is followed: its file is replaced
+        final = writable_target(path)  # a link is followed: its (regular) file is replaced
         partial = partial_path(final)
         try:
             sink = _Sink("file", self._new_stream(rr.FileSink(partial)), str(path),
@@ -493,6 +516,35 @@ class Recorder:
         if buf.records:
             self._opening_events(buf)
         send_batch([s.active for s in self._sinks()], buf, self._thresholds, self._learning)
+        if self._file is not None and self._last_flush - self._last_check >= WRITE_CHECK_S:
+            self._check_file_locked()
+
+    def _check_file_locked(self) -> None:
+        """Wait for the file sink to write what was sent; a sink that failed (a full disk)
+        ends the file recording: its partial file is removed and :attr:`failure` says why.
+
+        rerun's file writer fails silently until a blocking flush or the disconnect, so this
+        runs every :data:`WRITE_CHECK_S` seconds, not per batch.
+
+        Raises
+        ------
+        RecorderError
+            With the reason, once (the next samples are no longer recorded to the file).
+        """
+        sink = self._file
+        self._last_check = time.perf_counter()
+        if sink is None:
+            return
+        try:
+            sink.active.flush(timeout_sec=WRITE_TIMEOUT_S)
+        except RuntimeError as exc:
+            why = write_failure(sink.final, exc)       # before the partial file is removed
+            self._file = None
+            with contextlib.suppress(Exception):
+                sink.close(discard=True)
+            self.failure = f"cannot write {sink.target}: {why}; the recording stopped and its " \
+                "unfinished file was removed"
+            raise RecorderError(why) from None
 
     def flush(self) -> None:
         """Send everything buffered now (e.g. when the dashboard pauses)."""
@@ -529,8 +581,18 @@ class Recorder:
                     if sink is not None and all(sink is not s for s in sinks):
                         sinks.append(sink)
                 self._file = self._live = self._server = None
-                for sink in sinks:
-                    sink.close(discard)
+                failed: list[str] = []
+                for sink in sinks:            # every sink is closed, even after a failure
+                    try:
+                        sink.close(discard)
+                    except RecorderError as exc:
+                        failed.append(str(exc))
+                    except (OSError, RuntimeError) as exc:
+                        failed.append(write_failure(sink.final, exc))
+                if failed:
+                    self.failure = f"cannot write the recording: {failed[0]}; its unfinished " \
+                        "file was removed"
+                    raise RecorderError(failed[0])
 
     def __enter__(self) -> Recorder:
         return self
