@@ -152,3 +152,14 @@ def test_unwritable_output_path(tmp_path):
         assert out.returncode == 2 and out.stderr.startswith("error:")
     finally:
         ro.chmod(0o700)
+
+
+def test_a_reader_that_leaves_early_is_no_error():
+    """``clmpc presets | head -1``: the reader closes the pipe before we write; no traceback,
+    exit 0 (the read end is closed before the interpreter has even started)."""
+    proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "presets"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 0, err
+    assert err == ""
