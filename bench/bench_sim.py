@@ -38,7 +38,7 @@ from clmpc_app.core.closed_loop import Simulation  # noqa: E402
 TIMING = """
 import json, statistics, sys
 import clmpc_app.core.closed_loop as simulation
-from clmpc_app import presets
+from clmpc_app.config import presets
 params = presets.load("paper")
 def clean_run():
     sim = simulation.Simulation(params)

@@ -34,7 +34,7 @@ CORE_TESTS = ["core/test_plant.py", "core/test_history_stack.py", "core/test_est
 PROBE = """
 import json, sys
 import clmpc_app.core.closed_loop as simulation
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import run
 out = {"module": simulation.__file__, "runs": {}}
 for name in presets.builtin_names():
