@@ -19,7 +19,7 @@ from types import ModuleType
 import pytest
 
 from clmpc_app.analysis import metrics
-from clmpc_app.cli import main as cli  # the module clmpc_app.cli.command
+from clmpc_app.cli import command as cli
 from clmpc_app.config import presets
 from clmpc_app.core import closed_loop
 from clmpc_app.core.params import SPECS
@@ -310,8 +310,9 @@ def test_architecture_names_every_application_module():
     sweep package's own modules are described in the package)."""
     text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
     app = ROOT / "clmpc_app"
-    modules = [p for p in (*app.glob("*.py"), *app.glob("dashboard/*.py"),
-                           *app.glob("recording/*.py")) if p.name != "__init__.py"]
+    modules = [p for p in (*app.glob("*.py"), *app.glob("*/*.py"),
+                           *app.glob("outputs/recording/*.py"))
+               if p.name != "__init__.py" and p.parent.name not in ("core", "sweep")]
     missing = [str(p.relative_to(app)) for p in modules
                if not re.search(r"(?<![\w/])" + re.escape(p.name), text)]
     missing += [d.name for d in app.iterdir()
