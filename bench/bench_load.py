@@ -686,7 +686,7 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
                                 len(dash.history), _broadcast_size(dash.server)))
                 if notify_every > 0 and time.monotonic() >= next_note:
                     next_note += notify_every
-                    dash.panel.notify_all("Load test", f"t = {snap.t:.2f} s", "blue",
+                    dash.panel.messages.notify_all("Load test", f"t = {snap.t:.2f} s", "blue",
                                           min_interval=0.0)
                     notified += 1
                 time.sleep(0.1)
@@ -895,7 +895,7 @@ def run_resets(resets: int = 100, toggles: int = 50, live: bool = False,
         if stream is not None:
             dash.attach_recorder(stream)
         try:
-            assert dash.panel.start_recording("session.rrd")
+            assert dash.panel.recording.start_recording("session.rrd")
             with WireClient(f"ws://127.0.0.1:{dash.port}") as client:
                 reset, record = client.button("Reset"), client.find("GuiCheckboxMessage",
                                                                     "Record")
@@ -923,7 +923,7 @@ def run_resets(resets: int = 100, toggles: int = 50, live: bool = False,
                     for on in (False, True):
                         client.send("GuiUpdateMessage", uuid=record, updates={"value": on})
                         unanswered += not _wait(
-                            lambda on=on: (dash.panel.recorder is not None) is on, 10.0)
+                            lambda on=on: (dash.panel.recording.recorder is not None) is on, 10.0)
                         client.drain()
                 gc.collect()
                 threads_after, rss_after = _threads(), _rss_mb()

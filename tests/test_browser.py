@@ -23,7 +23,7 @@ from helpers import port_is_free
 
 from clmpc_app.core.records import MODE_MPC
 from clmpc_app.dashboard import Dashboard
-from clmpc_app.dashboard.panel import status_text
+from clmpc_app.dashboard.status_view import status_text
 from clmpc_app.runner import SPEED_FASTEST, Runner
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]

@@ -239,13 +239,13 @@ def test_serve_waits_for_the_first_browser(page: Any) -> None:
         time.sleep(1.0)
         snap = runner.snapshot()
         assert not snap.playing and snap.t == 0.0
-        assert "waiting for a browser" in dash.panel.info.content
+        assert "waiting for a browser" in dash.panel.status_view.info.content
         context = page.context.browser.new_context(viewport=LAPTOP)
         try:
             context.new_page().goto(dash.url)
             assert wait_for(lambda: runner.snapshot().t > 0.2, 20.0)
             assert runner.snapshot().playing
-            assert wait_for(lambda: "waiting" not in dash.panel.info.content, 5.0)
+            assert wait_for(lambda: "waiting" not in dash.panel.status_view.info.content, 5.0)
         finally:
             context.close()
     finally:

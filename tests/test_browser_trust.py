@@ -92,7 +92,7 @@ def test_typing_without_enter_applies_after_a_pause(
     box.press_sequentially("60", delay=150)  # "6" alone is below N_c = 10
     assert wait_for(lambda: runner.params["mpc.horizon"] == 60, 5.0)
     assert dash.controls.settled()
-    assert "refused" not in dash.panel.message.content
+    assert "refused" not in dash.panel.messages.line.content
     assert box.input_value() == "60"
 
 

@@ -26,8 +26,8 @@ from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.app import exposure_warning
 from clmpc_app.dashboard.controls import ON_RESET, format_list, parse_list, uses_slider
-from clmpc_app.dashboard.panel import info_text, speed_label, status_text
 from clmpc_app.dashboard.scene import MESH_FILE, load_obj, roll_wxyz, static_path
+from clmpc_app.dashboard.status_view import info_text, speed_label, status_text
 from clmpc_app.runner import SPEED_FASTEST, Runner, Snapshot
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -148,14 +148,15 @@ def test_invalid_widget_value_is_refused_visibly_and_put_back(fresh: Dashboard) 
     assert fresh.controls.submit("switch.eps_tol") is None
     assert handle.value == pytest.approx(0.03)
     assert fresh.runner.params["switch.eps_tol"] == 0.03
-    assert "refused" in fresh.panel.message.content and "eps_back" in fresh.panel.message.content
+    message = fresh.panel.messages.line.content
+    assert "refused" in message and "eps_back" in message
 
 
 def test_bad_toml_in_a_list_widget_is_refused(fresh: Dashboard) -> None:
     control = fresh.controls.controls["command.segments"]
     control.handles[0].value = "[[5, 10, 30"
     assert fresh.controls.submit("command.segments") is None
-    assert "cannot read" in fresh.panel.message.content
+    assert "cannot read" in fresh.panel.messages.line.content
     assert parse_list(control.spec, control.handles[0].value) == [list(s) for s in
                                                                   fresh.runner.params[
                                                                       "command.segments"]]
@@ -166,7 +167,7 @@ def test_rebuild_only_widget_waits_for_reset_and_says_so(fresh: Dashboard) -> No
     fresh.controls.controls["mpc.horizon"].handles[0].value = 25
     result = fresh.controls.submit("mpc.horizon")
     assert result is not None and result.on_reset == ("mpc.horizon",)
-    assert "applied on Reset" in fresh.panel.message.content
+    assert "applied on Reset" in fresh.panel.messages.line.content
     runner.step()
     assert runner.wait_applied() and runner.sim_params["mpc.horizon"] == 30
     assert "on Reset: mpc.horizon" in info_text(runner.snapshot())
@@ -189,24 +190,24 @@ def test_preset_load_and_plant_change_update_the_widgets(fresh: Dashboard) -> No
     assert controls["adaptive.gamma_w"].handles[0].value == 2.0
     fresh.session.load_preset("paper")
     assert controls["adaptive.gamma_w"].handles[0].value == 6.0
-    assert fresh.panel.perturb_plant()
+    assert fresh.panel.plant_change.perturb_plant()
     assert controls["plant.W"].handles[0].value == pytest.approx(-0.8)
-    assert fresh.panel.restore_plant()
+    assert fresh.panel.plant_change.restore_plant()
     assert controls["plant.W"].handles[0].value == pytest.approx(0.8)
 
 
 def test_save_preset_validates_the_name(fresh: Dashboard) -> None:
     panel = fresh.panel
-    assert panel.save_preset("paper") is None
-    assert "built-in" in panel.message.content
+    assert panel.presets.save_preset("paper") is None
+    assert "built-in" in panel.messages.line.content
     for bad in ("../evil", "ok\n", "/tmp/x", ""):
-        assert panel.save_preset(bad) is None
-        assert "not allowed" in panel.message.content
+        assert panel.presets.save_preset(bad) is None
+        assert "not allowed" in panel.messages.line.content
     assert not list(presets.user_dir().glob("*"))
-    assert panel.save_preset("my-tuning") == presets.user_dir() / "my-tuning.toml"
-    assert "my-tuning" in panel.preset.options and panel.preset.value == "my-tuning"
+    assert panel.presets.save_preset("my-tuning") == presets.user_dir() / "my-tuning.toml"
+    assert "my-tuning" in panel.presets.preset.options and panel.presets.preset.value == "my-tuning"
     assert (presets.user_dir() / "my-tuning.toml").is_file()
-    assert panel.load_preset("my-tuning")
+    assert panel.presets.load_preset("my-tuning")
     assert fresh.runner.params["name"] == "my-tuning"
 
 
@@ -225,20 +226,21 @@ def test_panel_update_shows_time_mode_and_play_state(fresh: Dashboard) -> None:
     runner.step(7)
     assert runner.wait_applied()
     panel.update(runner.snapshot())
-    assert panel.status.content == "t = 0.07 s · adaptive"
-    assert panel.play.label == "Play" and "adaptive" in panel.mode.content
+    assert panel.status_view.status.content == "t = 0.07 s · adaptive"
+    assert panel.transport.play.label == "Play" and "adaptive" in panel.status_view.mode.content
     snap = runner.snapshot()
     panel.update(Snapshot(30.0, 3000, MODE_MPC, True, 1.0, 1.0, 0, False, False, None, (),
                           snap.generation, 6001, 0.01, "paper"))
-    assert panel.status.content == "t = 30.00 s · MPC"
-    assert panel.play.label == "Pause" and "MPC" in panel.mode.content
+    assert panel.status_view.status.content == "t = 30.00 s · MPC"
+    assert panel.transport.play.label == "Pause" and "MPC" in panel.status_view.mode.content
     panel.update(runner.snapshot())
 
 
 def test_switch_events_are_logged(fresh: Dashboard) -> None:
-    fresh.panel.on_event(Event(26.92, 2692, "switch_to_mpc", "switch to MPC: residual ok"))
-    fresh.panel.on_event(Event(33.20, 3320, "switch_back", "switch back to adaptive", "WARN"))
-    content = fresh.panel.events.content
+    log = fresh.panel.event_log
+    log.on_event(Event(26.92, 2692, "switch_to_mpc", "switch to MPC: residual ok"))
+    log.on_event(Event(33.20, 3320, "switch_back", "switch back to adaptive", "WARN"))
+    content = log.events.content
     assert content.index("switch back to adaptive") < content.index("switch to MPC")
 
 
@@ -310,9 +312,9 @@ class FakeRecorder:
 def test_record_toggle_feeds_and_closes_a_recorder(fresh: Dashboard, tmp_path: Path,
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     runner, panel = fresh.runner, fresh.panel
-    monkeypatch.setattr(panel, "recorder_factory", FakeRecorder)
-    monkeypatch.setattr(panel, "record_dir", tmp_path)
-    assert panel.start_recording(tmp_path / "s.rrd")
+    monkeypatch.setattr(panel.recording, "recorder_factory", FakeRecorder)
+    monkeypatch.setattr(panel.recording, "record_dir", tmp_path)
+    assert panel.recording.start_recording(tmp_path / "s.rrd")
     rec = FakeRecorder.instances[-1]
     runner.step(3)
     assert runner.wait_applied()
@@ -320,15 +322,15 @@ def test_record_toggle_feeds_and_closes_a_recorder(fresh: Dashboard, tmp_path: P
     runner.step(2)
     assert runner.wait_applied()
     runner.set_param("switch.eps_tol", 0.04)
-    panel.stop_recording()
+    panel.recording.stop_recording()
     assert rec.closed and len(rec.records) == 5 and rec.runs == 1
     assert rec.params["switch.eps_tol"] == 0.04
     runner.step()
     assert runner.wait_applied() and len(rec.records) == 5
-    assert not panel.start_recording(tmp_path / "s.txt")
-    assert "cannot record" in panel.message.content and panel.record.value is False
-    assert not panel.start_recording(tmp_path.parent / "s.rrd")
-    assert "recordings are written to" in panel.message.content
+    assert not panel.recording.start_recording(tmp_path / "s.txt")
+    assert "cannot record" in panel.messages.line.content and panel.recording.record.value is False
+    assert not panel.recording.start_recording(tmp_path.parent / "s.rrd")
+    assert "recordings are written to" in panel.messages.line.content
 
 
 # ---------------------------------------------------------------- server lifecycle
@@ -382,9 +384,9 @@ def test_record_toggle_with_the_rerun_recorder(fresh: Dashboard, tmp_path: Path,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
     recording = pytest.importorskip("clmpc_app.outputs.recording")
     runner, panel = fresh.runner, fresh.panel
-    monkeypatch.setattr(panel, "record_dir", tmp_path)
+    monkeypatch.setattr(panel.recording, "record_dir", tmp_path)
     path = tmp_path / "session.rrd"
-    assert panel.start_recording(path)
+    assert panel.recording.start_recording(path)
     runner.step(50)
     assert runner.wait_applied()
     runner.reset()
@@ -392,22 +394,22 @@ def test_record_toggle_with_the_rerun_recorder(fresh: Dashboard, tmp_path: Path,
     assert runner.wait_applied()
     # the UI says plainly where the new run goes (the UI thread follows at 10 Hz)
     deadline = time.monotonic() + 5.0
-    while not panel.record_file.value.endswith("session-run2.rrd") and \
+    while not panel.recording.record_file.value.endswith("session-run2.rrd") and \
             time.monotonic() < deadline:
         time.sleep(0.02)
-    assert panel.record_file.value == str(tmp_path / "session-run2.rrd")
-    assert "new run: recording to session-run2.rrd" in panel.message.content
-    panel.stop_recording()
-    assert "session.rrd and 1 run files up to session-run2.rrd" in panel.message.content
-    assert panel.record_file.value == str(path)
+    assert panel.recording.record_file.value == str(tmp_path / "session-run2.rrd")
+    assert "new run: recording to session-run2.rrd" in panel.messages.line.content
+    panel.recording.stop_recording()
+    assert "session.rrd and 1 run files up to session-run2.rrd" in panel.messages.line.content
+    assert panel.recording.record_file.value == str(path)
     assert runner.error is None
     files = sorted(tmp_path.glob("session*.rrd"))
     assert [f.name for f in files] == ["session-run2.rrd", "session.rrd"]
     assert "/roll/angle" in recording.load_recording(path).entities
-    assert panel.start_recording(path)
-    assert panel.record_file.value.endswith("session-2.rrd")  # never overwritten
-    panel.stop_recording()
+    assert panel.recording.start_recording(path)
+    assert panel.recording.record_file.value.endswith("session-2.rrd")  # never overwritten
+    panel.recording.stop_recording()
     assert (tmp_path / "session-2.rrd").is_file()
-    assert panel.start_recording(panel.record_file.value)
-    assert panel.record_file.value.endswith("session-3.rrd")
-    panel.stop_recording()
+    assert panel.recording.start_recording(panel.recording.record_file.value)
+    assert panel.recording.record_file.value.endswith("session-3.rrd")
+    panel.recording.stop_recording()

@@ -37,7 +37,7 @@ from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.params import Params
 from clmpc_app.core.records import MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard
-from clmpc_app.dashboard.panel import status_text
+from clmpc_app.dashboard.status_view import status_text
 from clmpc_app.outputs.recording import Recorder, load_recording
 from clmpc_app.runner import SPEED_FASTEST, Runner
 
@@ -91,7 +91,7 @@ def serve(tmp_path: Path) -> Iterator[Callable[..., Served]]:
         runner = Runner(params, playing=False, speed=speed).start()
         dash = Dashboard(runner, port=free_port())
         path = tmp_path / "session.rrd"
-        dash.panel.adopt_recording(Recorder.to_file(path, runner.params), path)
+        dash.panel.recording.adopt_recording(Recorder.to_file(path, runner.params), path)
         s = Served(runner, dash, path)
         made.append(s)
         runner.records.subscribe(s.records.append)
@@ -125,9 +125,10 @@ def check_paused_visibly(s: Served, watcher: Any, text: str) -> Any:
     assert not snap.playing and runner.alive
     assert runner.play() is False  # refused until Reset
     # the side panel: message line and event log (UI thread, 10 Hz)
-    assert wait_for(lambda: text in panel.message.content and "press Reset" in
-                    panel.message.content, 5.0), panel.message.content
-    assert wait_for(lambda: text in panel.events.content, 5.0), panel.events.content
+    assert wait_for(lambda: text in panel.messages.line.content and "press Reset" in
+                    panel.messages.line.content, 5.0), panel.messages.line.content
+    events = panel.event_log.events
+    assert wait_for(lambda: text in events.content, 5.0), events.content
     # the browser that was watching got a "Simulation paused" notification and the message
     assert watcher.pump(lambda c: any(
         n.get("title") == "Simulation paused" and text in n.get("body", "")
@@ -154,8 +155,8 @@ def reset_through_the_browser(s: Served, client: Any, speed: float) -> None:
     assert snap.error is None and snap.t == 0.0 and snap.step == 0 and not snap.playing
     # the error message is cleared (a recording may say at once which file the new run
     # goes to: that is information, not the stale error)
-    assert "⚠" not in panel.message.content and "press Reset" not in panel.message.content, \
-        panel.message.content
+    line = panel.messages.line
+    assert "⚠" not in line.content and "press Reset" not in line.content, line.content
     assert client.pump(lambda c: c.status() == "t = 0.00 s · adaptive" and not any(
         "press Reset" in h for h in c.html()), 5.0), (client.status(), client.html())
     runner.set_speed(speed)
@@ -170,7 +171,7 @@ def recorded(s: Served) -> tuple[Any, Any]:
     """Close the recording; return (the run that failed, the run after Reset)."""
     s.runner.pause()
     assert s.runner.wait_applied()
-    s.dash.panel.stop_recording()
+    s.dash.panel.recording.stop_recording()
     first = load_recording(s.path)
     second_path = s.path.with_name("session-run2.rrd")
     assert second_path.is_file(), sorted(p.name for p in s.path.parent.iterdir())
@@ -220,7 +221,7 @@ def test_failed_qps_are_counted_logged_recorded_and_the_run_continues(serve) -> 
     assert s.records[-1].t > failures[0].t + 4.0
     mpc = [r for r in s.records if r.mode == MODE_MPC]
     assert mpc and all(-600.0 - 1e-9 <= r.delta <= 600.0 + 1e-9 for r in mpc)
-    assert wait_for(lambda: "QP failure" in s.dash.panel.events.content, 5.0)
+    assert wait_for(lambda: "QP failure" in s.dash.panel.event_log.events.content, 5.0)
     late = s.client()
     status = status_text(s.runner.snapshot())  # the panel follows at plot_hz (10 Hz)
     assert late.pump(lambda c: c.status() == status, 5.0) and status.endswith("· MPC")
@@ -274,7 +275,7 @@ sys.path.insert(0, {bench!r})
 from bench_load import WireClient, _wait
 from clmpc_app import presets
 from clmpc_app.dashboard import Dashboard
-from clmpc_app.dashboard.panel import status_text
+from clmpc_app.dashboard.status_view import status_text
 from clmpc_app.runner import Runner
 
 runner = Runner(presets.load("paper")).start()
@@ -286,7 +287,7 @@ client.close()
 assert _wait(lambda: not dash.server.get_clients(), 5.0)
 for handle in stale:  # what notify_all does for a client that left meanwhile
     handle.add_notification("Switch to MPC", "t = 26.92 s", auto_close_seconds=6.0)
-dash.panel.notify_all("Simulation paused", "no clients left", "red")
+dash.panel.messages.notify_all("Simulation paused", "no clients left", "red")
 WireClient(f"ws://127.0.0.1:{{dash.port}}").close()  # still serving
 runner.stop()
 dash.stop()

@@ -54,7 +54,7 @@ def dash(folders: dict[str, Path]) -> Iterator[Dashboard]:
 
 @pytest.fixture
 def client(dash: Dashboard) -> Iterator[Any]:
-    dash.panel.message.content = ""
+    dash.panel.messages.line.content = ""
     with bench_load.capture_faults() as faults, bench_load.WireClient(dash.url) as c:
         yield c
     assert faults == [], faults  # no traceback, no warning, nothing on stderr
@@ -96,8 +96,8 @@ def test_a_value_of_the_wrong_type_is_refused_visibly(dash: Dashboard, client: A
     assert refused_after(dash, len(values), before), dash.guard.refused - before
     assert dash.runner.params == params
     assert dash.controls.controls[key].handles[0].value == shown  # viser never stored it
-    assert wait_for(lambda: "refused" in dash.panel.message.content)
-    assert SPEC_BY_KEY[key].symbol in dash.panel.message.content
+    assert wait_for(lambda: "refused" in dash.panel.messages.line.content)
+    assert SPEC_BY_KEY[key].symbol in dash.panel.messages.line.content
     # the sender's widget is set back to the value in use
     assert client.pump(lambda c: c.values[target] == pytest.approx(shown), 5.0)
     with bench_load.WireClient(dash.url) as late:  # and a new browser sees that value
@@ -155,7 +155,7 @@ def test_deep_or_huge_toml_is_refused_before_it_is_stored(dash: Dashboard, clien
     send(client, target, text)
     assert refused_after(dash, 1, before)
     assert dash.controls.controls[spec.key].handles[0].value == accepted
-    assert wait_for(lambda: "refused" in dash.panel.message.content)
+    assert wait_for(lambda: "refused" in dash.panel.messages.line.content)
     assert client.pump(lambda c: c.values[target] == accepted, 5.0)
     with bench_load.WireClient(dash.url) as late:
         assert late.values[uuid(late, label)] == accepted
@@ -172,7 +172,7 @@ def test_malformed_toml_is_refused_and_the_widget_restored(dash: Dashboard, clie
     target = uuid(client, label)
     accepted = format_list(spec, dash.runner.params[spec.key])
     send(client, target, text)  # passes the guard, not the parser
-    assert wait_for(lambda: "cannot read" in dash.panel.message.content)
+    assert wait_for(lambda: "cannot read" in dash.panel.messages.line.content)
     assert dash.runner.params[spec.key] == presets.load("paper")[spec.key]
     assert wait_for(lambda: dash.controls.controls[spec.key].handles[0].value == accepted)
     with bench_load.WireClient(dash.url) as late:
@@ -190,8 +190,8 @@ def test_an_unlisted_preset_path_is_refused(dash: Dashboard, client: Any,
         send(client, target, value)
     assert refused_after(dash, 4, before)
     # and without the guard (a callback that was handed the value anyway)
-    assert not dash.panel.load_preset(str(evil))
-    assert "not one of the listed presets" in dash.panel.message.content
+    assert not dash.panel.presets.load_preset(str(evil))
+    assert "not one of the listed presets" in dash.panel.messages.line.content
     time.sleep(0.2)
     assert dash.runner.params["name"] == "paper"
     assert dash.runner.snapshot().generation == generation
@@ -208,23 +208,23 @@ def test_a_recording_outside_the_recordings_folder_is_refused(
     file_box, toggle = uuid(client, "Recording file"), uuid(client, "Record")
     link = inside / "link.rrd"
     link.symlink_to(outside / "target.rrd")
+    recording, line = dash.panel.recording, dash.panel.messages.line
     for text in (str(outside / "x.rrd"), f"{inside}/../outside/x.rrd", "../x.rrd",
                  "sub/x.rrd", "x.txt", ".hidden.rrd", "x.partial.rrd", "link.rrd", ""):
         send(client, file_box, text)
-        assert wait_for(lambda t=text: dash.panel.record_file.value == t)
+        assert wait_for(lambda t=text: recording.record_file.value == t)
         send(client, toggle, True)
-        assert wait_for(lambda: "recordings are written to" in dash.panel.message.content), \
-            text
-        assert wait_for(lambda: dash.panel.record.value is False) and dash.panel.recorder is None
-        dash.panel.message.content = ""
+        assert wait_for(lambda: "recordings are written to" in line.content), text
+        assert wait_for(lambda: recording.record.value is False) and recording.recorder is None
+        line.content = ""
     assert not [p for p in outside.iterdir() if p.suffix == ".rrd"]
     assert not (outside / "target.rrd").exists()
     assert client.pump(lambda c: c.values[toggle] is False, 5.0)
     send(client, file_box, "ok.rrd")
-    assert wait_for(lambda: dash.panel.record_file.value == "ok.rrd")
+    assert wait_for(lambda: dash.panel.recording.record_file.value == "ok.rrd")
     send(client, toggle, True)
-    assert wait_for(lambda: dash.panel.recorder is not None)
-    dash.panel.stop_recording()
+    assert wait_for(lambda: dash.panel.recording.recorder is not None)
+    dash.panel.recording.stop_recording()
     assert (inside / "ok.rrd").is_file()
 
 
@@ -233,13 +233,13 @@ def test_a_saved_preset_stays_in_the_user_preset_folder(dash: Dashboard, client:
     name_box = uuid(client, "Preset name")
     for name in ("../evil", "/tmp/evil", "a/b", "o k", "a\nb", "x" * 65, ".hidden"):
         send(client, name_box, name)
-        assert wait_for(lambda n=name: dash.panel.save_name.value == n)
+        assert wait_for(lambda n=name: dash.panel.presets.save_name.value == n)
         client.click(client.button("Save preset"))
-        assert wait_for(lambda: "not allowed" in dash.panel.message.content), name
-        dash.panel.message.content = ""
+        assert wait_for(lambda: "not allowed" in dash.panel.messages.line.content), name
+        dash.panel.messages.line.content = ""
     assert list(folders["presets"].iterdir()) == []
     send(client, name_box, "tuned")
-    assert wait_for(lambda: dash.panel.save_name.value == "tuned")
+    assert wait_for(lambda: dash.panel.presets.save_name.value == "tuned")
     client.click(client.button("Save preset"))
     assert wait_for(lambda: (folders["presets"] / "tuned.toml").is_file())
 

@@ -58,7 +58,7 @@ def fresh(dash: Dashboard) -> Dashboard:
     assert dash.runner.wait_applied()
     assert dash.controls.settled()
     dash.controls.sync(dash.runner.params)
-    dash.panel.message.content = ""
+    dash.panel.messages.line.content = ""
     return dash
 
 
@@ -131,7 +131,7 @@ def test_n_p_typed_over_n_c_is_checked_with_its_final_value(fresh: Dashboard,
     type_into(client, target, "60")  # "6" alone would conflict with N_c = 10
     settle(fresh)
     assert runner.params["mpc.horizon"] == 60
-    assert "refused" not in fresh.panel.message.content
+    assert "refused" not in fresh.panel.messages.line.content
     assert fresh.controls.controls["mpc.horizon"].handles[0].value == 60
     with bench_load.WireClient(fresh.url) as late:  # the sender shows what it typed
         assert late.values[uuid(late, control_label(SPEC_BY_KEY["mpc.horizon"]))] == 60
@@ -143,7 +143,7 @@ def test_a_conflicting_value_says_what_to_change_first(fresh: Dashboard, client:
     type_into(client, target, "5")
     settle(fresh)
     assert runner.params["mpc.horizon"] == 30
-    message = fresh.panel.message.content
+    message = fresh.panel.messages.line.content
     assert "refused" in message and "N_p stays 30" in message
     assert "N_c is 10" in message and "change N_c first" in message
     assert client.pump(lambda c: c.values[target] == 30, 5.0)
@@ -158,7 +158,7 @@ def test_a_conflict_with_a_staged_value_names_it_staged(fresh: Dashboard,
     settle(fresh)
     assert runner.params["mpc.horizon"] == 30
     assert "N_c is 20 (staged, applied on Reset): change N_c first" in \
-        fresh.panel.message.content
+        fresh.panel.messages.line.content
 
 
 def test_a_refused_value_restores_the_value_in_use_not_a_prefix(fresh: Dashboard,
@@ -170,7 +170,7 @@ def test_a_refused_value_restores_the_value_in_use_not_a_prefix(fresh: Dashboard
     assert runner.params["limits.p_max"] == 80.0
     assert fresh.controls.controls["limits.p_max"].shown() == (80.0, 80.0)
     assert client.pump(lambda c: c.values[target] == 80.0, 5.0)
-    message = fresh.panel.message.content
+    message = fresh.panel.messages.line.content
     assert "refused" in message and "p_max stays 80" in message
     with bench_load.WireClient(fresh.url) as late:
         assert late.values[uuid(late, control_label(SPEC_BY_KEY["limits.p_max"]))] == 80.0
@@ -384,7 +384,7 @@ def test_settler_applies_during_a_long_drag() -> None:
 
 # ---------------------------------------------------------------- start, end and Reset
 def test_the_end_shows_the_last_sample_and_is_announced_to_every_browser() -> None:
-    from clmpc_app.dashboard.panel import info_text, status_text
+    from clmpc_app.dashboard.status_view import info_text, status_text
     from clmpc_app.runner import SPEED_FASTEST
 
     runner = Runner(presets.load("paper").replace({"sim.duration": 0.5})).start()
@@ -410,18 +410,18 @@ def test_reset_clears_the_events_and_puts_the_aircraft_back_at_x0(fresh: Dashboa
     from clmpc_app.dashboard.scene import roll_wxyz
 
     runner = fresh.runner
-    fresh.panel.perturb_plant()
+    fresh.panel.plant_change.perturb_plant()
     runner.step(300)
     assert wait_for(lambda: runner.snapshot().step >= 300, 10.0)
-    assert wait_for(lambda: "Plant change" in fresh.panel.events.content or
-                    "plant.W" in fresh.panel.events.content, 5.0)
+    assert wait_for(lambda: "Plant change" in fresh.panel.event_log.events.content or
+                    "plant.W" in fresh.panel.event_log.events.content, 5.0)
     assert wait_for(lambda: abs(fresh.scene.aircraft.wxyz[1]) > 0.01, 5.0)  # it rolled
-    fresh.panel.reset_run()
+    fresh.panel.transport.reset_run()
     assert runner.wait_applied()
-    assert wait_for(lambda: "plant.W" not in fresh.panel.events.content, 5.0)
+    assert wait_for(lambda: "plant.W" not in fresh.panel.event_log.events.content, 5.0)
     assert wait_for(lambda: tuple(fresh.scene.aircraft.wxyz) == pytest.approx(
         roll_wxyz(presets.load("paper")["sim.x0"][0])), 5.0)
-    fresh.panel.restore_plant()
+    fresh.panel.plant_change.restore_plant()
 
 
 # ---------------------------------------------------------------- comparison scope
@@ -434,12 +434,12 @@ def test_a_parameter_of_one_controller_says_so_while_comparing(fresh: Dashboard,
         send(client, uuid(client, control_label(SPEC_BY_KEY["mpc.q_phi"])), 7.0)
         settle(fresh)
         assert runner.params["mpc.q_phi"] == 7.0
-        assert wait_for(lambda: "means nothing for mrac" in fresh.panel.message.content)
-        fresh.panel.message.content = ""
+        assert wait_for(lambda: "means nothing for mrac" in fresh.panel.messages.line.content)
+        fresh.panel.messages.line.content = ""
         send(client, uuid(client, control_label(SPEC_BY_KEY["limits.p_max"])), 70.0)
         settle(fresh)
         assert runner.params["limits.p_max"] == 70.0
         time.sleep(0.2)
-        assert "means nothing" not in fresh.panel.message.content   # reaches every run
+        assert "means nothing" not in fresh.panel.messages.line.content   # reaches every run
     finally:
         runner.set_compared([])

@@ -19,9 +19,11 @@ from clmpc_app.config import lessons, presets
 from clmpc_app.core.params import PAPER_W
 from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC, Event, StepRecord
 from clmpc_app.dashboard import Dashboard
+from clmpc_app.dashboard.event_log import event_text
 from clmpc_app.dashboard.lesson_panel import SOURCE as LESSON_SOURCE
-from clmpc_app.dashboard.panel import WAITING, event_text, info_text, modified_html
+from clmpc_app.dashboard.preset_view import modified_html
 from clmpc_app.dashboard.session import change_text, modified, plant_change_text
+from clmpc_app.dashboard.status_view import WAITING, info_text
 from clmpc_app.dashboard.summary import MAX_SWITCHES, LearningSummary
 from clmpc_app.runner import SPEED_FASTEST, Runner
 
@@ -46,8 +48,8 @@ def fresh(dash: Dashboard) -> Dashboard:
     dash.session.keep_plant_change = False
     dash.session.load_preset("paper")
     assert dash.runner.wait_applied()
-    dash.panel.message.content = ""
-    dash.panel.refresh_modified()
+    dash.panel.messages.line.content = ""
+    dash.panel.presets.refresh_modified()
     return dash
 
 
@@ -81,7 +83,7 @@ def test_summary_numbers_equal_a_headless_run_of_paper(
     finally:
         runner.pause()
         runner.set_speed(1.0)
-    s = panel.summary.state()
+    s = panel.status_view.summary.state()
     (full,) = [e for e in result.trace.events if e.kind == "full_rank"]
     assert s.full_rank_t == full.t == m["t_full_rank"]
     assert [w.t for w in s.switches if w.to_mpc] == m["switch_times"]
@@ -92,7 +94,7 @@ def test_summary_numbers_equal_a_headless_run_of_paper(
     cols = result.columns
     assert s.sigma_min == pytest.approx(cols["sigma_min"][-1], rel=1e-12)
     assert s.residual == pytest.approx(cols["residual"][-1], rel=1e-12)
-    text = panel.summary.text()
+    text = panel.status_view.summary.text()
     switch = m["switch_times"][0]
     assert f"full rank at {full.t:.2f} s" in text
     assert f"to MPC {switch:.2f} s" in text
@@ -102,27 +104,28 @@ def test_summary_numbers_equal_a_headless_run_of_paper(
     sign = "<" if cols["residual"][-1] < tol else ">"
     assert f"residual {cols['residual'][-1]:.3f} {sign} ε\\_tol {tol:.3f}" in text
     panel.update(runner.snapshot())
-    assert panel.learning.content == text
+    assert panel.status_view.learning.content == text
 
 
 def test_summary_is_cleared_by_reset_and_by_a_preset_load(fresh: Dashboard) -> None:
     runner, panel = fresh.runner, fresh.panel
     runner.step(50)
     assert runner.wait_applied()
-    assert wait_for(lambda: panel.summary.state().t == pytest.approx(0.49))
+    assert wait_for(lambda: panel.status_view.summary.state().t == pytest.approx(0.49))
     panel.update(runner.snapshot())
-    assert "rank" in panel.learning.content and "no samples" not in panel.learning.content
-    panel.reset_run()
+    learning = panel.status_view.learning
+    assert "rank" in learning.content and "no samples" not in learning.content
+    panel.transport.reset_run()
     assert runner.wait_applied()
-    assert panel.summary.state().t is None
+    assert panel.status_view.summary.state().t is None
     panel.update(runner.snapshot())
-    assert "no samples yet" in panel.learning.content
+    assert "no samples yet" in panel.status_view.learning.content
     runner.step(5)
     assert runner.wait_applied()
-    assert wait_for(lambda: panel.summary.state().t == pytest.approx(0.04))
-    panel.load_preset("chirp")
+    assert wait_for(lambda: panel.status_view.summary.state().t == pytest.approx(0.04))
+    panel.presets.load_preset("chirp")
     assert runner.wait_applied()
-    assert panel.summary.state().t is None
+    assert panel.status_view.summary.state().t is None
 
 
 def test_summary_text_before_full_rank_in_mpc_and_with_many_switches() -> None:
@@ -159,21 +162,21 @@ def test_summary_text_before_full_rank_in_mpc_and_with_many_switches() -> None:
 # ---------------------------------------------------------------- "modified" and Revert
 def test_modified_mark_appears_after_a_change_and_goes_after_revert(fresh: Dashboard) -> None:
     runner, panel = fresh.runner, fresh.panel
-    assert "as loaded" in panel.modified_mark.content
-    assert not panel.revert_one.visible and not panel.revert_all.visible
+    assert "as loaded" in panel.presets.modified_mark.content
+    assert not panel.presets.revert_one.visible and not panel.presets.revert_all.visible
     runner.set_param("limits.p_max", 40.0, source="dashboard")
-    panel.refresh_modified()
-    mark = panel.modified_mark.content
+    panel.presets.refresh_modified()
+    mark = panel.presets.modified_mark.content
     assert "<b>paper</b> · " in mark and "modified: 1" in mark
     assert "limits.p_max 80 → 40" in mark
-    assert panel.revert_key.options == ("limits.p_max",)
-    assert panel.revert_one.visible and panel.revert_all.visible
-    assert panel.revert("limits.p_max")
+    assert panel.presets.revert_key.options == ("limits.p_max",)
+    assert panel.presets.revert_one.visible and panel.presets.revert_all.visible
+    assert panel.presets.revert("limits.p_max")
     assert runner.params["limits.p_max"] == 80.0
-    assert "reverted limits.p_max 40 → 80" in panel.message.content
+    assert "reverted limits.p_max 40 → 80" in panel.messages.line.content
     assert fresh.controls.controls["limits.p_max"].handles[0].value == 80.0  # widget synced
-    assert "as loaded" in panel.modified_mark.content
-    assert not panel.revert_one.visible
+    assert "as loaded" in panel.presets.modified_mark.content
+    assert not panel.presets.revert_one.visible
     assert runner.wait_applied()
     assert runner.sim_params["limits.p_max"] == 80.0  # live: applied at the next step
 
@@ -181,32 +184,32 @@ def test_modified_mark_appears_after_a_change_and_goes_after_revert(fresh: Dashb
 def test_revert_all_and_names_and_vectors_in_the_diff(fresh: Dashboard) -> None:
     runner, panel = fresh.runner, fresh.panel
     runner.set_params({"adaptive.gamma_w": 2.0, "adaptive.K": (4.0, 3.0)}, source="dashboard")
-    panel.refresh_modified()
-    assert panel.modified_keys() == ("adaptive.K", "adaptive.gamma_w")
-    assert "adaptive.K[1] 2 → 3" in panel.modified_mark.content
-    assert "modified: 2" in panel.modified_mark.content
-    assert panel.revert(None)
+    panel.presets.refresh_modified()
+    assert panel.presets.modified_keys() == ("adaptive.K", "adaptive.gamma_w")
+    assert "adaptive.K[1] 2 → 3" in panel.presets.modified_mark.content
+    assert "modified: 2" in panel.presets.modified_mark.content
+    assert panel.presets.revert(None)
     assert modified(fresh.session.base, runner.params) == {}
-    assert panel.modified_keys() == ()
-    assert not panel.revert("adaptive.K")  # not modified any more
-    assert "not modified" in panel.message.content
+    assert panel.presets.modified_keys() == ()
+    assert not panel.presets.revert("adaptive.K")  # not modified any more
+    assert "not modified" in panel.messages.line.content
 
 
 def test_reverting_a_rebuild_only_key_waits_for_reset(fresh: Dashboard) -> None:
     runner, panel = fresh.runner, fresh.panel
     runner.set_param("mpc.horizon", 60, source="dashboard")
-    panel.reset_run()  # the run now uses N_p = 60
+    panel.transport.reset_run()  # the run now uses N_p = 60
     assert runner.wait_applied() and runner.sim_params["mpc.horizon"] == 60
-    panel.refresh_modified()
-    assert "mpc.horizon 30 → 60" in panel.modified_mark.content
-    assert panel.revert("mpc.horizon")
+    panel.presets.refresh_modified()
+    assert "mpc.horizon 30 → 60" in panel.presets.modified_mark.content
+    assert panel.presets.revert("mpc.horizon")
     assert runner.params["mpc.horizon"] == 30
     snap = runner.snapshot()
     assert snap.pending == ("mpc.horizon",)
-    assert "on Reset: mpc.horizon" in panel.message.content
+    assert "on Reset: mpc.horizon" in panel.messages.line.content
     assert "on Reset: mpc.horizon" in info_text(snap)
-    assert "as loaded" in panel.modified_mark.content
-    panel.reset_run()
+    assert "as loaded" in panel.presets.modified_mark.content
+    panel.transport.reset_run()
     assert runner.wait_applied() and runner.sim_params["mpc.horizon"] == 30
 
 
@@ -215,14 +218,14 @@ def test_a_conflicting_single_revert_is_refused_and_revert_all_works(
     runner, panel = fresh.runner, fresh.panel
     runner.set_param("mpc.horizon", 40, source="dashboard")
     runner.set_param("mpc.control_horizon", 35, source="dashboard")
-    panel.refresh_modified()
-    assert panel.modified_keys() == ("mpc.horizon", "mpc.control_horizon")
-    assert not panel.revert("mpc.horizon")  # N_p 30 < N_c 35
-    assert "refused" in panel.message.content and "Revert all" in panel.message.content
+    panel.presets.refresh_modified()
+    assert panel.presets.modified_keys() == ("mpc.horizon", "mpc.control_horizon")
+    assert not panel.presets.revert("mpc.horizon")  # N_p 30 < N_c 35
+    assert "refused" in panel.messages.line.content and "Revert all" in panel.messages.line.content
     assert runner.params["mpc.horizon"] == 40
-    assert panel.revert(None)
+    assert panel.presets.revert(None)
     assert (runner.params["mpc.horizon"], runner.params["mpc.control_horizon"]) == (30, 10)
-    assert panel.modified_keys() == ()
+    assert panel.presets.modified_keys() == ()
 
 
 def test_the_diff_ignores_the_name_and_follows_a_saved_preset(
@@ -232,29 +235,29 @@ def test_the_diff_ignores_the_name_and_follows_a_saved_preset(
     base = fresh.session.base
     assert modified(base, base.replace({"name": "other", "description": "x"})) == {}
     runner.set_param("limits.p_max", 40.0, source="dashboard")
-    assert panel.save_preset("tight")
-    assert "<b>tight</b> · as loaded" in panel.modified_mark.content
+    assert panel.presets.save_preset("tight")
+    assert "<b>tight</b> · as loaded" in panel.presets.modified_mark.content
     assert fresh.session.base["limits.p_max"] == 40.0
 
 
 # ---------------------------------------------------------------- the plant change
 def test_plant_change_twice_is_once_and_restore_goes_back(fresh: Dashboard) -> None:
     runner, panel = fresh.runner, fresh.panel
-    assert panel.perturb_plant()
+    assert panel.plant_change.perturb_plant()
     assert runner.params["plant.W"][0] == -PAPER_W[0]
-    assert "plant change: W*₀ 0.8 → −0.8" in panel.message.content
+    assert "plant change: W*₀ 0.8 → −0.8" in panel.messages.line.content
     assert runner.wait_applied() and runner.sim_params["plant.W"][0] == -PAPER_W[0]
-    assert not panel.perturb_plant()
+    assert not panel.plant_change.perturb_plant()
     assert runner.params["plant.W"][0] == -PAPER_W[0]  # not flipped back
-    assert "already changed" in panel.message.content
+    assert "already changed" in panel.messages.line.content
     assert runner.wait_applied() and runner.sim_params["plant.W"][0] == -PAPER_W[0]
     panel.update(runner.snapshot())
-    assert "Reset restores W*" in panel.info.content
-    assert panel.restore_plant()
+    assert "Reset restores W*" in panel.status_view.info.content
+    assert panel.plant_change.restore_plant()
     assert runner.params["plant.W"] == PAPER_W
-    assert "W* restored: W*₀ −0.8 → 0.8" in panel.message.content
+    assert "W* restored: W*₀ −0.8 → 0.8" in panel.messages.line.content
     assert runner.wait_applied()
-    assert not panel.restore_plant() and "already" in panel.message.content
+    assert not panel.plant_change.restore_plant() and "already" in panel.messages.line.content
 
 
 def reset_and_step(dash: Dashboard) -> list[StepRecord]:
@@ -262,7 +265,7 @@ def reset_and_step(dash: Dashboard) -> list[StepRecord]:
     seen: list[StepRecord] = []
     unsubscribe = dash.runner.records.subscribe(seen.append)
     try:
-        dash.panel.reset_run()
+        dash.panel.transport.reset_run()
         dash.runner.step(2)
         assert dash.runner.wait_applied()
         assert wait_for(lambda: len(seen) >= 2)
@@ -273,18 +276,18 @@ def reset_and_step(dash: Dashboard) -> list[StepRecord]:
 
 def test_reset_undoes_the_plant_change_by_default(fresh: Dashboard) -> None:
     runner, panel = fresh.runner, fresh.panel
-    assert "restores the preset's W*" in panel.reset.hint
-    panel.perturb_plant()
+    assert "restores the preset's W*" in panel.transport.reset.hint
+    panel.plant_change.perturb_plant()
     runner.step(10)
     assert runner.wait_applied()
-    assert wait_for(lambda: panel.summary.state().t == pytest.approx(0.09))
+    assert wait_for(lambda: panel.status_view.summary.state().t == pytest.approx(0.09))
     seen = reset_and_step(fresh)
     assert runner.params["plant.W"] == PAPER_W
     assert runner.sim_params["plant.W"] == PAPER_W
     assert seen[0].t == 0.0 and seen[0].W_true == PAPER_W
     texts = [e.text for e in seen[0].events]
     assert "Reset restored the preset's W* (W*₀ −0.8 → 0.8)" in texts, texts
-    assert "Keep plant change" in panel.message.content
+    assert "Keep plant change" in panel.messages.line.content
 
 
 def test_with_keep_checked_the_next_run_has_the_changed_plant(fresh: Dashboard) -> None:
@@ -293,13 +296,13 @@ def test_with_keep_checked_the_next_run_has_the_changed_plant(fresh: Dashboard) 
         box = client.find("GuiCheckboxMessage", "Keep plant change on Reset")
         client.send("GuiUpdateMessage", uuid=box, updates={"value": True})
         assert wait_for(lambda: fresh.session.keep_plant_change, 5.0)
-    panel.perturb_plant()
+    panel.plant_change.perturb_plant()
     panel.update(runner.snapshot())
-    assert "Reset keeps the plant change" in panel.info.content
+    assert "Reset keeps the plant change" in panel.status_view.info.content
     try:
         seen = reset_and_step(fresh)
     finally:
-        panel.keep_plant.value = False
+        panel.plant_change.keep_plant.value = False
     assert seen[0].t == 0.0 and seen[0].W_true[0] == -PAPER_W[0]
     assert runner.params["plant.W"][0] == -PAPER_W[0]
 
@@ -318,10 +321,10 @@ def test_plant_change_events_name_the_elements_not_a_vector() -> None:
 
 def test_a_plant_change_in_the_event_list_is_readable(fresh: Dashboard) -> None:
     runner, panel = fresh.runner, fresh.panel
-    panel.perturb_plant()
+    panel.plant_change.perturb_plant()
     runner.step(1)
-    assert wait_for(lambda: "W*₀ 0.8 → −0.8" in panel.events.content)
-    assert "6.2314" not in panel.events.content
+    assert wait_for(lambda: "W*₀ 0.8 → −0.8" in panel.event_log.events.content)
+    assert "6.2314" not in panel.event_log.events.content
 
 
 # ---------------------------------------------------------------- loads move the base
@@ -330,8 +333,8 @@ def test_sweep_and_lesson_loads_move_the_base_and_edits_do_not(fresh: Dashboard)
     run = presets.load("paper").replace({"switch.eps_tol": 0.02, "name": "sweep-run-3"})
     runner.load(run, reason="sweep 'demo' run 3 loaded", source="sweep")  # as sweep_browser
     assert session.base == run
-    panel.refresh_modified()
-    assert "<b>sweep-run-3</b> · as loaded" in panel.modified_mark.content
+    panel.presets.refresh_modified()
+    assert "<b>sweep-run-3</b> · as loaded" in panel.presets.modified_mark.content
     runner.set_param("limits.p_max", 50.0, source="dashboard")
     assert session.base["limits.p_max"] == 80.0
     lesson = lessons.load("lesson_4_constraints")
@@ -356,11 +359,12 @@ def test_load_params_makes_any_whole_load_the_base(fresh: Dashboard) -> None:
 # ---------------------------------------------------------------- start, end, seeking
 def test_waiting_for_a_browser_is_said_in_the_info_line(fresh: Dashboard) -> None:
     panel = fresh.panel
-    panel.set_waiting(True)
-    assert panel.info.content.startswith(WAITING)
-    assert "the run starts when the first browser connects" in panel.info.content
-    panel.set_waiting(False)
-    assert WAITING not in panel.info.content and "paused" in panel.info.content
+    panel.status_view.set_waiting(True)
+    assert panel.status_view.info.content.startswith(WAITING)
+    assert "the run starts when the first browser connects" in panel.status_view.info.content
+    panel.status_view.set_waiting(False)
+    info = panel.status_view.info
+    assert WAITING not in info.content and "paused" in info.content
 
 
 def test_play_at_the_end_restarts_visibly_in_every_browser() -> None:
@@ -368,11 +372,11 @@ def test_play_at_the_end_restarts_visibly_in_every_browser() -> None:
     d = Dashboard(runner, port=free_port())
     try:
         with bench_load.WireClient(d.url) as a, bench_load.WireClient(d.url) as b:
-            d.panel.perturb_plant()
+            d.panel.plant_change.perturb_plant()
             runner.set_speed(SPEED_FASTEST)
             runner.play()
             assert wait_for(lambda: runner.snapshot().finished)
-            assert d.panel.toggle_play()
+            assert d.panel.transport.toggle_play()
             for c in (a, b):
                 assert c.pump(lambda c: any(n.get("title") == "Restarted at t = 0"
                                             for n in c.notifications), 5.0)
@@ -384,11 +388,12 @@ def test_play_at_the_end_restarts_visibly_in_every_browser() -> None:
 
 def test_run_to_next_event_pauses_after_full_rank(fresh: Dashboard) -> None:
     runner, panel = fresh.runner, fresh.panel
-    assert "full rank" in panel.to_event.hint and "switch to MPC" in panel.to_event.hint
+    hint = panel.transport.to_event.hint
+    assert "full rank" in hint and "switch to MPC" in hint
     seen: list[StepRecord] = []
     unsubscribe = runner.records.subscribe(seen.append)
     try:
-        assert panel.run_to_event()
+        assert panel.transport.run_to_event()
         assert wait_for(lambda: any(e.kind == "full_rank" for r in seen for e in r.events)
                         and not runner.snapshot().seeking, 60.0)
     finally:
@@ -396,7 +401,7 @@ def test_run_to_next_event_pauses_after_full_rank(fresh: Dashboard) -> None:
     snap = runner.snapshot()
     (hit,) = [r for r in seen if any(e.kind == "full_rank" for e in r.events)]
     assert not snap.playing and seen[-1] is hit and snap.t == pytest.approx(hit.t + snap.dt)
-    assert panel.summary.state().full_rank_t == hit.t
+    assert panel.status_view.summary.state().full_rank_t == hit.t
     seeking = type(snap)(**{**{f: getattr(snap, f) for f in snap.__slots__}, "seeking": True})
     assert info_text(seeking).startswith("seeking the next event…")
 

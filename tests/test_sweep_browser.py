@@ -133,7 +133,7 @@ def test_the_sweep_folder_sorts_lists_and_loads_a_run(dash: Dashboard, folder: P
         client.click(client.button("Load run #"))
         assert wait_for(lambda: dash.runner.params == cat.params(3))
         assert browser.load_run(17) is None
-        assert "run 17 is not in sweep" in dash.panel.message.content
+        assert "run 17 is not in sweep" in dash.panel.messages.line.content
         assert dash.runner.params == cat.params(3)
         client.drain()
     assert faults == [], faults

@@ -133,9 +133,9 @@ class Dashboard:
                            record_dir, recorder_factory)
         self.lesson = LessonPlayer(runner)
         self.lesson_panel = LessonPanel(gui, self.lesson)   # at the top of the side panel
-        self.figures = FiguresButton(gui, runner, self.panel.show_message)
-        self.compare = ComparePanel(gui, runner, self.panel.show_message)
-        self.controls = Controls(gui, runner, self.panel.show_message, self.guard.expect)
+        self.figures = FiguresButton(gui, runner, self.panel.messages.show)
+        self.compare = ComparePanel(gui, runner, self.panel.messages.show)
+        self.controls = Controls(gui, runner, self.panel.messages.show, self.guard.expect)
         charts_panel = gui.add_panel()
         plots_tab = charts_panel.add_tab("Plots")
         self.charts = Charts(gui, plots_tab, self.history, runner.params["controller"],
@@ -173,7 +173,7 @@ class Dashboard:
         self._thread = threading.Thread(target=self._ui_loop, name="clmpc-ui", daemon=True)
         self._thread.start()
         if recorder is not None and record_path is not None:
-            self.panel.adopt_recording(recorder, record_path)
+            self.panel.recording.adopt_recording(recorder, record_path)
 
     @property
     def port(self) -> int:
@@ -209,7 +209,7 @@ class Dashboard:
         self.controls.close()
         self.lesson.stop()
         self.figures.close()
-        self.panel.stop_recording()
+        self.panel.recording.stop_recording()
         self.panel.close()     # the learning summary stops following the run
         self.session.close()   # session.base stops following loads
         self.server.stop()
@@ -220,7 +220,7 @@ class Dashboard:
         if panel is None:
             return
         label = str(getattr(handle, "label", "") or "value")
-        panel.show_message("refused", f"refused: {label}: {reason}",
+        panel.messages.show("refused", f"refused: {label}: {reason}",
                            self.server.get_clients().get(client_id))
 
     # ------------------------------------------------------------------ runner callbacks
@@ -253,7 +253,7 @@ class Dashboard:
         if change.source != "dashboard":
             self.controls.sync(params)
         if change.source == "preset":
-            self.panel.sync_preset(params["name"])
+            self.panel.presets.sync_preset(params["name"])
 
     # ------------------------------------------------------------------ UI thread
     def _ui_loop(self) -> None:
@@ -275,7 +275,7 @@ class Dashboard:
                             recorder.flush()
                     was_playing = snap.playing
                     self.panel.update(snap)
-                    self.panel.follow_recording()
+                    self.panel.recording.follow_recording()
                     self._show_compared(snap.controller, snap.compared)
                     self.compare.update()
                     view = self.timeline.update(snap.playing)
@@ -288,7 +288,7 @@ class Dashboard:
                 self.ui_errors += 1
                 traceback.print_exc(file=sys.stderr)
                 with contextlib.suppress(Exception):
-                    self.panel.show_message("error", f"dashboard fault: {exc}", None)
+                    self.panel.messages.show("error", f"dashboard fault: {exc}", None)
             self._stop.wait(max(0.0, min(next_plot, next_scene) - clock()))
 
     def _update_scene(self) -> None:
@@ -337,12 +337,12 @@ class Dashboard:
     def _wait_for_browser(self) -> None:
         """Start playing when the first browser connects (``clmpc serve``)."""
         self.waiting = True
-        self.panel.set_waiting(True)
+        self.panel.status_view.set_waiting(True)
 
         def connected(client: viser.ClientHandle) -> None:
             if self.waiting:
                 self.waiting = False
-                self.panel.set_waiting(False)
+                self.panel.status_view.set_waiting(False)
                 self.runner.play()
                 print("clmpc dashboard: a browser connected, playing at 1×", flush=True)
 
@@ -351,7 +351,7 @@ class Dashboard:
     def _drain_events(self) -> None:
         new_run, self._new_run = self._new_run, None
         if new_run is not None:  # events, timeline and the 3D view are per run
-            self.panel.clear_events()
+            self.panel.event_log.clear_events()
             self.timeline.new_run(float(new_run["sim.duration"]))
             self.charts.new_run()
             self.compare.new_run(new_run["controller"], self.runner.compared, new_run)
@@ -363,7 +363,7 @@ class Dashboard:
                 return
             if event.kind == "error" and event.text.startswith("refused by the simulation"):
                 self.controls.sync(self.runner.params)  # the widgets show the values in use
-            self.panel.on_event(event)
+            self.panel.event_log.on_event(event)
 
 
 def refuse_share_requests(server: viser.ViserServer) -> None:
