@@ -273,7 +273,7 @@ _RACE = """
 import sys
 sys.path.insert(0, {bench!r})
 from bench_load import WireClient, _wait
-from clmpc_app import presets
+from clmpc_app.config import presets
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.status_view import status_text
 from clmpc_app.runner import Runner
