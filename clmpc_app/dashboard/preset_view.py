@@ -66,6 +66,10 @@ class PresetView:
         The run's state when the panel is built (the preset shown).
     """
 
+    #: The preset name and the Save preset button (from :meth:`add_save_controls`).
+    save_name: viser.GuiTextHandle
+    save: viser.GuiButtonHandle
+
     def __init__(self, gui: viser.GuiApi, runner: Runner, session: Session,
                  messages: Messages, snap: Snapshot) -> None:
         self.runner = runner

@@ -7,6 +7,7 @@ from __future__ import annotations
 import html
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import viser
@@ -116,7 +117,7 @@ class StatusView:
         self._shown: dict[str, Any] = {"status": status_text(snap), "mode": snap.mode,
                                        "info": info_text(snap), "playing": snap.playing,
                                        "learning": self.learning.content}
-        self._unsubscribe = (
+        self._unsubscribe: tuple[Callable[[], None], ...] = (
             runner.records.subscribe(self.summary.push),
             runner.rebuilds.subscribe(lambda rebuilt: self.summary.clear(rebuilt.params)),
             runner.param_changes.subscribe(lambda change: self.summary.set_thresholds(
