@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import shlex
+import shutil
 import socket
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from functools import cache
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -186,3 +190,35 @@ def labelled_input(page: Any, label: str) -> Any:
         }""", label)
     assert uid, f"no label {label!r}"
     return page.locator(f'input[id="{uid}"]')
+
+
+# ------------------------------------------------------------------ a full disk, for real
+@cache
+def namespace_prefix() -> tuple[str, ...] | None:
+    """The ``unshare`` command line that gives a private mount namespace here, or None."""
+    if shutil.which("unshare") is None:
+        return None
+    for prefix in (("unshare", "--user", "--map-root-user", "--mount"), ("unshare", "--mount")):
+        probe = subprocess.run([*prefix, "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt "
+                                "2>/dev/null || mount -t tmpfs -o size=64k tmpfs /tmp"],
+                               capture_output=True, timeout=30)
+        if probe.returncode == 0:
+            return prefix
+    return None
+
+
+def in_small_tmpfs(mnt: Path, script: str, size: str) -> subprocess.CompletedProcess:
+    """Run bash ``script`` with a fresh tmpfs of ``size`` mounted on ``mnt`` (as ``$D``)."""
+    prefix = namespace_prefix()
+    if prefix is None:
+        pytest.skip("no private mount namespace here (unshare --user/--mount refused); the "
+                    "same cases run with RLIMIT_FSIZE in the efbig variant")
+    mnt.mkdir(exist_ok=True)
+    body = f"set -u; D={shlex.quote(str(mnt))}; mount -t tmpfs -o size={size} tmpfs \"$D\"; " \
+           + script
+    return subprocess.run([*prefix, "bash", "-c", body], capture_output=True, text=True,
+                          timeout=180)
+
+
+#: Fill what is left of the tmpfs of :func:`in_small_tmpfs` (``$D``).
+FULL = '(cat /dev/zero > "$D/fill") 2>/dev/null; '

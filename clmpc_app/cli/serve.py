@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from typing import Any
 
 from .args import add_set, apply_overrides, check_output, check_port, load_preset
@@ -37,6 +38,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     check_port(args.rerun_port, "--rerun-port")
     params = apply_overrides(load_preset(args.preset), args.set, None)
     record = check_output(args.record, "--record", (".rrd",))
+    os.environ.setdefault("RUST_LOG", "off")   # rerun's failures are reported in our words
     from ..dashboard import serve
     from ..dashboard.sweep_browser import SweepCatalog
 

@@ -24,6 +24,7 @@ import viser
 
 from ..core.params import Params
 from ..core.records import Event, StepRecord
+from ..core.text import printable
 from ..runner import ComparedRecord, ParamsChanged, Rebuilt, Runner
 from . import recorder_link
 from .compare_view import ComparePanel, table_limits
@@ -466,6 +467,10 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
             dashboard.stop()
             _close((None, live))
     print("clmpc dashboard stopped", flush=True)
+    failure = dashboard.panel.recording.failure
+    if failure is not None:
+        print(printable(f"error: --record: {failure}"), file=sys.stderr, flush=True)
+        return 2
     return 0
 
 

@@ -68,6 +68,7 @@ class PresetView:
 
     #: The preset name and the Save preset button (from :meth:`add_save_controls`).
     save_name: viser.GuiTextHandle
+    overwrite: viser.GuiCheckboxHandle
     save: viser.GuiButtonHandle
 
     def __init__(self, gui: viser.GuiApi, runner: Runner, session: Session,
@@ -101,9 +102,14 @@ class PresetView:
         """Add the preset name and the Save preset button to ``gui``'s current container."""
         self.save_name = gui.add_text("Preset name", initial_value="",
                                       hint="Letters, digits, '-' or '_'; not a built-in.")
+        self.overwrite = gui.add_checkbox(
+            "Overwrite a saved preset", initial_value=False,
+            hint="Allow Save preset to replace a user preset of the same name (otherwise a "
+                 "saved preset is never overwritten).")
         self.save = gui.add_button("Save preset", hint="Save the current values as a user "
                                    f"preset in {presets.user_dir()}.")
-        self.save.on_click(lambda e: self.save_preset(self.save_name.value.strip(), e.client))
+        self.save.on_click(lambda e: self.save_preset(self.save_name.value.strip(), e.client,
+                                                      overwrite=bool(self.overwrite.value)))
 
     def load_preset(self, name: str, client: viser.ClientHandle | None = None) -> bool:
         """Load the listed preset ``name`` (the Preset dropdown); False if refused."""
@@ -118,10 +124,12 @@ class PresetView:
         self.refresh_modified()
         return True
 
-    def save_preset(self, name: str, client: viser.ClientHandle | None = None) -> Path | None:
-        """Save the accepted values as user preset ``name`` (the Save button)."""
+    def save_preset(self, name: str, client: viser.ClientHandle | None = None,
+                    overwrite: bool = False) -> Path | None:
+        """Save the accepted values as user preset ``name`` (the Save button); a saved user
+        preset of that name is replaced only with ``overwrite`` (the Overwrite box)."""
         try:
-            path = self.session.save_preset(name)
+            path = self.session.save_preset(name, overwrite=overwrite)
         except (ParamError, OSError) as exc:
             self.messages.show("refused", f"preset not saved: {exc}", client)
             return None

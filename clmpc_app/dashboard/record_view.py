@@ -77,6 +77,9 @@ class RecordView:
         self._record_request = self._record_base = self._record_shown = default
         self._detach: Callable[[], None] | None = None
         self._record_lock = threading.RLock()
+        #: Why the last recording failed (a full disk), or None: ``clmpc serve`` exits with
+        #: status 2 and this line when it is set.
+        self.failure: str | None = None
 
         @self.record.on_update
         def _(event: viser.GuiEvent) -> None:
@@ -142,9 +145,13 @@ class RecordView:
         self.messages.show("info", f"recording to {path}", client)
 
     def follow_recording(self) -> None:
-        """Show the file a new run is recorded to (UI thread; after a Reset or preset load)."""
+        """Show the file a new run is recorded to (UI thread; after a Reset or preset load),
+        and end a recording whose file could not be written (a full disk)."""
         with self._record_lock:  # not while the recording starts or stops
             rec = self._recorder
+            if rec is not None and rec.failure:
+                self.stop_recording()
+                return
             path = rec.path if rec is not None else None
             if path is None or path == self._record_shown:
                 return
@@ -165,12 +172,21 @@ class RecordView:
                 self._detach()
                 self._detach = None
             if rec is not None:
-                rec.close()
-                files = list(rec.files)
-                more = f" and {len(files) - 1} run files up to {files[-1].name}" \
-                    if len(files) > 1 else ""
-                self.messages.show("info", f"recording saved to {self._record_base}{more}",
-                                   None)
+                try:
+                    rec.close()
+                    failure = rec.failure
+                except (OSError, RuntimeError) as exc:     # its file could not be written
+                    failure = rec.failure or str(exc)
+                if failure:
+                    self.failure = failure
+                    self.messages.show("error", f"recording failed: {failure}", None)
+                    self.messages.notify_all("Recording failed", failure, "red")
+                else:
+                    files = list(rec.files)
+                    more = f" and {len(files) - 1} run files up to {files[-1].name}" \
+                        if len(files) > 1 else ""
+                    self.messages.show("info", f"recording saved to {self._record_base}{more}",
+                                       None)
                 self.record_file.value = str(self._record_request)
             if uncheck:
                 self.record.value = False

@@ -30,6 +30,10 @@ class RunRecorder(Protocol):
         """Every file written so far, in order (one per run)."""
         ...
 
+    #: Why the file could not be written (a full disk), or None; the file recording has
+    #: stopped and its unfinished file is gone when it is set.
+    failure: str | None
+
     def log(self, rec: StepRecord) -> None:
         """One sample, on the simulation thread."""
         ...
@@ -55,6 +59,10 @@ class RunRecorder(Protocol):
         ...
 
 
+#: What a recorder's ``log`` raises when its file can no longer be written (a full disk):
+#: rerun's recorder raises a ``RecorderError``, a ``RuntimeError``.
+RecorderFailed = RuntimeError
+
 #: Builds a recorder writing a file: ``factory(path, params)``.
 RecorderFactory = Callable[[Path, Params], RunRecorder]
 
@@ -69,11 +77,22 @@ def rerun_file_recorder(path: Path, params: Params) -> RunRecorder:
 def attach(runner: Runner, recorder: RunRecorder) -> Unsubscribe:
     """Subscribe ``recorder`` to ``runner``; return the function that detaches it.
 
-    The recorder's ``log`` runs on the simulation thread, as rerun's timeline needs. If it
-    raises, the runner pauses and reports it (see the runner's failure policy).
+    The recorder's ``log`` runs on the simulation thread, as rerun's timeline needs. A
+    recording whose file cannot be written (:data:`RecorderFailed`, with ``failure`` set) is
+    not the simulation's failure: the run goes on. Anything else it raises the runner reports
+    (see the runner's failure policy).
     """
+    def log(rec: StepRecord) -> None:
+        try:
+            recorder.log(rec)
+        except RecorderFailed:
+            # its file could not be written: ``recorder.failure`` says why, and the Record
+            # view, which polls it, ends the recording and tells every browser
+            if not recorder.failure:
+                raise
+
     unsubscribe = [
-        runner.records.subscribe(recorder.log),
+        runner.records.subscribe(log),
         runner.notices.subscribe(recorder.log_event),
         runner.rebuilds.subscribe(lambda m: recorder.new_run(m.params)),
         runner.param_changes.subscribe(lambda m: recorder.set_params(m.params)),

@@ -18,11 +18,11 @@ import shutil
 import stat
 import subprocess
 import sys
-from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import FULL, in_small_tmpfs
 
 from clmpc_app.cli.command import main
 from clmpc_app.cli.errors import MAX_ERROR_CHARS, error_line
@@ -41,33 +41,6 @@ def one_error_line(err: str) -> str:
     return lines[0]
 
 
-@cache
-def namespace_prefix() -> tuple[str, ...] | None:
-    """The ``unshare`` command line that gives a private mount namespace here, or None."""
-    if shutil.which("unshare") is None:
-        return None
-    for prefix in (("unshare", "--user", "--map-root-user", "--mount"), ("unshare", "--mount")):
-        probe = subprocess.run([*prefix, "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt "
-                                "2>/dev/null || mount -t tmpfs -o size=64k tmpfs /tmp"],
-                               capture_output=True, timeout=30)
-        if probe.returncode == 0:
-            return prefix
-    return None
-
-
-def in_small_tmpfs(mnt: Path, script: str, size: str) -> subprocess.CompletedProcess:
-    """Run bash ``script`` with a fresh tmpfs of ``size`` mounted on ``mnt`` (as ``$D``)."""
-    prefix = namespace_prefix()
-    if prefix is None:
-        pytest.skip("no private mount namespace here (unshare --user/--mount refused); the "
-                    "same cases run with RLIMIT_FSIZE in the efbig variant")
-    mnt.mkdir(exist_ok=True)
-    body = f"set -u; D={shlex.quote(str(mnt))}; mount -t tmpfs -o size={size} tmpfs \"$D\"; " \
-           + script
-    return subprocess.run([*prefix, "bash", "-c", body], capture_output=True, text=True,
-                          timeout=180)
-
-
 def with_file_size_limit(limit: int, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     """``clmpc ARGS`` with RLIMIT_FSIZE = ``limit`` bytes (Python ignores SIGXFSZ, so a write
     past it fails with EFBIG)."""
@@ -79,7 +52,6 @@ def with_file_size_limit(limit: int, args: list[str], cwd: Path) -> subprocess.C
                           env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"})
 
 
-FULL = '(cat /dev/zero > "$D/fill") 2>/dev/null; '   # fill what is left of the tmpfs
 
 
 # ------------------------------------------------------------------------- a full disk

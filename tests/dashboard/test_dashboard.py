@@ -288,6 +288,7 @@ class FakeRecorder:
         self.events: list[Event] = []
         self.runs = 0
         self.closed = False
+        self.failure: str | None = None
         FakeRecorder.instances.append(self)
 
     def log(self, rec: StepRecord) -> None:
