@@ -30,7 +30,7 @@ from .compare_view import ComparePanel, table_limits
 from .controls import Controls
 from .figures_button import FiguresButton
 from .frames import MalformedFrames
-from .guard import OriginPolicy, UpdateGuard, parse_origin, start_server
+from .guard import OriginPolicy, ServerGuards, UpdateGuard, parse_origin, start_server
 from .history import COL, RunHistory
 from .inspector_view import InspectorView
 from .lesson_panel import LessonPanel, LessonPlayer, open_lesson_if_named
@@ -102,9 +102,10 @@ class Dashboard:
         self.session = Session(runner)
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
         self.origins = OriginPolicy(host, allow_origins)
-        self.frames = MalformedFrames()
+        self.guards = ServerGuards()
+        self.frames: MalformedFrames = self.guards.frames
         self.server = server = start_server(self.origins, host=host, port=port, label=TITLE,
-                                            frames=self.frames)
+                                            guards=self.guards)
         refuse_share_requests(server)
         try:
             self.guard = UpdateGuard(server, self._refused_value)

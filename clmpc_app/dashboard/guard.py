@@ -27,7 +27,9 @@ refuses to serve if a hook cannot be installed, and the tests check both with re
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import math
+import re
 import socket
 import sys
 import threading
@@ -41,6 +43,9 @@ import viser
 from viser import _messages
 
 from .frames import MalformedFrames, closing_on_malformed
+from .headers import add_security_headers
+from .inbound import MAX_FRAME, MAX_QUEUE, CheckedConnection, RefusedMessages, known_types
+from .wslog import FailedRequests, server_logger
 
 #: The hosts that mean "this machine, loopback only".
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -63,13 +68,31 @@ def _netloc(host: str, port: int) -> str:
     return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
 
 
+#: A host name (letters, digits, ``-``, dots) or an IPv4 address.
+_NAME = re.compile(r"\A[a-z0-9](?:[a-z0-9-]{0,61}[a-z0-9])?(?:\.[a-z0-9](?:[a-z0-9-]{0,61}"
+                   r"[a-z0-9])?)*\.?\Z")
+#: A ``Host`` header: a name or ``[IPv6]``, then an optional ``:port``, nothing else.
+_HOST_HEADER = re.compile(r"\A(?P<name>[A-Za-z0-9.-]+|\[[0-9A-Fa-f:.]+\])(?::(?P<port>\d{1,5}))?"
+                          r"\Z")
+
+
+def _valid_hostname(name: str) -> bool:
+    """A DNS name, an IPv4 address or an IPv6 address (without brackets)."""
+    if ":" in name:
+        with contextlib.suppress(ValueError):
+            return ipaddress.IPv6Address(name) is not None
+        return False
+    return len(name) <= 253 and _NAME.match(name) is not None
+
+
 def parse_origin(text: str) -> str:
     """Normalize an origin given by the user (``--allow-origin``): ``scheme://host:port``.
 
     Raises
     ------
     ValueError
-        If ``text`` is not an ``http`` or ``https`` origin without path, query or user.
+        If ``text`` is not an ``http`` or ``https`` origin without path, query or user, with
+        a host name or address (no wildcard such as ``*``) and a port from 1 to 65535.
     """
     parts = urlsplit(text.strip())
     try:
@@ -77,11 +100,19 @@ def parse_origin(text: str) -> str:
     except ValueError:
         port = -1
     if parts.scheme not in ("http", "https") or not parts.hostname or port == -1 or \
-            parts.path not in ("", "/") or parts.query or parts.fragment or parts.username:
+            parts.path not in ("", "/") or parts.query or parts.fragment or \
+            parts.username is not None or "@" in parts.netloc:
         raise ValueError(f"{_shorten(text)} is not an origin; expected e.g. "
                          "http://myhost:8080 or https://proxy.example")
+    if not _valid_hostname(parts.hostname):
+        raise ValueError(f"{_shorten(text)} is not an origin: {_shorten(parts.hostname)} is "
+                         "not a host name or address (there is no wildcard: give each "
+                         "origin)")
+    if port == 0:
+        raise ValueError(f"{_shorten(text)} is not an origin: port 0 is no port a browser "
+                         "can use (give 1-65535, or none for the scheme's default)")
     default = 443 if parts.scheme == "https" else 80
-    return f"{parts.scheme}://{_netloc(parts.hostname, port or default)}"
+    return f"{parts.scheme}://{_netloc(parts.hostname, port if port is not None else default)}"
 
 
 @dataclass
@@ -158,7 +189,7 @@ class OriginPolicy:
         """
         if self.port is None:
             return "the server is still starting"
-        if host is not None and _normal_host(host) not in self.hosts():
+        if host is not None and (_normal_host(host) or "") not in self.hosts():
             return f"Host {_shorten(host)} is not this dashboard's"
         if origin is not None:
             try:
@@ -169,44 +200,61 @@ class OriginPolicy:
                 return f"Origin {_shorten(origin)} is not this dashboard's"
         return None
 
-    def check(self, origin: str | None, host: str | None, what: str) -> bool:
-        """Apply :meth:`refusal`; log a refusal (rate-limited) and return False for it."""
-        reason = self.refusal(origin, host)
-        if reason is None:
-            return True
+    def note_repeated(self, header: str, what: str) -> None:
+        """Count a request refused for a repeated ``header`` and log it (rate-limited)."""
+        self._count_and_log(f"repeated {header}", f"refused a {what}: more than one {header} "
+                            "header")
+
+    def _count_and_log(self, key: str, line: str) -> None:
         with self._lock:
             self.refused += 1
-            key = f"{origin}|{host}"
             first = key not in self._logged and len(self._logged) < _MAX_LOGGED
             if first:
                 self._logged.add(key)
             count = self.refused
         if first or count % 100 == 0:
-            self.log(f"clmpc dashboard: refused a {what}: {reason} (accepted: "
-                     f"{', '.join(self.origins())}; add others with --allow-origin); "
-                     f"{count} refused so far")
+            self.log(f"clmpc dashboard: {line}; {count} refused so far")
+
+    def check(self, origin: str | None, host: str | None, what: str) -> bool:
+        """Apply :meth:`refusal`; log a refusal (rate-limited) and return False for it."""
+        reason = self.refusal(origin, host)
+        if reason is None:
+            return True
+        self._count_and_log(f"{origin}|{host}", f"refused a {what}: {reason} (accepted: "
+                            f"{', '.join(self.origins())}; add others with --allow-origin)")
         return False
 
 
-def _normal_host(host: str) -> str:
-    """``Host`` header in lower case, as ``host:port`` or ``host`` (no port given)."""
-    parts = urlsplit(f"//{host.strip()}")
-    try:
-        port = parts.port
-    except ValueError:
-        return host
-    name = parts.hostname or ""
+def _normal_host(host: str) -> str | None:
+    """``Host`` header in lower case, as ``host:port`` or ``host`` (no port given); None if
+    it is not a host and an optional port (``evil@127.0.0.1:8080``, ``127.0.0.1:8080/x``)."""
+    match = _HOST_HEADER.match(host.strip())
+    if match is None:
+        return None
+    name, port = match.group("name").lower(), match.group("port")
     if port is None:
-        return f"[{name}]" if ":" in name else name
-    return _netloc(name, port)
+        return name
+    return _netloc(name.strip("[]"), int(port))
+
+
+#: Headers a request may carry at most once (a repeated Origin gets 403, the others 400).
+_SINGLE = ("Host", "Origin", "Upgrade", "Accept-Encoding")
 
 
 def _guarded_process_request(policy: OriginPolicy,
                              inner: Callable[..., Any] | None) -> Callable[..., Any]:
     def process_request(connection: Any, request: Any) -> Any:
         headers = request.headers
-        websocket = str(headers.get("Upgrade", "")).lower() == "websocket"
-        what = "websocket connection" if websocket else f"HTTP request for {request.path}"
+        upgrade = headers.get_all("Upgrade")
+        websocket = bool(upgrade) and upgrade[0].strip().lower() == "websocket"
+        what = "websocket connection" if websocket else f"HTTP request for {request.path[:80]}"
+        repeated = [name for name in _SINGLE if len(headers.get_all(name)) > 1]
+        if repeated:  # viser and this check read these with headers.get(), which raises
+            policy.note_repeated(repeated[0], what)
+            status = HTTPStatus.FORBIDDEN if repeated[0] == "Origin" else \
+                HTTPStatus.BAD_REQUEST
+            return connection.respond(status, f"{status.value} {status.phrase}: more than "
+                                      f"one {repeated[0]} header\n")
         if not policy.check(headers.get("Origin"), headers.get("Host"), what):
             return connection.respond(HTTPStatus.FORBIDDEN,
                                       "403 Forbidden: this origin may not use the dashboard\n")
@@ -218,27 +266,59 @@ def _guarded_process_request(policy: OriginPolicy,
 _SERVE_LOCK = threading.Lock()
 
 
+@dataclass
+class ServerGuards:
+    """The connection-level guards of one server, each counting (and logging) what it refused.
+
+    Attributes
+    ----------
+    frames
+        Connections closed for a message viser cannot read (:mod:`.frames`).
+    messages
+        Messages of a type the dashboard does not take (:mod:`.inbound`).
+    requests
+        Connections that sent no complete HTTP request (:mod:`.wslog`).
+    """
+
+    frames: MalformedFrames = field(default_factory=MalformedFrames)
+    messages: RefusedMessages = field(default_factory=RefusedMessages)
+    requests: FailedRequests = field(default_factory=FailedRequests)
+
+
 @contextlib.contextmanager
-def _origin_checked_serve(policy: OriginPolicy,
-                          frames: MalformedFrames) -> Iterator[list[bool]]:
-    """While active, viser's ``websockets.asyncio.server.serve`` calls get the policy.
+def _origin_checked_serve(policy: OriginPolicy, guards: ServerGuards) -> Iterator[list[bool]]:
+    """While active, viser's ``websockets.asyncio.server.serve`` calls get the guards.
 
     viser starts its websockets server on its own thread inside ``ViserServer()``, passing
     its static-file handler as ``process_request``; the wrapper puts the policy in front of
-    it, and wraps viser's connection handler so that a malformed message closes its
-    connection with one log line (:mod:`.frames`). Yields a list that is non-empty once the
-    wrapper was used.
+    it, adds the security headers to every response (:mod:`.headers`), bounds the frames
+    (:data:`~.inbound.MAX_FRAME`, :data:`~.inbound.MAX_QUEUE`), logs failed requests in one
+    line (:mod:`.wslog`), and wraps viser's connection handler so that only the allowed
+    message types reach viser (:mod:`.inbound`) and a malformed message closes its connection
+    with one log line (:mod:`.frames`). Yields a list that is non-empty once the wrapper was
+    used.
     """
     import websockets.asyncio.server as ws_server
 
     used: list[bool] = []
     original = ws_server.serve
+    known = known_types()
+
+    def checked(handler: Any) -> Any:
+        async def with_checked_connection(connection: Any) -> None:
+            await handler(CheckedConnection(connection, guards.messages, known))
+
+        return with_checked_connection
 
     def serve(handler: Any, *args: Any, **kwargs: Any) -> Any:
         kwargs["process_request"] = _guarded_process_request(
             policy, kwargs.get("process_request"))
+        kwargs["process_response"] = add_security_headers
+        kwargs["max_size"] = MAX_FRAME
+        kwargs["max_queue"] = MAX_QUEUE
+        kwargs["logger"] = server_logger(guards.requests)
         used.append(True)
-        return original(closing_on_malformed(handler, frames), *args, **kwargs)
+        return original(closing_on_malformed(checked(handler), guards.frames), *args, **kwargs)
 
     with _SERVE_LOCK:
         ws_server.serve = serve  # type: ignore[assignment,misc]
@@ -249,16 +329,20 @@ def _origin_checked_serve(policy: OriginPolicy,
 
 
 def start_server(policy: OriginPolicy, *, host: str, port: int, label: str,
-                 frames: MalformedFrames | None = None) -> viser.ViserServer:
-    """A :class:`viser.ViserServer` that applies ``policy`` to every request and closes a
-    connection that sends a malformed message (counted in ``frames``).
+                 frames: MalformedFrames | None = None,
+                 guards: ServerGuards | None = None) -> viser.ViserServer:
+    """A :class:`viser.ViserServer` that applies ``policy`` to every request and the
+    connection guards (``guards``; ``frames`` replaces its malformed-frame counter).
 
     Raises
     ------
     RuntimeError
         If the policy cannot be installed (another viser version): nothing is served.
     """
-    with _origin_checked_serve(policy, frames or MalformedFrames()) as used:
+    guards = guards or ServerGuards()
+    if frames is not None:
+        guards.frames = frames
+    with _origin_checked_serve(policy, guards) as used:
         server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
     policy.port = server.get_port()
     if not used:
