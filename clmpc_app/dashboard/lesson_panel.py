@@ -21,7 +21,6 @@ chosen in the Preset dropdown; any other preset closes it.
 
 from __future__ import annotations
 
-import html
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ from ..core.params import ParamError, Params
 from ..core.records import StepRecord
 from ..lessons import Lesson, Step
 from ..runner import SPEED_FASTEST, ParamsChanged, Rebuilt, Runner
+from . import safe_text
 
 #: Source of the parameter changes a lesson makes (the runner's ``param_changes``).
 SOURCE = "lesson"
@@ -343,9 +343,9 @@ class LessonPanel:
         put("visible", self.folder, "visible", lesson is not None)
         if lesson is None or step is None:
             return
+        title = f"### {safe_text.plain(lesson.title)}"
         put("title", self.title, "content",
-            f"### {html.escape(lesson.title)}\n\n{lesson.summary}" if view.number == 1
-            else f"### {html.escape(lesson.title)}")
+            f"{title}\n\n{safe_text.markdown(lesson.summary)}" if view.number == 1 else title)
         put("progress", self.progress, "content", progress_text(view))
         put("text", self.text, "content", step_markdown(step))
         put("back", self.back, "disabled", view.number <= 1)
@@ -353,9 +353,10 @@ class LessonPanel:
 
 
 def step_markdown(step: Step) -> str:
-    """A step's markdown for the panel: its headings one level down, under the title."""
-    return "\n".join("#" + line if line.startswith("#") else line
-                     for line in step.text.strip("\n").splitlines())
+    """A step's markdown for the panel: its headings one level down, under the title; no
+    raw HTML and no unsafe link (:func:`~clmpc_app.dashboard.safe_text.markdown`)."""
+    return safe_text.markdown("\n".join("#" + line if line.startswith("#") else line
+                                        for line in step.text.strip("\n").splitlines()))
 
 
 def open_lesson_if_named(player: LessonPlayer, params: Params) -> None:

@@ -23,6 +23,7 @@ from ..core.params import ParamError, Params
 from ..sweep.expand import params_of, run_spec
 from ..sweep.spec import SweepError, from_normalized
 from ..sweep.store import LEAD, read_results
+from .safe_text import code, plain
 
 #: Runs listed in the table and the dropdown.
 SHOWN = 20
@@ -111,10 +112,13 @@ class SweepCatalog:
         return text if key == "run" else f"{text} · {key} = {_show(row.get(key))}"
 
     def markdown(self, rows: Sequence[dict[str, Any]], key: str) -> str:
-        """A table of ``rows``: run, status, the swept values and the sort key."""
+        """A table of ``rows``: run, status, the swept values and the sort key. Every key and
+        value is shown as plain text (:func:`~clmpc_app.dashboard.safe_text.plain`): they
+        come from the sweep's files."""
         cols = ["run", "status", *self.swept, *([key] if key != "run" else [])]
-        head = "| " + " | ".join(cols) + " |\n|" + "---|" * len(cols) + "\n"
-        body = "".join("| " + " | ".join(_show(r.get(c)) for c in cols) + " |\n" for r in rows)
+        head = "| " + " | ".join(plain(c) for c in cols) + " |\n|" + "---|" * len(cols) + "\n"
+        body = "".join("| " + " | ".join(plain(_show(r.get(c))) for c in cols) + " |\n"
+                       for r in rows)
         return head + body
 
 
@@ -142,8 +146,8 @@ class SweepBrowser:
         self.loaded: int | None = None
         done = "" if catalog.complete else f" (partial: {len(catalog.rows)} done)"
         with gui.add_folder("Sweep"):
-            gui.add_markdown(f"**{catalog.name}**: {catalog.n_runs} runs{done}; swept: "
-                             + ", ".join(f"`{k}`" for k in catalog.swept))
+            gui.add_markdown(f"**{plain(catalog.name)}**: {catalog.n_runs} runs{done}; "
+                             "swept: " + ", ".join(code(k) for k in catalog.swept))
             self.sort = gui.add_dropdown("Sort by", catalog.sort_keys, initial_value="run",
                                          hint="metric (or run index) to order the runs by")
             self.descending = gui.add_checkbox("Descending", False)
