@@ -26,6 +26,7 @@ connection with 1009 before it is read.
 
 from __future__ import annotations
 
+import asyncio
 import sys
 import threading
 from collections import Counter
@@ -138,6 +139,7 @@ class CheckedConnection:
     async def recv(self, *args: Any, **kwargs: Any) -> Any:
         """The next frame of an allowed message (refused ones are dropped and counted)."""
         while True:
+            await asyncio.sleep(0)  # one frame per turn of the loop: HTTP and others go on
             raw = await self._connection.recv(*args, **kwargs)
             refusal = verdict(raw, self._known)
             if refusal is None:
