@@ -33,7 +33,7 @@ samples (the runner's own notes, e.g. "reset: restarted at t = 0", go to the mai
 
 Failure policy: an exception in the simulation thread (in the main simulation or in a
 subscriber) or a divergence of the main run pauses the run, is kept in :attr:`Runner.error`
-and published as a notice; a subscriber that raised is removed. Reset recovers. A compared
+and published as a notice; a subscriber that raised stays subscribed. Reset recovers. A compared
 run never pauses anything: one that diverges stops on its own, one whose simulation raises is
 dropped, each with a notice (the next rebuild builds it again). The thread itself never ends
 until :meth:`Runner.stop`.
@@ -644,7 +644,7 @@ class Runner:
 
     def _publish(self, topic: Topic[_M], message: _M) -> None:
         for failure in topic.publish(message):
-            what = f"{failure.topic} subscriber {failure.name} failed and was removed"
+            what = f"{failure.topic} subscriber {failure.name} failed"
             if topic is self.notices:
                 _report(what, failure.error)  # no notice about a failing notice subscriber
             else:

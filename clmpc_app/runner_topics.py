@@ -8,8 +8,10 @@ returned function to unsubscribe. Every topic has the same rules:
   publications never overlap);
 - unsubscribing returns only after a call of that subscriber in flight has finished, so a
   consumer may release its resources right after unsubscribing;
-- a subscriber that raises is removed; :meth:`Topic.publish` returns the failures, and the
-  runner reports each of them (its failure policy).
+- a subscriber that raises stays subscribed (a bad message, such as a value a client should
+  never have been able to set, must not silently cost a consumer every later message);
+  :meth:`Topic.publish` returns the failures, and the runner reports each of them (its
+  failure policy: the run pauses with the error, Reset recovers).
 """
 
 from __future__ import annotations
@@ -83,7 +85,7 @@ class ComparedRecord:
 
 @dataclass(frozen=True, slots=True)
 class Failure:
-    """A subscriber that raised (and was removed)."""
+    """A subscriber that raised (it stays subscribed)."""
 
     topic: str
     subscriber: Callable[..., object]
@@ -132,7 +134,8 @@ class Topic(Generic[T]):
                 self._subscribers.remove(fn)
 
     def publish(self, message: T) -> list[Failure]:
-        """Deliver ``message`` to every subscriber; return (and remove) those that raised."""
+        """Deliver ``message`` to every subscriber; return the failures of those that raised
+        (they stay subscribed and get the next message)."""
         failures: list[Failure] = []
         with self._dispatch:
             with self._lock:
@@ -141,6 +144,5 @@ class Topic(Generic[T]):
                 try:
                     fn(message)
                 except Exception as exc:
-                    self._remove(fn)
                     failures.append(Failure(self.name, fn, exc))
         return failures

@@ -238,8 +238,11 @@ def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner) -> No
     notices: list[Event] = []
     runner.notices.subscribe(notices.append)
 
-    def broken(rec: StepRecord) -> None:
-        if rec.step == 20:
+    failed: list[int] = []
+
+    def broken(rec: StepRecord) -> None:   # fails once; it stays subscribed
+        if rec.step == 20 and not failed:
+            failed.append(rec.step)
             raise RuntimeError("disk full")
 
     runner.records.subscribe(broken)
@@ -253,7 +256,7 @@ def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner) -> No
     assert runner.error is None and runner.snapshot().t < 0.2
     assert runner.play() is True
     assert wait_for(lambda: runner.snapshot().t > 0.3)
-    assert runner.error is None
+    assert runner.error is None and len(runner.records) >= 1   # broken still gets records
 
 
 class ExplodingOnce(Simulation):
@@ -320,7 +323,7 @@ def test_load_rebuilds_with_the_new_parameters(make_runner) -> None:
     assert "preset 'paper' loaded: restarted at t = 0" in first.events[0].text
 
 
-def test_a_failing_subscriber_of_any_topic_is_removed_and_reported(make_runner) -> None:
+def test_a_failing_subscriber_of_any_topic_is_reported_and_kept(make_runner) -> None:
     runner = make_runner()
     notices: list[Event] = []
     runner.notices.subscribe(notices.append)
@@ -332,16 +335,17 @@ def test_a_failing_subscriber_of_any_topic_is_removed_and_reported(make_runner) 
 
     runner.param_changes.subscribe(broken)
     runner.set_param("adaptive.gamma_w", 3.0)
-    runner.set_param("adaptive.gamma_w", 4.0)
     assert calls == ["ParamsChanged"] and runner.error is not None
+    runner.set_param("adaptive.gamma_w", 4.0)
+    assert calls == ["ParamsChanged"] * 2   # still subscribed
     assert "param_changes subscriber" in runner.error and "subscriber bug" in runner.error
     assert notices[-1].level == "ERROR"
     runner.rebuilds.subscribe(broken)
     runner.reset()
     runner.step()
     assert runner.wait_applied()
-    assert calls == ["ParamsChanged", "Rebuilt"] and "rebuilds subscriber" in (runner.error or "")
-    assert len(runner.rebuilds) == 0 and len(runner.param_changes) == 0
+    assert calls[-1] == "Rebuilt" and "rebuilds subscriber" in (runner.error or "")
+    assert len(runner.rebuilds) == 1 and len(runner.param_changes) == 1
 
 
 def test_unsubscribe_stops_delivery(make_runner) -> None:

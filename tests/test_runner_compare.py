@@ -329,4 +329,4 @@ def test_a_failing_compared_records_subscriber_is_handled_like_any_other(make_ru
     runner.step()
     assert runner.wait_applied()
     assert "compared_records subscriber" in (runner.error or "")
-    assert len(runner.compared_records) == 0
+    assert len(runner.compared_records) == 1   # reported, and still subscribed

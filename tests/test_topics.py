@@ -21,7 +21,7 @@ def test_subscribers_get_every_message_in_order_until_they_unsubscribe() -> None
     stop_a()  # twice is harmless
 
 
-def test_a_raising_subscriber_is_removed_and_returned_the_others_still_get_it() -> None:
+def test_a_raising_subscriber_is_returned_and_kept_the_others_still_get_it() -> None:
     topic: Topic[str] = Topic("words")
     got: list[str] = []
 
@@ -33,7 +33,9 @@ def test_a_raising_subscriber_is_removed_and_returned_the_others_still_get_it() 
     (failure,) = topic.publish("x")
     assert failure.topic == "words" and failure.subscriber is broken
     assert isinstance(failure.error, ValueError) and "broken" in failure.name
-    assert got == ["x"] and topic.publish("y") == [] and got == ["x", "y"]
+    assert got == ["x"] and len(topic) == 2
+    (again,) = topic.publish("y")        # still subscribed: called, and reported, again
+    assert again.subscriber is broken and str(again.error) == "y" and got == ["x", "y"]
 
 
 def test_unsubscribe_waits_for_the_call_in_flight() -> None:
