@@ -19,6 +19,7 @@ from helpers import bench_module, free_port
 from clmpc_app import presets
 from clmpc_app.core.params import ParamError
 from clmpc_app.dashboard import Dashboard
+from clmpc_app.dashboard.safe_text import plain
 from clmpc_app.dashboard.sweep_browser import T_SWITCH, SweepCatalog, attach
 from clmpc_app.runner import Runner
 from clmpc_app.sweep.cli import params_from_sweep
@@ -83,7 +84,8 @@ def test_the_catalog_rebuilds_each_run_exactly(folder: Path) -> None:
         with pytest.raises(ParamError, match="is not in sweep 'browse'"):
             cat.params(bad)
     text = cat.markdown(cat.order("rms_cmd")[:2], "rms_cmd")
-    assert text.splitlines()[0] == "| run | status | switch.eps_tol | plant.W | rms_cmd |"
+    cols = ("run", "status", "switch.eps_tol", "plant.W", "rms_cmd")   # as plain text
+    assert text.splitlines()[0] == "| " + " | ".join(plain(c) for c in cols) + " |"
     assert len(text.splitlines()) == 4
 
 

@@ -13,8 +13,8 @@ every frame before viser does:
 - a frame of another viser message type is dropped, and :class:`RefusedMessages` logs one
   rate-limited line; the connection stays open;
 - an allowed type whose fields nest deeper than any message of the page (a value is a
-  number, a string, a boolean or a flat list of them) is dropped the same way, before viser
-  builds a single object of it;
+  number, a string, a boolean or a flat list of them; maps at most two deep) is dropped the
+  same way, before viser builds a single object of it;
 - a frame that is no viser message at all (not MessagePack, no ``type``, an unknown type)
   raises inside viser's consumer, so :mod:`.frames` closes the connection with 1007 and one
   line; viser never decodes it.
@@ -50,7 +50,10 @@ _MAX_LOGGED = 20
 
 _Scalar = str | int | float | bool | None
 _Flat = _Scalar | list[_Scalar]
-_Field = _Flat | dict[str, _Flat]
+#: A message's field: a value or a flat list, or a map of them (``updates``) whose values
+#: may be one map deeper (a crafted ``{"value": {"x": 1}}`` reaches the widget check, which
+#: refuses it visibly). Lists never nest: no widget value is a list of lists.
+_Field = _Flat | dict[str, _Flat | dict[str, _Flat]]
 
 
 class _Head(msgspec.Struct):
