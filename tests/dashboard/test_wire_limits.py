@@ -33,7 +33,7 @@ from clmpc_app.dashboard.inbound import ALLOWED, MAX_FRAME, known_types
 bench_load = bench_module("bench_load")
 #: RSS the server may grow by while it is sent the frames of these tests (MB). Before the
 #: limits a single 10 MB frame grew it by 659 MB.
-RSS_BOUND_MB = 120
+RSS_BOUND_MB = 60
 
 
 @pytest.fixture(scope="module")
@@ -42,25 +42,21 @@ def dash() -> Iterator[Dashboard]:
         yield d
 
 
-def client(d: Dashboard) -> Any:
-    return connect(f"ws://127.0.0.1:{d.port}", subprotocols=[bench_load.subprotocol()],
+def client(port: int) -> Any:
+    return connect(f"ws://127.0.0.1:{port}", subprotocols=[bench_load.subprotocol()],
                    open_timeout=10, max_size=None, close_timeout=2)
 
 
-def http_ok(d: Dashboard, timeout: float = 1.0) -> float:
+def http_ok(port: int, timeout: float = 1.0) -> float:
     """Seconds the page took to answer (fails if not 200 within ``timeout``)."""
     start = time.monotonic()
-    conn = http.client.HTTPConnection("127.0.0.1", d.port, timeout=timeout)
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=timeout)
     try:
         conn.request("GET", "/")
         assert conn.getresponse().status == 200
     finally:
         conn.close()
     return time.monotonic() - start
-
-
-def rss_mb() -> float:
-    return psutil.Process(os.getpid()).memory_info().rss / 2**20
 
 
 def text_box(c: Any) -> str:
@@ -152,9 +148,33 @@ class Hammer:
             self.error = exc
 
 
-def test_big_and_many_frames_keep_memory_bounded_and_http_answering(dash: Dashboard) -> None:
-    rss0 = rss_mb()
-    peak = [rss0]
+@pytest.fixture(scope="module")
+def server_process() -> Iterator[tuple[int, psutil.Process]]:
+    """``clmpc serve --paused`` in its own process (its RSS is the server's alone)."""
+    import subprocess
+    import sys
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "serve", "--paused", "--port",
+                             str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": os.getcwd()})
+    try:
+        def up() -> bool:
+            try:
+                return http_ok(port, 1.0) >= 0
+            except OSError:
+                return False
+
+        assert wait_for(up, 60.0, 0.2), "clmpc serve did not start"
+        yield port, psutil.Process(proc.pid)
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
+
+
+def test_big_and_many_frames_keep_memory_bounded_and_http_answering(
+        server_process: tuple[int, psutil.Process]) -> None:
+    port, server = server_process
     empty_arrays = msgspec.msgpack.encode([[]] * (10 * 2**20))       # 10 MB, 10 M arrays
     just_over = bench_load.encode_message("GuiUpdateMessage", uuid="x",
                                           updates={"value": "a" * MAX_FRAME})
@@ -163,9 +183,11 @@ def test_big_and_many_frames_keep_memory_bounded_and_http_answering(dash: Dashbo
     part = bench_load.encode_message("FileTransferPart", source_component_uuid=None,
                                      transfer_uuid="t", part_index=0,
                                      content=b"\0" * 400_000)
+    rss0 = server.memory_info().rss / 2**20
+    peak = [rss0]
 
     def closed_by(frame: bytes) -> int | None:
-        with client(dash) as ws:
+        with client(port) as ws:
             ws.send(frame)
             try:
                 while True:
@@ -174,21 +196,21 @@ def test_big_and_many_frames_keep_memory_bounded_and_http_answering(dash: Dashbo
                 return exc.rcvd.code if exc.rcvd is not None else None
 
     def flood(frame: bytes, n: int) -> None:
-        with client(dash) as ws:
+        with client(port) as ws:
             for _ in range(n):
                 ws.send(frame)
 
     assert closed_by(empty_arrays) == 1009 and closed_by(just_over) == 1009
+    peak.append(server.memory_info().rss / 2**20)
     for frame, n in ((medium, 200), (part, 200)):
         hammers = [Hammer(lambda f=frame, k=n // 4: flood(f, k)) for _ in range(4)]
         while any(h.thread.is_alive() for h in hammers):
-            assert http_ok(dash) < 1.0                        # during
-            peak.append(rss_mb())
+            assert http_ok(port) < 1.0                      # during
+            peak.append(server.memory_info().rss / 2**20)
         assert all(h.error is None for h in hammers), [h.error for h in hammers]
-        assert http_ok(dash) < 1.0                            # after
-    peak.append(rss_mb())
+        assert http_ok(port) < 1.0                          # after
+    peak.append(server.memory_info().rss / 2**20)
     assert max(peak) - rss0 < RSS_BOUND_MB, (rss0, max(peak))
-    assert dash.runner.error is None
 
 
 def test_a_flood_of_small_frames_and_slow_requests_leave_http_answering(
@@ -199,19 +221,19 @@ def test_a_flood_of_small_frames_and_slow_requests_leave_http_answering(
         s.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")
         slow.append(s)
     camera = bench_load.camera_message()
-    hammers = [Hammer(lambda: _send_many(dash, camera, 5000)) for _ in range(2)]
+    hammers = [Hammer(lambda: _send_many(dash.port, camera, 5000)) for _ in range(2)]
     try:
         while any(h.thread.is_alive() for h in hammers):
-            assert http_ok(dash) < 1.0
+            assert http_ok(dash.port) < 1.0
         assert all(h.error is None for h in hammers)
-        assert http_ok(dash) < 1.0
+        assert http_ok(dash.port) < 1.0
     finally:
         for s in slow:
             s.close()
 
 
-def _send_many(d: Dashboard, frame: bytes, n: int) -> None:
-    with client(d) as ws:
+def _send_many(port: int, frame: bytes, n: int) -> None:
+    with client(port) as ws:
         for _ in range(n):
             ws.send(frame)
 
@@ -223,7 +245,7 @@ def test_bare_connects_are_one_line_each_then_counted(capfd: pytest.CaptureFixtu
         for _ in range(200):
             socket.create_connection(("127.0.0.1", d.port), timeout=5).close()
         assert wait_for(lambda: d.guards.requests.failed == 200, 10.0)
-        http_ok(d)
+        http_ok(d.port)
         for _ in range(100):
             socket.create_connection(("127.0.0.1", d.port), timeout=5).close()
         assert wait_for(lambda: d.guards.requests.failed == 300, 10.0)
