@@ -162,7 +162,7 @@ def server_process() -> Iterator[tuple[int, psutil.Process]]:
         def up() -> bool:
             try:
                 return http_ok(port, 1.0) >= 0
-            except OSError:
+            except (OSError, AssertionError):   # not listening, or 403 while it starts
                 return False
 
         assert wait_for(up, 60.0, 0.2), "clmpc serve did not start"
@@ -249,7 +249,14 @@ def test_bare_connects_are_one_line_each_then_counted(capfd: pytest.CaptureFixtu
         for _ in range(100):
             socket.create_connection(("127.0.0.1", d.port), timeout=5).close()
         assert wait_for(lambda: d.guards.requests.failed == 300, 10.0)
-        err = capfd.readouterr().err
+        err = ""
+
+        def logged() -> bool:   # the line is written just after the count
+            nonlocal err
+            err += capfd.readouterr().err
+            return len(err.strip().splitlines()) >= 23
+
+        wait_for(logged, 5.0)
     lines = err.strip().splitlines()
     assert "Traceback" not in err
     assert len(lines) == 20 + 3, err[-2000:]   # the first 20, then the 100th, 200th, 300th
