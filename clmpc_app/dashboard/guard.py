@@ -1,8 +1,10 @@
 """What the dashboard accepts from the network: who may connect, and which widget values.
 
-Two checks sit in front of viser 1.1.1, which has neither (docs/dashboard-security.md),
-and a third behind its frame decoder (:mod:`.frames`: a malformed message closes its
-connection with one log line):
+Two checks sit in front of viser 1.1.1, which has neither (docs/dashboard-security.md).
+:func:`start_server` also installs the connection guards (:class:`ServerGuards`): the
+allow-list of message types and the frame limits (:mod:`.inbound`), the security headers
+(:mod:`.headers`), one log line per failed request (:mod:`.wslog`) and the frame decoder's
+guard (:mod:`.frames`: a malformed message closes its connection with one log line).
 
 - :class:`OriginPolicy`, applied to every HTTP request and websocket handshake before viser
   sees it: a browser's request carries the ``Origin`` of the page that makes it, and only
@@ -10,7 +12,9 @@ connection with one log line):
   user visits could otherwise open ``ws://127.0.0.1:8080`` from the user's browser and get
   the whole state and the controls. The ``Host`` header is checked too (a DNS-rebinding page
   sends its own host name). A refused request gets ``403`` before any state is sent, and is
-  logged on stderr.
+  logged on stderr. The ``Host`` must be a host and an optional port, nothing else, and a
+  repeated ``Host`` (or ``Upgrade``, ``Accept-Encoding``) header gets ``400``, a repeated
+  ``Origin`` ``403``.
 - :class:`UpdateGuard`, applied to every ``GuiUpdateMessage`` a client sends, before viser
   casts and stores the value: only ``value`` may be set, with the type the widget holds
   (a float slider takes a finite number, an int one an integral number, a checkbox a

@@ -120,3 +120,4 @@ def test_the_dashboard_runs_under_its_policy_with_no_violation() -> None:
         assert wait_for(lambda: not runner.snapshot().playing, 10.0)  # it steers
         page.wait_for_timeout(1500)
         assert problems == []
+        assert dash.guards.messages.refused == 0   # the page sends only allowed messages
