@@ -329,7 +329,8 @@ def test_a_clients_share_url_request_opens_no_tunnel(
 
     def handled() -> bool:
         err.append(capsys.readouterr().err)
-        return bool(tunnels) or "refused a share-URL request" in "".join(err)
+        # refused by the message allow-list before viser sees it (dashboard/inbound.py)
+        return bool(tunnels) or "refused a ShareUrlRequest message" in "".join(err)
 
     assert wait_for(handled, 5.0), "the share request was never handled"
     assert tunnels == [], "viser tried to open a public share tunnel"
