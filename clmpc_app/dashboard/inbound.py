@@ -40,7 +40,7 @@ from viser import _messages
 #: The message types the dashboard's page sends (every other type is refused).
 ALLOWED = frozenset({"GuiUpdateMessage", "ViewerCameraMessage"})
 #: Longest frame read (bytes): a text box's longest value (``guard.MAX_TEXT`` = 100 000
-#: characters of up to 4 UTF-8 bytes each, measured 400 079 bytes as the page sends it) and
+#: characters of up to 4 UTF-8 bytes each, measured 400 086 bytes as the page sends it) and
 #: the message around it, rounded up. A longer frame closes its connection with 1009.
 MAX_FRAME = 512 * 1024
 #: Frames a connection may have received and not yet handed to viser.
