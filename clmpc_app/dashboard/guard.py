@@ -46,6 +46,7 @@ from urllib.parse import urlsplit
 import viser
 from viser import _messages
 
+from ..core.text import shorten
 from .frames import MalformedFrames, closing_on_malformed
 from .headers import add_security_headers
 from .inbound import MAX_FRAME, MAX_QUEUE, CheckedConnection, RefusedMessages, known_types
@@ -63,8 +64,7 @@ _MAX_LOGGED = 64
 
 def _shorten(value: Any, limit: int = 120) -> str:
     """``repr(value)`` cut to ``limit`` characters with "…" (for messages and the log)."""
-    shown = repr(value)
-    return shown if len(shown) <= limit else shown[:limit - 1] + "…"
+    return shorten(repr(value), limit)
 
 
 def _netloc(host: str, port: int) -> str:

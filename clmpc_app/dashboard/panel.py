@@ -74,9 +74,6 @@ class Panel:
                                         record_dir, recorder_factory)
         with gui.add_folder("Events"):
             self.event_log = EventLog(gui, self.messages)
-        #: ``messages.show``, for :func:`~clmpc_app.dashboard.sweep_browser.attach`, which
-        #: still asks the panel for it.
-        self.show_message = self.messages.show
 
     def update(self, snap: Snapshot) -> None:
         """Refresh the status line, mode badge, learning summary, info line, the "modified"

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.params import ParamError, Params
+from ..core.text import show
 from ..sweep.expand import params_of, run_spec
 from ..sweep.spec import SweepError, from_normalized
 from ..sweep.store import LEAD, read_results
@@ -42,13 +43,7 @@ def _number(value: Any) -> float | None:
 
 
 def _show(value: Any) -> str:
-    if value is None:
-        return "—"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    if isinstance(value, list):
-        return "[" + ", ".join(_show(v) for v in value) + "]"
-    return str(value)
+    return show(value, digits=4)
 
 
 class SweepCatalog:
@@ -200,4 +195,4 @@ def attach(dashboard: Any, sweep: SweepCatalog | Path | str) -> SweepBrowser:
     catalog = sweep if isinstance(sweep, SweepCatalog) else SweepCatalog(sweep)
     return SweepBrowser(dashboard.server.gui, catalog,
                         lambda p, why: dashboard.runner.load(p, reason=why, source="sweep"),
-                        dashboard.panel.show_message)
+                        dashboard.panel.messages.show)
