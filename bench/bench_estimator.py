@@ -1,36 +1,45 @@
 """Benchmark 6: the derivative estimators under measurement noise (docs/estimators.md).
 
-Usage: ``python bench/bench_estimator.py [--seeds N] [--only-targets]``
+Usage: ``python bench/bench_estimator.py [--seeds N] [--jobs J] [--only-targets]``
 
 For noise levels 0, 1, 2 and 4 times the ``noisy`` preset's (σ_φ = 0.05°, σ_p = 0.2 deg/s) and
 each estimator (``adaptive.derivative`` with its settings), the paper preset is run closed loop
-with noise seeds 0 … N−1 and reports, as the median over the seeds:
+with noise seeds 0 … N−1 (N = 12 by default) and reports, as the median and, in brackets, the
+range (min–max) over the seeds:
 
 - ``Δ̂ err stored``: RMS of Δ̂_j − Δ(x_j) over the points the history stack stored (the data
   the adaptive law learns from), rad/s²; ``Δ̂ err all``: the same over every estimated sample;
 - ``floor``: the switch residual's floor, the median window RMS of Wᵀφ(x̂_j) − Δ̂_j over the
   MPC-eligible samples (window full, excitation gate passed, stack at full rank), rad/s²;
   ``floor ≥30 s``: the median window RMS over t ≥ 30 s (the issue's target figure);
-- ``switch``: the first switch to MPC (median of the seeds that switched, and how many did);
+- ``switch``: the first switch to MPC (median and range over the seeds that switched, and how
+  many did);
 - ``‖W − W*‖``: at the end of the run.
 
-The row "kalman, σ = the sensor's" is the Kalman smoother told the true noise
-(``adaptive.kalman_sigma_phi``/``_p`` = ``plant.noise``), as a user would set it from the
-sensors' specifications.
+The noise-free runs draw nothing: one run each. The row "kalman, σ = the sensor's" is the
+Kalman smoother told the true noise (``adaptive.kalman_sigma_phi``/``_p`` = ``plant.noise``),
+as a user would set it from the sensors' specifications.
 
-Then the targets: at 2× noise (the paper preset's own seed 0) the default estimator's floor over
-t ≥ 30 s ≤ 0.04 rad/s² and its Δ̂ errors at least 2× below the cubic Savitzky–Golay smoother's;
-the ``noisy`` preset switches with ε_tol = 0.03 and holds the roll-rate bound; the noise-free
-paper run reaches full rank at about 6 s and switches in 20–35 s.
+Then the targets, each figure that depends on the noise draw again as median (range) over the
+same seeds: at σ = 0.1°, 0.5 deg/s the default estimator's floor over t ≥ 30 s ≤ 0.04 rad/s²
+(judged on the median; seed 0 is the paper preset's own) and its Δ̂ errors at least 2× below
+the cubic Savitzky–Golay smoother's (the per-seed ratio's median); the ``noisy`` preset
+switches with ε_tol = 0.03 and holds the roll-rate bound (its own seed 7, and on every one of
+the seeds); the noise-free paper run reaches full rank at about 6 s and switches in 20–35 s.
+
+The runs are independent and go to ``--jobs`` worker processes (default: the machine's cores).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import sys
 import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -110,15 +119,49 @@ def _rms(x: list[float]) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if x else math.nan
 
 
-def _median(values: list[float | None]) -> float | None:
+def spread(values: Sequence[float | None]) -> tuple[float, float, float, int] | None:
+    """(median, min, max, count) of the finite values, or None if there are none."""
     vals = [v for v in values if v is not None and math.isfinite(v)]
-    return statistics.median(vals) if vals else None
+    if not vals:
+        return None
+    return statistics.median(vals), min(vals), max(vals), len(vals)
 
 
-def table(seeds: int) -> dict[tuple[str, int], list[dict[str, float | None]]]:
+def fmt_spread(values: Sequence[float | None], digits: int = 3) -> str:
+    """``median (min–max)`` over the seeds; one value alone (or all equal) as itself."""
+    s = spread(values)
+    if s is None:
+        return "—"
+    med, lo, hi, _ = s
+    if f"{lo:.{digits}f}" == f"{hi:.{digits}f}":
+        return f"{med:.{digits}f}"
+    return f"{med:.{digits}f} ({lo:.{digits}f}–{hi:.{digits}f})"
+
+
+def fmt_switch(values: Sequence[float | None]) -> str:
+    """The first switch over the seeds that switched, and how many did."""
+    sw = [v for v in values if v is not None]
+    if not sw:
+        return f"— (0/{len(values)})"
+    if len(sw) == 1 or min(sw) == max(sw):
+        return f"{statistics.median(sw):.1f} ({len(sw)}/{len(values)})"
+    return (f"{statistics.median(sw):.1f} ({min(sw):.1f}–{max(sw):.1f}; "
+            f"{len(sw)}/{len(values)})")
+
+
+def measure_all(params: Sequence[Params], jobs: int) -> list[dict[str, float | None]]:
+    """:func:`measure` of every run, in ``jobs`` processes (in order)."""
+    if jobs <= 1 or len(params) <= 1:
+        return [measure(p) for p in params]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(measure, params, chunksize=1))
+
+
+def table(seeds: int, jobs: int) -> dict[tuple[str, int], list[dict[str, float | None]]]:
     base = presets.load("paper")
     noisy = presets.load("noisy")["plant.noise"]
-    out = {}
+    cells: list[tuple[str, int]] = []
+    runs: list[Params] = []
     for level in LEVELS:
         noise = (noisy[0] * level, noisy[1] * level)
         for name, over in ESTIMATORS.items():
@@ -127,21 +170,19 @@ def table(seeds: int) -> dict[tuple[str, int], list[dict[str, float | None]]]:
                     continue
                 over = {**over, "adaptive.kalman_sigma_phi": noise[0],
                         "adaptive.kalman_sigma_p": noise[1]}
-            runs = []
-            for seed in range(seeds if level else 1):
-                runs.append(measure(base.replace({**over, "plant.noise": noise,
-                                                  "sim.seed": seed})))
-            out[(name, level)] = runs
+            for seed in range(seeds if level else 1):  # noise-free: nothing is drawn
+                cells.append((name, level))
+                runs.append(base.replace({**over, "plant.noise": noise, "sim.seed": seed}))
+    out: dict[tuple[str, int], list[dict[str, float | None]]] = {}
+    for cell, result in zip(cells, measure_all(runs, jobs), strict=True):
+        out.setdefault(cell, []).append(result)
     return out
-
-
-def _fmt(x: float | None, digits: int = 3) -> str:
-    return "—" if x is None else f"{x:.{digits}f}"
 
 
 def print_table(results, seeds: int, default: str) -> None:
     noisy = presets.load("noisy")["plant.noise"]
-    print(f"paper preset, closed loop; median over seeds 0…{seeds - 1} (noise-free: one run)")
+    print(f"paper preset, closed loop; median (min–max) over noise seeds 0–{seeds - 1} "
+          "(noise-free: one run)")
     print("| noise σ_φ, σ_p | estimator | Δ̂ err stored | Δ̂ err all | floor | floor ≥30 s "
           "| switch [s] | ‖W − W*‖ end |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -150,16 +191,13 @@ def print_table(results, seeds: int, default: str) -> None:
             if (name, level) not in results:
                 continue
             runs = results[(name, level)]
-            sw = [r["switch"] for r in runs if r["switch"] is not None]
-            switch = f"{statistics.median(sw):.1f} ({len(sw)}/{len(runs)})" if sw else \
-                f"— (0/{len(runs)})"
             label = f"**{name}**" if name == default else name
             noise = f"{level}×: {noisy[0] * level:g}°, {noisy[1] * level:g}°/s"
-            print(f"| {noise} | {label} | {_fmt(_median([r['err_stored'] for r in runs]))} "
-                  f"| {_fmt(_median([r['err_all'] for r in runs]))} "
-                  f"| {_fmt(_median([r['floor'] for r in runs]))} "
-                  f"| {_fmt(_median([r['floor30'] for r in runs]))} | {switch} "
-                  f"| {_fmt(_median([r['w_err'] for r in runs]), 2)} |")
+            cols = [fmt_spread([r[k] for r in runs]) for k in
+                    ("err_stored", "err_all", "floor", "floor30")]
+            print(f"| {noise} | {label} | {' | '.join(cols)} "
+                  f"| {fmt_switch([r['switch'] for r in runs])} "
+                  f"| {fmt_spread([r['w_err'] for r in runs], 2)} |")
 
 
 def default_name() -> str:
@@ -170,52 +208,101 @@ def default_name() -> str:
     return Params()["adaptive.derivative"]
 
 
-def targets() -> list[tuple[str, bool, str]]:
-    """(what, met, figures) for each target of the issue."""
+def targets(seeds: int, jobs: int) -> list[tuple[str, bool, str]]:
+    """(what, met, figures) for each target of the issue; figures that depend on the noise
+    draw are given as median (min–max) over noise seeds 0 … seeds−1."""
     checks = []
+    over = f"over seeds 0–{seeds - 1}"
     paper = presets.load("paper")
     two_x = {"plant.noise": (0.1, 0.5)}   # the issue's "twice the noisy preset"
-    now = measure(paper.replace(two_x))
-    old = measure(paper.replace({**two_x, **ESTIMATORS["smoother (cubic SG, ±10)"]}))
-    checks.append(("σ = (0.1°, 0.5°/s): default estimator's floor over t ≥ 30 s ≤ 0.04 rad/s²",
-                   now["floor30"] <= 0.04,
-                   f"{now['floor30']:.4f} (cubic SG smoother: {old['floor30']:.4f})"))
-    for key, what in (("err_stored", "stored points"), ("err_all", "all samples")):
-        ratio = old[key] / now[key]
-        checks.append((f"σ = (0.1°, 0.5°/s): Δ̂ error at {what} ≥ 2× below the cubic SG smoother",
-                       ratio >= 2.0, f"{now[key]:.4f} vs {old[key]:.4f} ({ratio:.1f}×)"))
+    old_est = ESTIMATORS["smoother (cubic SG, ±10)"]
+    runs = [paper.replace({**two_x, "sim.seed": s}) for s in range(seeds)]
+    runs += [paper.replace({**two_x, **old_est, "sim.seed": s}) for s in range(seeds)]
     noisy = presets.load("noisy")
-    m = metrics.compute(run(noisy))
-    sw = m["switch_times"]
-    checks.append(("noisy preset switches with eps_tol = 0.03",
-                   bool(sw) and noisy["switch.eps_tol"] == 0.03,
-                   f"eps_tol {noisy['switch.eps_tol']:g}, switch at {sw}"))
-    checks.append(("noisy preset holds the roll-rate bound",
-                   m["p_excess_max"] <= 0.5,
-                   f"max |p| {m['max_abs_p']:.1f} deg/s, p_max {noisy['limits.p_max']:g}"))
+    noisy_runs = [noisy, *(noisy.replace({"sim.seed": s}) for s in range(seeds))]
+    measured = measure_all(runs, jobs)
+    now, old = measured[:seeds], measured[seeds:]
+    floor = [r["floor30"] for r in now]
+    med = spread(floor)
+    below = sum(1 for f in floor if f is not None and f <= 0.04)
+    checks.append((f"σ = (0.1°, 0.5°/s): default estimator's floor over t ≥ 30 s ≤ 0.04 rad/s² "
+                   f"(median {over})",
+                   med is not None and med[0] <= 0.04,
+                   f"median {fmt_spread(floor, 4)} {over}, ≤ 0.04 on {below}/{seeds} seeds, "
+                   f"seed 0 (the paper preset's) {_one(floor[0])}; cubic SG smoother "
+                   f"{fmt_spread([r['floor30'] for r in old], 4)}"))
+    for key, what in (("err_stored", "stored points"), ("err_all", "all samples")):
+        ratio = [o[key] / n[key] for o, n in zip(old, now, strict=True)
+                 if n[key] and o[key] is not None]
+        rmed = spread(ratio)
+        checks.append((f"σ = (0.1°, 0.5°/s): Δ̂ error at {what} ≥ 2× below the cubic SG smoother "
+                       f"(median ratio {over})",
+                       rmed is not None and rmed[0] >= 2.0,
+                       f"{fmt_spread([r[key] for r in now], 4)} vs "
+                       f"{fmt_spread([r[key] for r in old], 4)}; ratio "
+                       f"{fmt_spread(ratio, 1)}×, ≥ 2× on "
+                       f"{sum(1 for r in ratio if r >= 2.0)}/{len(ratio)} seeds"))
+    ms = _metrics_all(noisy_runs, jobs)
+    own, drawn = ms[0], ms[1:]
+    first = [m["switch_times"][0] if m["switch_times"] else None for m in drawn]
+    switched = sum(1 for f in first if f is not None)
+    checks.append((f"noisy preset switches with eps_tol = 0.03 (its seed {noisy['sim.seed']} "
+                   f"and every seed 0–{seeds - 1})",
+                   bool(own["switch_times"]) and switched == seeds
+                   and noisy["switch.eps_tol"] == 0.03,
+                   f"eps_tol {noisy['switch.eps_tol']:g}; seed {noisy['sim.seed']}: switch at "
+                   f"{own['switch_times']}; {over}: {switched}/{seeds} switched, first switch "
+                   f"{fmt_spread(first, 2)} s"))
+    excess = [m["p_excess_max"] for m in drawn]
+    checks.append((f"noisy preset holds the roll-rate bound (excess ≤ 0.5 deg/s; its seed and "
+                   f"every seed 0–{seeds - 1})",
+                   own["p_excess_max"] <= 0.5 and all(e <= 0.5 for e in excess),
+                   f"seed {noisy['sim.seed']}: max |p| {own['max_abs_p']:.1f} deg/s; {over}: max "
+                   f"|p| {fmt_spread([m['max_abs_p'] for m in drawn], 1)} deg/s, excess "
+                   f"{fmt_spread(excess, 2)} deg/s; p_max {noisy['limits.p_max']:g}"))
     m = metrics.compute(run(paper))
     sw = m["switch_times"]
-    checks.append(("noise-free paper: full rank about 6 s, switch in 20–35 s",
+    checks.append(("noise-free paper (nothing drawn): full rank about 6 s, switch in 20–35 s",
                    m["t_full_rank"] is not None and 4.0 <= m["t_full_rank"] <= 9.0
                    and len(sw) >= 1 and 20.0 <= sw[0] <= 35.0,
                    f"full rank {m['t_full_rank']} s, switch {sw}"))
     return checks
 
 
+def _one(x: float | None) -> str:
+    return "—" if x is None else f"{x:.4f}"
+
+
+def _metrics(params: Params) -> dict:
+    return metrics.compute(run(params))
+
+
+def _metrics_all(params: Sequence[Params], jobs: int) -> list[dict]:
+    if jobs <= 1:
+        return [_metrics(p) for p in params]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(_metrics, params, chunksize=1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=3, help="noise seeds per cell (default 3)")
+    ap.add_argument("--seeds", type=int, default=12,
+                    help="noise seeds 0 … N−1 per noisy cell and target (default 12)")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                    help="worker processes (default: the machine's cores)")
     ap.add_argument("--only-targets", action="store_true")
     args = ap.parse_args()
+    seeds, jobs = max(1, args.seeds), max(1, args.jobs)
     t0 = time.perf_counter()
     default = default_name()
     if not args.only_targets:
-        print_table(table(max(1, args.seeds)), max(1, args.seeds), default)
+        print_table(table(seeds, jobs), seeds, default)
         print()
-    print(f"targets (default estimator: {default}):")
-    for what, met, figures in targets():
+    print(f"targets (default estimator: {default}; median (min–max) over noise seeds "
+          f"0–{seeds - 1}):")
+    for what, met, figures in targets(seeds, jobs):
         print(f"  [{'met' if met else 'MISSED'}] {what}: {figures}")
-    print(f"\n({time.perf_counter() - t0:.0f} s)")
+    print(f"\n({time.perf_counter() - t0:.0f} s, {jobs} processes)")
 
 
 if __name__ == "__main__":
