@@ -230,7 +230,8 @@ def targets(seeds: int, jobs: int) -> list[tuple[str, bool, str]]:
                    med is not None and med[0] <= 0.04,
                    f"median {fmt_spread(floor, 4)} {over}, ≤ 0.04 on {below}/{seeds} seeds, "
                    f"seed 0 (the paper preset's) {_one(floor[0])}; cubic SG smoother "
-                   f"{fmt_spread([r['floor30'] for r in old], 4)}"))
+                   f"{fmt_spread([r['floor30'] for r in old], 4)}; first switch [s] "
+                   f"{fmt_switch([r['switch'] for r in now])}"))
     for key, what in (("err_stored", "stored points"), ("err_all", "all samples")):
         ratio = [o[key] / n[key] for o, n in zip(old, now, strict=True)
                  if n[key] and o[key] is not None]
