@@ -58,7 +58,7 @@ import sys
 def pins(path):
     out = {}
     for line in open(path):
-        m = re.match(r"^([A-Za-z0-9_.-]+)==([^ \\;]+)", line)
+        m = re.match(r"^([A-Za-z0-9_.-]+)==([^\s\\;]+)", line)
         if m:
             out[re.sub(r"[-_.]+", "-", m.group(1)).lower()] = m.group(2)
     return out
@@ -96,7 +96,8 @@ except (OSError, ET.ParseError):
 suites = [root] if root.tag == "testsuite" else list(root)
 get = lambda k: sum(int(s.get(k, 0)) for s in suites)  # noqa: E731
 total, fail, err, skip = get("tests"), get("failures"), get("errors"), get("skipped")
-print(f"{total - fail - err - skip} passed, {fail} failed, {err} errors, {skip} skipped")
+print(f"{total - fail - err - skip} passed, {fail} failed, {err} errors, "
+      f"{skip} skipped or xfailed")
 EOF
 )
 if [ "$RC" -eq 0 ]; then VERDICT=PASS; else VERDICT="FAIL (pytest exit $RC)"; fi
