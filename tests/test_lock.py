@@ -60,10 +60,16 @@ def test_every_pin_has_hashes_and_the_project_is_not_locked():
     assert not re.search(r"^(-e|\.|file:)", text, re.M)
 
 
-def test_the_readme_test_command_installs_through_the_lock():
-    from test_docs import readme_commands
+def readme_test_command() -> str:
+    """The README's test command (the second command of its set-up section, as
+    tests/test_docs.py reads it and .ci/run runs it)."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Set-up: two commands", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```bash\n(.+?)\n```", section)[1]
 
-    command = readme_commands()[1]
+
+def test_the_readme_test_command_installs_through_the_lock():
+    command = readme_test_command()
     assert "--require-hashes -r requirements/ci.txt" in command
     assert "--no-deps" in command  # the project itself: its dependencies come from the lock
     assert command.index("requirements/ci.txt") < command.index("pytest")
