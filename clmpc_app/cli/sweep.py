@@ -14,14 +14,16 @@ from typing import Any
 
 from ..core.params import Params
 from ..sweep import spec, summary
-from ..sweep.backends import DaskBackend, LocalBackend
+from ..sweep.backends import CONNECT_TIMEOUT, DaskBackend, LocalBackend, connection_args
 from ..sweep.engine import run_sweep
 from ..sweep.expand import params_of, run_spec
-from ..sweep.spec import SweepError, from_normalized
-from ..sweep.store import RESULTS, read_manifest
+from ..sweep.spec import SweepError
+from ..sweep.store import RESULTS, read_manifest, sweep_of
 from .args import add_quiet
 
 MAX_WORKERS = 1024
+#: Longest --connect-timeout, s.
+MAX_CONNECT_TIMEOUT = 3600.0
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -39,6 +41,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="local worker processes (default: the number of cores)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on a Dask cluster, e.g. tcp://127.0.0.1:8786")
+    p.add_argument("--connect-timeout", type=float, metavar="SECONDS", default=CONNECT_TIMEOUT,
+                   help=f"with --scheduler: seconds to reach the scheduler and hear it answer, "
+                        f"and again for a worker to join (default {CONNECT_TIMEOUT:g})")
     p.add_argument("--batch-size", type=int, metavar="N",
                    help="runs per task (default: about eight tasks per worker, at most 20)")
     add_quiet(p, "no progress bar and no summary text")
@@ -77,9 +82,11 @@ def _check_options(args: argparse.Namespace) -> None:
                          "workers run the sweep)")
     if args.batch_size is not None and not 1 <= args.batch_size <= 1000:
         raise SweepError(f"--batch-size {args.batch_size}: allowed 1 … 1000")
-    if args.scheduler is not None and "://" not in args.scheduler:
-        raise SweepError(f"--scheduler {args.scheduler!r}: expected an address like "
-                         "tcp://HOST:8786")
+    if not 0 < args.connect_timeout <= MAX_CONNECT_TIMEOUT:  # NaN fails too
+        raise SweepError(f"--connect-timeout {args.connect_timeout:g}: allowed more than 0 … "
+                         f"{MAX_CONNECT_TIMEOUT:g} s")
+    if args.scheduler is not None:
+        connection_args(args.scheduler)  # the scheme, certificates for tls://
 
 
 def sweep_main(args: argparse.Namespace) -> int:
@@ -90,7 +97,8 @@ def sweep_main(args: argparse.Namespace) -> int:
 
     def backend(start: dict[str, Any]) -> Any:
         if args.scheduler:
-            return DaskBackend(args.scheduler, start, warn=lambda m: _stderr(f"warning: {m}"))
+            return DaskBackend(args.scheduler, start, timeout=args.connect_timeout,
+                               warn=lambda m: _stderr(f"warning: {m}"))
         return LocalBackend(workers, start)
 
     outcome = run_sweep(sweep, out, backend,
@@ -99,6 +107,10 @@ def sweep_main(args: argparse.Namespace) -> int:
                         note=None if args.quiet else _stderr)
     if outcome.interrupted:
         done = outcome.already_done + outcome.ran
+        if not out.exists():
+            _stderr(f"interrupted by {outcome.interrupted} before any run finished; nothing "
+                    "was written")
+            return 130
         _stderr(f"interrupted by {outcome.interrupted}: {done} of {outcome.total} runs are in "
                 f"{out}; run the same command again to resume")
         return 130
@@ -121,8 +133,5 @@ def params_from_sweep(ref: str) -> Params:
     if not sep or not folder or not run.strip().isdigit():
         raise SweepError(f"--from-sweep {ref!r}: expected DIR:RUN, e.g. sweeps/eps_tol_gamma:3")
     manifest = read_manifest(Path(folder))
-    sweep = from_normalized(manifest["normalized"], manifest["name"], folder)
-    if sweep.digest() != manifest["hash"]:
-        raise SweepError(f"--from-sweep {folder}: the stored sweep does not reproduce its hash "
-                         "(written by another clmpc version?)")
+    sweep = sweep_of(manifest, folder)
     return params_of(sweep, run_spec(sweep, int(run)))

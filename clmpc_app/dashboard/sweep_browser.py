@@ -21,8 +21,8 @@ from typing import Any
 
 from ..core.params import ParamError, Params
 from ..sweep.expand import params_of, run_spec
-from ..sweep.spec import SweepError, from_normalized
-from ..sweep.store import LEAD, read_results
+from ..sweep.spec import SweepError
+from ..sweep.store import LEAD, read_results, sweep_of
 
 #: Runs listed in the table and the dropdown.
 SHOWN = 20
@@ -56,7 +56,8 @@ class SweepCatalog:
     Raises
     ------
     SweepError
-        If ``folder`` is not a sweep folder or its manifest cannot rebuild the sweep.
+        If ``folder`` is not a sweep folder, or its manifest, a part file or
+        ``results.parquet`` is damaged (``store.read_results``).
     """
 
     def __init__(self, folder: Path | str) -> None:
@@ -66,8 +67,7 @@ class SweepCatalog:
         for row in self.rows:
             times = row.get("switch_times")
             row[T_SWITCH] = times[0] if times else None
-        self.sweep = from_normalized(self.manifest["normalized"], self.manifest["name"],
-                                     str(self.folder))
+        self.sweep = sweep_of(self.manifest, self.folder)
         self.swept: tuple[str, ...] = tuple(self.manifest["swept"])
         self.sort_keys = self._sort_keys(table.column_names)
 

@@ -12,10 +12,17 @@ ended the task) and :meth:`close`. Retrying what a dead worker lost is the engin
 - :class:`DaskBackend`: a ``distributed.Client`` connected to a scheduler. Dask itself moves a
   dead worker's tasks elsewhere; a task that killed workers too often comes back as
   ``KilledWorker``, reported here as an attributed :class:`WorkerLost`.
+
+Before a ``Client`` is made, :func:`check_address` refuses what cannot be a scheduler's
+address (an unknown scheme, ``inproc://``, ``tls://`` without certificates) and
+:func:`probe_scheduler` asks the address who it is, with a hard deadline: ``distributed``'s
+own handshake waits without one, so an HTTP server (or anything else that accepts the
+connection and never answers) would hold the client for ever.
 """
 
 from __future__ import annotations
 
+import asyncio
 import concurrent.futures as cf
 import multiprocessing
 import os
@@ -28,6 +35,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .. import __version__
+from ..core.text import shorten
 from . import worker
 from .spec import SweepError
 
@@ -170,22 +178,130 @@ def _terminate(pool: cf.ProcessPoolExecutor) -> None:
         p.join(timeout=5)
 
 
+#: The schemes a Dask scheduler in another process listens on (``distributed.comm``).
+SCHEMES = ("tcp", "tls", "ws", "wss")
+#: Seconds to reach the scheduler and hear it answer as one (``--connect-timeout``).
+CONNECT_TIMEOUT = 10.0
+
+
+def _where(address: str) -> str:
+    return f"--scheduler {shorten(address, 100, middle=True)}"
+
+
+def check_address(address: str) -> str:
+    """The scheme of a scheduler address, lower case.
+
+    Raises
+    ------
+    SweepError
+        If ``address`` cannot be a Dask scheduler's: no ``SCHEME://``, a scheme that is not
+        one of :data:`SCHEMES` (``http://``, ``inproc://``, ``ucx://`` ...), no host.
+    """
+    scheme, sep, rest = address.partition("://")
+    where = _where(address)
+    if not sep:
+        raise SweepError(f"{where}: expected an address like tcp://HOST:8786")
+    scheme = scheme.lower()
+    if scheme == "inproc":
+        raise SweepError(f"{where}: an inproc:// scheduler lives inside one Python process "
+                         "and cannot be reached from clmpc; use its tcp:// address")
+    if scheme not in SCHEMES:
+        raise SweepError(f"{where}: unknown scheme {shorten(scheme, 20)!r}; a Dask scheduler "
+                         f"listens on {', '.join(s + '://' for s in SCHEMES)} "
+                         "(e.g. tcp://HOST:8786)")
+    if not rest or rest.startswith((":", "/")):
+        raise SweepError(f"{where}: no host; expected e.g. {scheme}://HOST:8786")
+    return scheme
+
+
+def connection_args(address: str) -> dict[str, Any]:
+    """What ``distributed`` connects with (its ``Security`` from the Dask configuration).
+
+    Raises
+    ------
+    SweepError
+        ``tls://`` without the client's certificates, or certificates that cannot be loaded.
+    """
+    scheme = check_address(address)
+    from distributed.security import Security
+
+    try:
+        args = Security().get_connection_args("client")
+    except Exception as exc:  # missing or unreadable files, a bad key: OSError, SSLError
+        raise SweepError(f"{_where(address)}: cannot load the TLS certificates of the Dask "
+                         f"configuration ({type(exc).__name__}: {shorten(str(exc), 120)})"
+                         ) from None
+    if scheme == "tls" and args.get("ssl_context") is None:
+        raise SweepError(f"{_where(address)}: tls:// needs the client's certificates; set "
+                         "distributed.comm.tls.ca-file, .client.cert and .client.key in the "
+                         "Dask configuration (e.g. DASK_DISTRIBUTED__COMM__TLS__CA_FILE, "
+                         "..._CLIENT__CERT, ..._CLIENT__KEY)")
+    return dict(args)
+
+
+async def _identity(address: str, args: Mapping[str, Any], timeout: float) -> Any:
+    from distributed.comm import connect
+
+    comm = await connect(address, timeout=timeout, **args)
+    try:
+        await comm.write({"op": "identity", "reply": True})
+        return await comm.read()
+    finally:
+        comm.abort()
+
+
+def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT) -> dict[str, Any]:
+    """Ask ``address`` who it is, within ``timeout`` seconds in all (a private event loop on
+    this thread, so that SIGINT / SIGTERM handlers that raise interrupt it at once).
+
+    Raises
+    ------
+    SweepError
+        Nothing answers, the answer is not a Dask scheduler's, or none came in time.
+    """
+    args = connection_args(address)
+    where = _where(address)
+    loop = asyncio.new_event_loop()
+    try:
+        reply = loop.run_until_complete(asyncio.wait_for(_identity(address, args, timeout),
+                                                         timeout))
+    except TimeoutError:
+        raise SweepError(f"{where}: no Dask scheduler answered within {timeout:g} s "
+                         "(--connect-timeout); is it a Dask scheduler's address?") from None
+    except Exception as exc:  # refused, reset, unknown host, a TLS failure, garbage
+        raise SweepError(f"{where}: cannot connect to a Dask scheduler "
+                         f"({type(exc).__name__}: {shorten(str(exc), 140)})") from None
+    finally:
+        for task in asyncio.all_tasks(loop):
+            task.cancel()
+        loop.run_until_complete(asyncio.sleep(0))
+        loop.close()  # the resolver's threads are not waited for
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        raise SweepError(f"{where}: answered, but is not a Dask scheduler")
+    return reply
+
+
 class DaskBackend:
-    """Batches on a Dask cluster, through ``distributed.Client(address)``."""
+    """Batches on a Dask cluster, through ``distributed.Client(address)``.
+
+    ``timeout``: seconds to connect (:func:`probe_scheduler`), and again for a worker to
+    join and answer.
+    """
 
     def __init__(self, address: str, start: Mapping[str, Any],
-                 fn: BatchFn = worker.run_batch, timeout: float = 10.0,
+                 fn: BatchFn = worker.run_batch, timeout: float = CONNECT_TIMEOUT,
                  warn: Callable[[str], None] | None = None) -> None:
         try:
             import distributed
         except ImportError as exc:  # pragma: no cover - a dependency of clmpc
             raise SweepError(f"--scheduler needs dask[distributed]: {exc}") from None
         self.address = address
+        probe_scheduler(address, timeout)
         try:
             self.client = distributed.Client(address, timeout=timeout, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise SweepError(f"--scheduler {address}: cannot connect to a Dask scheduler "
-                             f"({type(exc).__name__}: {exc})") from None
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            raise SweepError(f"{_where(address)}: cannot connect to a Dask scheduler "
+                             f"({type(exc).__name__}: {shorten(str(exc), 140)})") from None
         self._start = dict(start)
         self._fn = fn
         self._futures: dict[Any, Batch] = {}

@@ -49,10 +49,16 @@ class BackendError(SweepError):
 
 
 class StopFlag(SignalCatcher):
-    """SIGINT / SIGTERM while a sweep runs: the first asks it to stop, a second interrupts."""
+    """SIGINT / SIGTERM while a sweep runs: the first asks it to stop, a second interrupts.
+
+    While ``at_once`` is set (connecting to a backend, which may wait on the network) the
+    first signal interrupts too.
+    """
+
+    at_once = False
 
     def handle(self, signum: int, first: bool) -> None:
-        if not first:
+        if self.at_once or not first:
             raise KeyboardInterrupt
 
     @property
@@ -191,7 +197,7 @@ def run_sweep(sweep: Sweep, out: Path, backend_factory: Callable[[dict[str, Any]
     runs = expand(sweep)  # every run validated before anything runs
     folder = SweepFolder.open(out, sweep)
     try:
-        done = folder.done_runs()
+        done = folder.done_runs(warn)  # a damaged part is moved aside: its runs run again
         todo = [r for r in runs if r.run not in done]
         result = SweepOutcome(folder.path, len(runs), len(done))
         if done and todo and note:
@@ -203,7 +209,7 @@ def run_sweep(sweep: Sweep, out: Path, backend_factory: Callable[[dict[str, Any]
             result.table = folder.write_results()
             result.complete = True
     finally:
-        folder.close()
+        folder.discard()  # a new folder that nothing was written to goes; else unlocked
     return result
 
 
@@ -223,7 +229,16 @@ def _run(sweep: Sweep, folder: SweepFolder, todo: list[RunSpec], result: SweepOu
         progress.update(row["status"] for row in rows)
 
     with StopFlag() as stop:
-        backend = backend_factory(sweep.start.as_dict())
+        stop.at_once = True  # a signal while connecting ends the sweep now
+        try:
+            backend = backend_factory(sweep.start.as_dict())
+        except KeyboardInterrupt:
+            if not stop.requested:
+                raise
+            result.interrupted = stop.reason
+            return
+        finally:
+            stop.at_once = False
         cancel = True
         try:
             if note:

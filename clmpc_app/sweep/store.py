@@ -20,18 +20,22 @@ import io
 import json
 import os
 import uuid
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from .. import __version__
 from ..core.params import SPEC_BY_KEY
+from ..core.text import shorten
 from ..support.atomic import write_bytes_atomic, write_text_atomic
-from .spec import FORMAT, Sweep, SweepError, jsonable
+from .spec import FORMAT, Sweep, SweepError, from_normalized, jsonable
 
 MANIFEST = "manifest.json"
 RESULTS = "results.parquet"
 PARTS = "parts"
+#: Where a resumed sweep moves the part files it cannot use (``parts/rejected/``).
+REJECTED = "rejected"
+LOCK = ".lock"
 META_KEY = b"clmpc.sweep"
 
 #: The columns every row has, before the swept keys and the metrics.
@@ -57,13 +61,130 @@ def manifest_of(sweep: Sweep) -> dict[str, Any]:
 
 
 def read_manifest(folder: Path) -> dict[str, Any]:
+    """The manifest of a sweep folder, checked: a damaged one is a :class:`SweepError` that
+    names the file, what is wrong and what to delete."""
     path = Path(folder) / MANIFEST
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        manifest = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise SweepError(f"{folder}: not a sweep folder (no {MANIFEST})") from None
     except (OSError, ValueError) as exc:
-        raise SweepError(f"{path}: cannot be read ({exc})") from None
+        raise SweepError(f"{path}: cannot be read ({_reason(exc)}); {_start_over(folder)}"
+                         ) from None
+    problem = _manifest_problem(manifest)
+    if problem:
+        raise SweepError(f"{path}: damaged manifest: {problem}; {_start_over(folder)}")
+    return manifest
+
+
+def _start_over(folder: Path | str) -> str:
+    return f"delete the folder {folder} (or choose another --out) and run the sweep again"
+
+
+def _reason(exc: BaseException) -> str:
+    """An exception as a short message (one line is made of it later)."""
+    return shorten(f"{type(exc).__name__}: {exc}", 160)
+
+
+def _manifest_problem(manifest: Any) -> str | None:
+    """What is wrong with a manifest read from disk (None: usable)."""
+    if not isinstance(manifest, dict):
+        return f"a JSON {type(manifest).__name__}, not an object"
+    for key in ("name", "hash", "runs", "swept", "normalized"):
+        if key not in manifest:
+            return f"missing key {key!r}"
+    runs = manifest["runs"]
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        return f"'runs' is {shorten(repr(runs), 40)}, not a whole number ≥ 1"
+    if not isinstance(manifest["name"], str) or not isinstance(manifest["hash"], str):
+        return "'name' and 'hash' must be strings"
+    swept = manifest["swept"]
+    if not isinstance(swept, list) or not all(isinstance(k, str) and k in SPEC_BY_KEY
+                                              for k in swept):
+        return "'swept' is not a list of parameter keys"
+    norm = manifest["normalized"]
+    if not isinstance(norm, dict):
+        return "'normalized' is not an object"
+    for key in ("base", "set", "grid", "random"):
+        if not isinstance(norm.get(key), dict):
+            return f"'normalized' has no {key!r} table"
+    return None
+
+
+def sweep_of(manifest: Mapping[str, Any], folder: Path | str) -> Sweep:
+    """The sweep a (checked) manifest holds, rebuilt and checked against its hash."""
+    try:
+        sweep = from_normalized(manifest["normalized"], manifest["name"], str(folder))
+    except SweepError:
+        raise
+    except Exception as exc:  # a damaged normalized sweep: KeyError, TypeError, ...
+        raise SweepError(f"{Path(folder) / MANIFEST}: damaged manifest: the stored sweep "
+                         f"cannot be rebuilt ({_reason(exc)}); {_start_over(folder)}"
+                         ) from None
+    if sweep.digest() != manifest["hash"]:
+        raise SweepError(f"{folder}: the stored sweep does not reproduce its hash (damaged, "
+                         "or written by another clmpc version?)")
+    return sweep
+
+
+class DamagedPart(SweepError):
+    """A part file that cannot be used; ``path`` and ``reason`` say which and why."""
+
+    def __init__(self, path: Path, reason: str) -> None:
+        super().__init__(f"{path}: damaged part file: {reason}; resuming the sweep (the same "
+                         f"clmpc sweep command) moves it to {PARTS}/{REJECTED}/ and runs its "
+                         "runs again, or delete it")
+        self.path = path
+        self.reason = reason
+
+
+def read_part(path: Path, n_runs: int, swept: Sequence[str] = ()) -> Any:
+    """A part file's table, checked: readable, with whole-number runs 0 … ``n_runs`` − 1, a
+    known status per row and every swept column.
+
+    Raises
+    ------
+    DamagedPart
+        Naming the file and what is wrong.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        # no reader threads: local workers are forked from this process afterwards
+        table = pq.read_table(path, use_threads=False)
+    except (OSError, pa.ArrowException) as exc:
+        raise DamagedPart(path, f"cannot be read ({_reason(exc)})") from None
+    problem = _rows_problem(table, n_runs, swept)
+    if problem:
+        raise DamagedPart(path, problem)
+    return table
+
+
+def _rows_problem(table: Any, n_runs: int, swept: Sequence[str]) -> str | None:
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    for name in (*LEAD[:2], *swept):
+        if name not in table.column_names:
+            return f"no {name!r} column"
+    run = table["run"]
+    if not pa.types.is_integer(run.type):
+        return f"its 'run' column holds {run.type} values, not whole numbers"
+    if run.null_count:
+        return "a row has no run number"
+    if len(run):
+        lo, hi = pc.min(run).as_py(), pc.max(run).as_py()
+        if lo < 0 or hi >= n_runs:
+            bad = lo if lo < 0 else hi
+            return f"holds run {bad}; the sweep's runs are 0 … {n_runs - 1}"
+    status = table["status"]
+    if not (pa.types.is_string(status.type) or pa.types.is_large_string(status.type)):
+        return f"its 'status' column holds {status.type} values, not text"
+    odd = sorted(set(status.to_pylist()) - set(STATUSES), key=str)
+    if odd:
+        return f"holds status {shorten(repr(odd[0]), 40)}; allowed: {', '.join(STATUSES)}"
+    return None
 
 
 def _changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
@@ -89,10 +210,15 @@ def _changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
 class SweepFolder:
     """An open sweep folder, locked for this process until :meth:`close`."""
 
-    def __init__(self, path: Path, manifest: Mapping[str, Any], lock: Any) -> None:
+    def __init__(self, path: Path, manifest: Mapping[str, Any], lock: Any,
+                 made: Sequence[Path] = ()) -> None:
         self.path = path
         self.manifest = dict(manifest)
         self._lock = lock
+        #: The folders this session created, deepest first (:meth:`discard` removes them).
+        self.made = list(made)
+        #: True when this session wrote the manifest (a new sweep folder).
+        self.new = False
 
     @property
     def parts(self) -> Path:
@@ -115,11 +241,16 @@ class SweepFolder:
         if path.is_dir() and not have.exists() and any(path.iterdir()):
             raise SweepError(f"--out {path}: the folder is not empty and holds no sweep "
                              f"({MANIFEST}); choose an empty or new folder")
+        made = [p for p in (path / PARTS, path, *path.parents) if not p.exists()]
         try:
             (path / PARTS).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise SweepError(f"--out {path}: cannot create the folder ({exc})") from None
-        lock = _lock(path)
+        try:
+            lock = _lock(path)
+        except BaseException:
+            _remove_folders(made)
+            raise
         try:
             if have.exists():
                 old = read_manifest(path)
@@ -133,12 +264,24 @@ class SweepFolder:
             else:
                 write_text_atomic(have, json.dumps(new, indent=1) + "\n")
                 manifest = new
-            folder = cls(path, manifest, lock)
+            folder = cls(path, manifest, lock, made)
+            folder.new = manifest is new
             folder._clean_temporaries()
         except BaseException:
             lock.close()
             raise
         return folder
+
+    def discard(self) -> None:
+        """Undo a new folder that nothing was written to: remove the manifest, the lock and
+        the folders this session created (only if they are empty), then unlock."""
+        if not self.new or self.part_files():
+            self.close()
+            return
+        (self.path / MANIFEST).unlink(missing_ok=True)
+        (self.path / LOCK).unlink(missing_ok=True)
+        self.close()
+        _remove_folders(self.made)
 
     def close(self) -> None:
         if self._lock is not None:
@@ -153,16 +296,36 @@ class SweepFolder:
     def part_files(self) -> list[Path]:
         return sorted(self.parts.glob("part-*.parquet"))
 
-    def done_runs(self) -> set[int]:
-        """Runs that a part file holds."""
-        import pyarrow.parquet as pq
+    def done_runs(self, warn: Callable[[str], None] | None = None) -> set[int]:
+        """Runs that a (usable) part file holds.
 
+        ``warn``: repair instead of raising: a damaged part file is moved to
+        ``parts/rejected/`` (so that its runs run again) and ``warn`` is told which and why.
+        """
         done: set[int] = set()
+        n, swept = self.manifest["runs"], self.manifest["swept"]
         for part in self.part_files():
-            # no reader threads: local workers are forked from this process afterwards
-            table = pq.read_table(part, columns=["run"], use_threads=False)
+            try:
+                table = read_part(part, n, swept)
+            except DamagedPart as exc:
+                if warn is None:
+                    raise
+                self._reject(exc, warn)
+                continue
             done.update(table["run"].to_pylist())
         return done
+
+    def _reject(self, damaged: DamagedPart, warn: Callable[[str], None]) -> None:
+        rejected = self.parts / REJECTED
+        try:
+            rejected.mkdir(exist_ok=True)
+            os.replace(damaged.path, rejected / damaged.path.name)
+        except OSError as exc:
+            raise SweepError(f"{damaged.path}: damaged part file: {damaged.reason}; cannot "
+                             f"move it aside ({_reason(exc)}): delete it and run again"
+                             ) from None
+        warn(f"{damaged.path}: {damaged.reason}; moved to {rejected}{os.sep} and its runs "
+             "will run again")
 
     def write_part(self, sweep_keys: Sequence[str], rows: Sequence[Mapping[str, Any]]) -> Path:
         """Write one batch's rows as a new part file (atomically)."""
@@ -178,7 +341,7 @@ class SweepFolder:
 
     def read_parts(self) -> Any:
         """Every row written so far, one per run, sorted by run (a ``pyarrow.Table``)."""
-        return merge_tables(self.manifest["swept"], self.part_files())
+        return merge_tables(self.manifest["swept"], self.part_files(), self.manifest["runs"])
 
     def write_results(self) -> Any:
         """Merge the parts into ``results.parquet`` (atomically); return the table."""
@@ -198,13 +361,36 @@ class SweepFolder:
         return table
 
 
+def _remove_folders(made: Sequence[Path]) -> None:
+    """Remove the folders in ``made`` (deepest first) that are empty."""
+    for folder in made:
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+
+
 def _lock(path: Path) -> Any:
     """An exclusive lock on ``path/.lock`` held by the returned open file.
 
     A POSIX record lock (``lockf``): it belongs to this process alone, so forked workers do
-    not hold it, and it goes when the process dies, even by SIGKILL.
+    not hold it, and it goes when the process dies, even by SIGKILL. The file is opened
+    without following a symbolic link (a link could make the pid overwrite another file).
     """
-    fh = open(path / ".lock", "a+")  # noqa: SIM115 - held until SweepFolder.close
+    lock = path / LOCK
+    flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(lock, flags, 0o644)
+    except IsADirectoryError:
+        raise SweepError(f"--out {path}: {lock} is a folder, not a lock file; delete it "
+                         f"(rmdir {lock}) and run again") from None
+    except OSError as exc:
+        if lock.is_symlink():
+            raise SweepError(f"--out {path}: {lock} is a symbolic link, not a lock file; "
+                             "delete it and run again") from None
+        raise SweepError(f"--out {path}: cannot open the lock file {lock} ({_reason(exc)})"
+                         ) from None
+    fh = os.fdopen(fd, "r+")  # held until SweepFolder.close
     try:
         import fcntl
     except ImportError:  # pragma: no cover - no advisory locks (Windows)
@@ -213,7 +399,7 @@ def _lock(path: Path) -> Any:
         fcntl.lockf(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         fh.seek(0)
-        holder = fh.read().strip() or "?"
+        holder = shorten(fh.read(40).strip(), 20) or "?"
         fh.close()
         raise SweepError(f"--out {path}: in use by another clmpc sweep (pid {holder}); "
                          "wait for it to finish or stop it") from None
@@ -278,20 +464,37 @@ def _metric_array(values: list[Any]) -> Any:
     return arr
 
 
-def merge_tables(sweep_keys: Sequence[str], parts: Iterable[Path]) -> Any:
-    """Concatenate part files, one row per run (the first written wins), sorted by run."""
+def merge_tables(sweep_keys: Sequence[str], parts: Iterable[Path], n_runs: int | None = None
+                 ) -> Any:
+    """Concatenate part files, one row per run, sorted by run.
+
+    A run held by several parts (a batch written twice) keeps the row of the part whose file
+    name sorts first, whatever the order of ``parts``: the choice is the same every time.
+    With ``n_runs`` every part is checked (:func:`read_part`) and a damaged one raises
+    :class:`DamagedPart`.
+    """
     import numpy as np
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
-    tables = [pq.read_table(p) for p in parts]
+    parts = sorted(parts, key=lambda p: Path(p).name)
+    if n_runs is None:
+        tables = [pq.read_table(p, use_threads=False) for p in parts]
+    else:
+        tables = [read_part(Path(p), n_runs, sweep_keys) for p in parts]
     if not tables:
         return rows_table(sweep_keys, []).slice(0, 0)
     names = list(LEAD) + list(sweep_keys)
     for t in tables:
         names += [n for n in t.column_names if n not in names]
-    table = pa.concat_tables(tables, promote_options="default").select(names)
+    try:
+        table = pa.concat_tables(tables, promote_options="default").select(names)
+    except (pa.ArrowException, KeyError) as exc:
+        where = Path(parts[0]).parent
+        raise SweepError(f"{where}: the part files do not fit together ({_reason(exc)}); "
+                         "move the odd one aside (or delete it) and run the sweep again"
+                         ) from None
     runs = table["run"].to_numpy()
     _, first = np.unique(runs, return_index=True)
     if len(first) != len(runs):
@@ -301,14 +504,33 @@ def merge_tables(sweep_keys: Sequence[str], parts: Iterable[Path]) -> Any:
 
 def read_results(folder: Path | str) -> tuple[Any, dict[str, Any], bool]:
     """``(table, manifest, complete)`` of a sweep folder: ``results.parquet`` when the sweep
-    finished, else the parts written so far."""
+    finished, else the parts written so far.
+
+    Raises
+    ------
+    SweepError
+        Not a sweep folder, or a damaged manifest, part file or ``results.parquet`` (one
+        line naming the file, what is wrong and what to do).
+    """
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     folder = Path(folder)
     manifest = read_manifest(folder)
+    n, swept = manifest["runs"], manifest["swept"]
     results = folder / RESULTS
     if results.exists():
-        table = pq.read_table(results)
+        fix = ("delete it and run the sweep again (the same clmpc sweep command) to merge "
+               "it anew from the part files")
+        try:
+            table = pq.read_table(results, use_threads=False)
+        except (OSError, pa.ArrowException) as exc:
+            raise SweepError(f"{results}: cannot be read ({_reason(exc)}); {fix}") from None
+        problem = _rows_problem(table, n, swept)
+        if problem is None and table["run"].to_pylist() != list(range(n)):
+            problem = f"does not hold runs 0 … {n - 1} once each"
+        if problem:
+            raise SweepError(f"{results}: damaged: {problem}; {fix}")
     else:
-        table = merge_tables(manifest["swept"], sorted((folder / PARTS).glob("part-*.parquet")))
-    return table, manifest, table.num_rows == manifest["runs"]
+        table = merge_tables(swept, sorted((folder / PARTS).glob("part-*.parquet")), n)
+    return table, manifest, table.num_rows == n
