@@ -69,8 +69,8 @@ def read_manifest(folder: Path) -> dict[str, Any]:
     except FileNotFoundError:
         raise SweepError(f"{folder}: not a sweep folder (no {MANIFEST})") from None
     except (OSError, ValueError) as exc:
-        raise SweepError(f"{path}: cannot be read ({_reason(exc)}); {_start_over(folder)}"
-                         ) from None
+        raise SweepError(f"{path}: cannot be read ({_reason(exc, path)}); "
+                         f"{_start_over(folder)}") from None
     problem = _manifest_problem(manifest)
     if problem:
         raise SweepError(f"{path}: damaged manifest: {problem}; {_start_over(folder)}")
@@ -81,9 +81,13 @@ def _start_over(folder: Path | str) -> str:
     return f"delete the folder {folder} (or choose another --out) and run the sweep again"
 
 
-def _reason(exc: BaseException) -> str:
-    """An exception as a short message (one line is made of it later)."""
-    return shorten(f"{type(exc).__name__}: {exc}", 160)
+def _reason(exc: BaseException, path: Path | None = None) -> str:
+    """An exception as a short message (one line is made of it later); ``path``, already
+    named by the message, is left out of it."""
+    text = str(exc)
+    if path is not None:
+        text = text.replace(f"'{path}'", "").replace(str(path), "the file")
+    return shorten(f"{type(exc).__name__}: {' '.join(text.split())}", 64)
 
 
 def _manifest_problem(manifest: Any) -> str | None:
@@ -131,9 +135,9 @@ class DamagedPart(SweepError):
     """A part file that cannot be used; ``path`` and ``reason`` say which and why."""
 
     def __init__(self, path: Path, reason: str) -> None:
-        super().__init__(f"{path}: damaged part file: {reason}; resuming the sweep (the same "
-                         f"clmpc sweep command) moves it to {PARTS}/{REJECTED}/ and runs its "
-                         "runs again, or delete it")
+        super().__init__(f"{shorten(str(path), 120, middle=True)}: damaged part file: "
+                         f"{reason}; a resume moves it to {PARTS}/{REJECTED}/ and reruns its "
+                         "runs (or delete it)")
         self.path = path
         self.reason = reason
 
@@ -154,7 +158,7 @@ def read_part(path: Path, n_runs: int, swept: Sequence[str] = ()) -> Any:
         # no reader threads: local workers are forked from this process afterwards
         table = pq.read_table(path, use_threads=False)
     except (OSError, pa.ArrowException) as exc:
-        raise DamagedPart(path, f"cannot be read ({_reason(exc)})") from None
+        raise DamagedPart(path, f"cannot be read ({_reason(exc, path)})") from None
     problem = _rows_problem(table, n_runs, swept)
     if problem:
         raise DamagedPart(path, problem)
@@ -520,12 +524,12 @@ def read_results(folder: Path | str) -> tuple[Any, dict[str, Any], bool]:
     n, swept = manifest["runs"], manifest["swept"]
     results = folder / RESULTS
     if results.exists():
-        fix = ("delete it and run the sweep again (the same clmpc sweep command) to merge "
-               "it anew from the part files")
+        fix = "delete it and run the sweep again to merge it anew from the part files"
         try:
             table = pq.read_table(results, use_threads=False)
         except (OSError, pa.ArrowException) as exc:
-            raise SweepError(f"{results}: cannot be read ({_reason(exc)}); {fix}") from None
+            raise SweepError(f"{results}: cannot be read ({_reason(exc, results)}); {fix}"
+                             ) from None
         problem = _rows_problem(table, n, swept)
         if problem is None and table["run"].to_pylist() != list(range(n)):
             problem = f"does not hold runs 0 … {n - 1} once each"

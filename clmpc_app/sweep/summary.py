@@ -37,6 +37,9 @@ from .store import RESULTS, read_results
 #: Roll-rate excess in MPC that counts as a violation, deg/s (1 % of the paper's p_max).
 P_EXCESS_DEG_S = 0.8
 MAX_BINS = 5
+#: Most groups of a grid or ``choice`` key: with more values a numeric key is binned like a
+#: draw, another keeps its MAX_LEVELS − 1 most frequent values and one "… and K more" group.
+MAX_LEVELS = 20
 STATS = ("runs", "t_switch_median", "t_switch_p25", "t_switch_p75", "no_switch",
          "rms_cmd_post_median", "w_err_final_median", "p_violation", "diverged", "failed")
 
@@ -120,6 +123,8 @@ def axis_of(key: str, table: Any, normalized: Mapping[str, Any]) -> Axis:
     random = normalized["random"].get(key)
     if key in normalized["grid"] or (random and random["dist"] == "choice"):
         levels = normalized["grid"][key] if key in normalized["grid"] else random["values"]
+        if len(levels) > MAX_LEVELS:
+            return _many_levels(key, levels, values)
         labels = [show(v, digits=4) for v in levels]
         index = {json.dumps(v): i for i, v in enumerate(levels)}
         x = np.array([index.get(json.dumps(v), -1) for v in values], dtype=float)
@@ -137,6 +142,32 @@ def axis_of(key: str, table: Any, normalized: Mapping[str, Any]) -> Axis:
         x = np.array([np.nan if v is None else float(v) for v in values])
         label = key
     return _binned(key, label, x)
+
+
+def _many_levels(key: str, levels: Sequence[Any], values: Sequence[Any]) -> Axis:
+    """More than :data:`MAX_LEVELS` values: bins of a number, else the most frequent values
+    and one group for the rest (only the runs' values are looked at, not every level)."""
+    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in levels[:1000]):
+        x = np.array([np.nan if v is None else float(v) for v in values])
+        return _binned(key, key, x)
+    seen: dict[str, int] = {}
+    shown: dict[str, Any] = {}
+    codes = []
+    for v in values:
+        code = json.dumps(v)
+        seen[code] = seen.get(code, 0) + 1
+        shown.setdefault(code, v)
+        codes.append(code)
+    top = sorted(seen, key=lambda c: -seen[c])[:MAX_LEVELS - 1]
+    index = {c: i for i, c in enumerate(top)}
+    x = np.array([index.get(c, len(top)) for c in codes], dtype=float)
+    labels = [show(shown[c], digits=4) for c in top]
+    members = [x == i for i in range(len(top))]
+    rest = len(levels) - len(top)
+    if rest:
+        labels.append(f"… and {rest} more")
+        members.append(x == len(top))
+    return Axis(key, key, True, x, labels, members)
 
 
 def _binned(key: str, label: str, x: np.ndarray) -> Axis:
@@ -366,7 +397,13 @@ def write(folder: Path | str, reuse: bool = False) -> tuple[dict[str, Any], Path
         "index.html", folder / RESULTS
     if reuse and index.exists() and old.exists() and results.exists() and \
             old.stat().st_mtime >= results.stat().st_mtime:
-        return json.loads(old.read_text(encoding="utf-8")), index
+        try:
+            kept = json.loads(old.read_text(encoding="utf-8"))
+        except (OSError, ValueError):  # damaged: written anew below
+            kept = None
+        if isinstance(kept, dict) and {"name", "runs", "rows", "complete", "overall",
+                                       "tables"} <= set(kept):
+            return kept, index
     table, manifest, _complete = read_results(folder)
     summary = compute(table, manifest)
     out = folder / "summary"
