@@ -94,7 +94,10 @@ def refused(tmp_path: Path, address: str, expected: str, timeout: float = 2.0,
     """The command with ``address`` is one error line with ``expected``, exit 2, in time."""
     t0 = time.monotonic()
     proc = start(tmp_path, address, "--connect-timeout", f"{timeout:g}", **extra)
-    out, err = proc.communicate(timeout=timeout + 2 * SLACK)
+    try:
+        out, err = proc.communicate(timeout=timeout + 2 * SLACK)
+    finally:
+        proc.kill()
     elapsed = time.monotonic() - t0
     assert proc.returncode == 2, err
     assert err.startswith("error: --scheduler ") and err.count("\n") == 1, err
