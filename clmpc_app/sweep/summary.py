@@ -32,6 +32,7 @@ import numpy as np
 from ..core.params import SPEC_BY_KEY
 from ..core.text import MISSING, fixed, percent, show
 from ..support.atomic import write_bytes_atomic, write_text_atomic
+from .spec import SweepError
 from .store import RESULTS, read_results
 
 #: Roll-rate excess in MPC that counts as a violation, deg/s (1 % of the paper's p_max).
@@ -407,7 +408,11 @@ def write(folder: Path | str, reuse: bool = False) -> tuple[dict[str, Any], Path
     table, manifest, _complete = read_results(folder)
     summary = compute(table, manifest)
     out = folder / "summary"
-    out.mkdir(exist_ok=True)
+    try:
+        out.mkdir(exist_ok=True)
+    except OSError as exc:  # a file in its place, no permission
+        raise SweepError(f"{out}: cannot create the summary folder ({type(exc).__name__}: "
+                         f"{exc.strerror or exc}); move what is there aside") from None
     images = figures(table, manifest, out) if table.num_rows else []
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     index = out / "index.html"

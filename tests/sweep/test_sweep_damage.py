@@ -279,3 +279,17 @@ def test_a_text_choice_with_many_values_keeps_the_most_frequent_and_one_more_gro
     assert groups[0]["value"] == "v5" and groups[0]["runs"] == 101
     assert groups[-1]["value"] == f"… and {100_000 - (summary.MAX_LEVELS - 1)} more"
     assert sum(g["runs"] for g in groups) == n
+
+
+def test_a_damaged_summary_is_written_anew_and_a_file_in_its_place_is_an_error_line(
+        done, tmp_path, capsys):
+    folder = tmp_path / "sweep"
+    shutil.copytree(done[1], folder)
+    (folder / "summary" / "summary.json").write_text("{")    # newer than results.parquet
+    assert main(["sweep", str(done[0]), "--out", str(folder), "--quiet"]) == 0
+    assert json.loads((folder / "summary" / "summary.json").read_text())["runs"] == 8
+    shutil.rmtree(folder / "summary")
+    (folder / "summary").write_text("not a folder")
+    assert main(["sweep", "summary", str(folder)]) == 2
+    assert one_error_line(capsys.readouterr().err).startswith(
+        f"error: {folder / 'summary'}: cannot create the summary folder (FileExistsError")
