@@ -18,7 +18,7 @@ from ..sweep.backends import CONNECT_TIMEOUT, DaskBackend, LocalBackend, connect
 from ..sweep.engine import run_sweep
 from ..sweep.expand import params_of, run_spec
 from ..sweep.spec import SweepError
-from ..sweep.store import RESULTS, read_manifest, sweep_of
+from ..sweep.store import MANIFEST, RESULTS, read_manifest, sweep_of
 from .args import add_quiet
 
 MAX_WORKERS = 1024
@@ -107,7 +107,7 @@ def sweep_main(args: argparse.Namespace) -> int:
                         note=None if args.quiet else _stderr)
     if outcome.interrupted:
         done = outcome.already_done + outcome.ran
-        if not out.exists():
+        if not (out / MANIFEST).exists():  # a new folder, removed again: nothing ran
             _stderr(f"interrupted by {outcome.interrupted} before any run finished; nothing "
                     "was written")
             return 130
