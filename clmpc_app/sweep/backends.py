@@ -263,8 +263,10 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT) -> dict[str,
     where = _where(address)
     loop = asyncio.new_event_loop()
     try:
-        reply = loop.run_until_complete(asyncio.wait_for(_identity(address, args, timeout),
-                                                         timeout))
+        # distributed retries a refused connection until its own timeout: end that first,
+        # so that its reason (refused, unknown host) is the one reported
+        reply = loop.run_until_complete(
+            asyncio.wait_for(_identity(address, args, 0.8 * timeout), timeout))
     except TimeoutError:
         raise SweepError(f"{where}: no Dask scheduler answered within {timeout:g} s "
                          "(--connect-timeout); is it a Dask scheduler's address?") from None

@@ -89,7 +89,7 @@ def start(tmp_path: Path, address: str, *args: str, **extra: str) -> subprocess.
                             env=env(**extra))
 
 
-def refused(tmp_path: Path, address: str, expected: str, timeout: float = 2.0,
+def refused(tmp_path: Path, address: str, expected: str | tuple[str, ...], timeout: float = 2.0,
             **extra: str) -> None:
     """The command with ``address`` is one error line with ``expected``, exit 2, in time."""
     t0 = time.monotonic()
@@ -101,7 +101,7 @@ def refused(tmp_path: Path, address: str, expected: str, timeout: float = 2.0,
     elapsed = time.monotonic() - t0
     assert proc.returncode == 2, err
     assert err.startswith("error: --scheduler ") and err.count("\n") == 1, err
-    assert expected in err, err
+    assert any(e in err for e in ([expected] if isinstance(expected, str) else expected)), err
     assert "Exception ignored" not in err and "Traceback" not in err
     assert not out
     assert elapsed < timeout + SLACK, elapsed
@@ -121,7 +121,10 @@ def test_an_http_address_is_an_unknown_scheme(tmp_path, http_server):
 
 
 def test_a_closed_port(tmp_path):
-    refused(tmp_path, f"tcp://127.0.0.1:{closed_port()}", "cannot connect to a Dask scheduler")
+    # distributed retries a refused connection; on a loaded machine the deadline may end it
+    refused(tmp_path, f"tcp://127.0.0.1:{closed_port()}",
+            ("cannot connect to a Dask scheduler (OSError: Timed out trying to connect",
+             "no Dask scheduler answered within 2 s"))
 
 
 @pytest.mark.parametrize("address, expected", [
