@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.params import Params
+from ..core.text import show
 from ..sweep import spec, summary
 from ..sweep.backends import CONNECT_TIMEOUT, DaskBackend, LocalBackend, connection_args
 from ..sweep.engine import run_sweep
@@ -43,7 +44,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="run on a Dask cluster, e.g. tcp://127.0.0.1:8786")
     p.add_argument("--connect-timeout", type=float, metavar="SECONDS", default=CONNECT_TIMEOUT,
                    help=f"with --scheduler: seconds to reach the scheduler and hear it answer, "
-                        f"and again for a worker to join (default {CONNECT_TIMEOUT:g})")
+                        f"and again for a worker to join (default {show(CONNECT_TIMEOUT)})")
     p.add_argument("--batch-size", type=int, metavar="N",
                    help="runs per task (default: about eight tasks per worker, at most 20)")
     add_quiet(p, "no progress bar and no summary text")
@@ -83,8 +84,8 @@ def _check_options(args: argparse.Namespace) -> None:
     if args.batch_size is not None and not 1 <= args.batch_size <= 1000:
         raise SweepError(f"--batch-size {args.batch_size}: allowed 1 … 1000")
     if not 0 < args.connect_timeout <= MAX_CONNECT_TIMEOUT:  # NaN fails too
-        raise SweepError(f"--connect-timeout {args.connect_timeout:g}: allowed more than 0 … "
-                         f"{MAX_CONNECT_TIMEOUT:g} s")
+        raise SweepError(f"--connect-timeout {show(args.connect_timeout)}: allowed more than 0 … "
+                         f"{show(MAX_CONNECT_TIMEOUT)} s")
     if args.scheduler is not None:
         connection_args(args.scheduler)  # the scheme, certificates for tls://
 

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .. import __version__
-from ..core.text import shorten
+from ..core.text import shorten, show
 from . import worker
 from .spec import SweepError
 
@@ -268,7 +268,7 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT) -> dict[str,
         reply = loop.run_until_complete(
             asyncio.wait_for(_identity(address, args, 0.8 * timeout), timeout))
     except TimeoutError:
-        raise SweepError(f"{where}: no Dask scheduler answered within {timeout:g} s "
+        raise SweepError(f"{where}: no Dask scheduler answered within {show(timeout)} s "
                          "(--connect-timeout); is it a Dask scheduler's address?") from None
     except Exception as exc:  # refused, reset, unknown host, a TLS failure, garbage
         raise SweepError(f"{where}: cannot connect to a Dask scheduler "
@@ -320,7 +320,7 @@ class DaskBackend:
             self.client.wait_for_workers(1, timeout=timeout)
         except (TimeoutError, OSError):
             raise SweepError(f"--scheduler {self.address}: no Dask worker joined within "
-                             f"{timeout:g} s (start one with 'dask worker {self.address}')"
+                             f"{show(timeout)} s (start one with 'dask worker {self.address}')"
                              ) from None
         try:
             versions = self.client.submit(worker.probe, pure=False).result(timeout=timeout)

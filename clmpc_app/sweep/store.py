@@ -11,6 +11,10 @@
 row, so an interrupted sweep (Ctrl-C, SIGTERM, SIGKILL, a dead worker) loses at most the
 batches in flight and the next identical command runs exactly the missing runs. A lock file
 keeps two clients out of one folder.
+
+What is read is checked (:func:`read_manifest`, :func:`read_part`, :func:`read_results`): a
+damaged file is a :class:`SweepError` naming it, what is wrong and what to do; a resume moves
+a damaged part file to ``parts/rejected/`` and runs its runs again.
 """
 
 from __future__ import annotations
