@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar, get_args
 
 from . import compare
+from .clock import MONOTONIC, Clock
 from .core.closed_loop import Simulation
 from .core.params import ParamError, Params, get_spec
 from .core.records import Event, EventKind, StepRecord
@@ -168,7 +169,9 @@ class Runner:
         Wall-clock seconds the run may fall behind its schedule before the backlog is dropped
         (counted in :attr:`Snapshot.slips`) instead of caught up in a burst.
     clock
-        Monotonic clock, seconds.
+        What the thread reads the time from and waits on (:mod:`clmpc_app.clock`): the real
+        time (:data:`~clmpc_app.clock.MONOTONIC`) unless a test passes a
+        :class:`~clmpc_app.clock.FakeClock` that it moves by hand.
     simulation
         Builds each simulation (the main and the compared ones) from its parameters
         (``Simulation``); a test may pass a subclass that injects faults.
@@ -187,7 +190,7 @@ class Runner:
     """
 
     def __init__(self, params: Params, *, playing: bool = False, speed: float = 1.0,
-                 max_lag: float = 1.0, clock: Callable[[], float] = time.monotonic,
+                 max_lag: float = 1.0, clock: Clock = MONOTONIC,
                  simulation: SimulationFactory = Simulation,
                  compared: Iterable[str] = ()) -> None:
         self._clock = clock
@@ -221,7 +224,7 @@ class Runner:
         """Start the simulation thread (idempotent)."""
         with self._lock:
             if self._thread is None:
-                self._pacer.anchor(self._clock(), self._sim.t)
+                self._pacer.anchor(self._clock.now(), self._sim.t)
                 self._thread = threading.Thread(target=self._loop, name="clmpc-runner",
                                                 daemon=True)
                 self._thread.start()
@@ -262,7 +265,7 @@ class Runner:
                 return False
             if self._finished and not rebuilding:
                 self._request_rebuild("restart after the end of the run")
-            self._pacer.play(self._clock(), self._sim.t)
+            self._pacer.play(self._clock.now(), self._sim.t)
             self._touch()
         return True
 
@@ -347,7 +350,7 @@ class Runner:
         """
         value = check_speed(speed)
         with self._wake:
-            self._pacer.set_speed(value, self._clock(), self._sim.t)
+            self._pacer.set_speed(value, self._clock.now(), self._sim.t)
             self._touch()
 
     # ------------------------------------------------------------------ parameters
@@ -508,17 +511,19 @@ class Runner:
         self._pacer.end_seek()
 
     def _loop(self) -> None:
-        last_yield = self._clock()
+        # The yield is about sharing the CPU with other threads, not about the schedule: it
+        # runs on the real time whatever the run's clock is.
+        last_yield = time.monotonic()
         while True:
             try:
                 if not self._iterate():
                     return
             except Exception as exc:  # never let the thread die
                 self._fail("runner fault", exc)
-            if self._clock() - last_yield > _YIELD_EVERY_S:
+            if time.monotonic() - last_yield > _YIELD_EVERY_S:
                 # Lets threads blocked on the lock in: CPython locks are not fair.
                 time.sleep(_YIELD_S)
-                last_yield = self._clock()
+                last_yield = time.monotonic()
 
     def _iterate(self) -> bool:
         """Apply the commands, then take one step or wait; False when stopped."""
@@ -531,7 +536,7 @@ class Runner:
                 self._wake.notify_all()
             wait = self._due()
             if wait is None or wait > 0.0:
-                self._wake.wait(wait if wait is not None else 1.0)
+                self._clock.wait(self._wake, wait if wait is not None else 1.0)
                 return True
             step = self._take_step()
         if step is not None:
@@ -552,7 +557,7 @@ class Runner:
             self._pacer.budget = 0
             self._pacer.end_seek()
             return None
-        return self._pacer.due(self._clock(), self._sim.t)
+        return self._pacer.due(self._clock.now(), self._sim.t)
 
     def _take_step(self) -> tuple[StepRecord, list[ComparedRecord], list[Event]] | None:
         """One sample of the main run, then of each compared run (lockstep); what to publish."""
@@ -570,7 +575,7 @@ class Runner:
             generation = self._generation
             compared = [ComparedRecord(c, generation, r) for c, r in records]
         self._delivering = True
-        if pacer.advanced(self._clock(), sim.t):
+        if pacer.advanced(self._clock.now(), sim.t):
             self._wake.notify_all()
         if pacer.seeking and any(e.kind in self._seek_kinds for e in rec.events):
             pacer.end_seek()
@@ -630,7 +635,7 @@ class Runner:
         self._error = None
         self._finished = False
         self._generation += 1
-        self._pacer.anchor(self._clock(), sim.t)
+        self._pacer.anchor(self._clock.now(), sim.t)
         text = f"{reason}: restarted at t = 0"
         if applied:
             text += " with " + ", ".join(applied)

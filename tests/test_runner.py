@@ -11,6 +11,7 @@ from collections.abc import Callable
 import pytest
 
 from clmpc_app import presets
+from clmpc_app.clock import FakeClock
 from clmpc_app.core.closed_loop import Simulation
 from clmpc_app.core.params import ParamError
 from clmpc_app.core.records import Event, StepRecord
@@ -24,6 +25,12 @@ def wait_for(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
             return True
         time.sleep(0.005)
     return pred()
+
+
+@pytest.fixture
+def clock() -> FakeClock:
+    """The runner's time, moved by the test (nothing here waits for the wall clock)."""
+    return FakeClock(settle_timeout=10.0)
 
 
 def test_live_value_reaches_the_simulation_at_the_next_step(make_runner) -> None:
@@ -50,23 +57,26 @@ def test_live_value_while_playing_changes_every_later_step(make_runner) -> None:
     assert later and all(r.p_max == pytest.approx(42.0) for r in later)
 
 
-def test_pause_stops_time(make_runner) -> None:
-    runner = make_runner(playing=True)
-    assert wait_for(lambda: runner.snapshot().t > 0.1)
+def test_pause_stops_time(make_runner, clock: FakeClock) -> None:
+    runner = make_runner(playing=True, clock=clock)
+    clock.waiters(1)
+    clock.run_for(0.205, 0.05)
+    assert runner.snapshot().t == pytest.approx(0.21)   # every sample due by 0.2 s, no more
     runner.pause()
     assert runner.wait_applied()
     t1 = runner.snapshot().t
-    time.sleep(0.3)
+    clock.run_for(1.0, 0.1)                  # the runner's thread saw a second pass
     snap = runner.snapshot()
     assert snap.t == t1 and not snap.playing and snap.measured_speed == 0.0
 
 
-def test_step_advances_exactly_one_sample(make_runner) -> None:
-    runner = make_runner()
+def test_step_advances_exactly_one_sample(make_runner, clock: FakeClock) -> None:
+    runner = make_runner(clock=clock)
+    clock.waiters(1)
     k0 = runner.snapshot().step
     runner.step()
     assert runner.wait_applied()
-    time.sleep(0.1)
+    clock.run_for(1.0, 0.1)                  # paused: time passing takes no other sample
     snap = runner.snapshot()
     assert snap.step == k0 + 1 and snap.t == pytest.approx(0.01) and not snap.playing
     n = runner.step_mpc_interval()
@@ -74,13 +84,16 @@ def test_step_advances_exactly_one_sample(make_runner) -> None:
     assert runner.snapshot().step == k0 + 1 + n
 
 
-def test_step_while_playing_pauses_then_steps(make_runner) -> None:
-    runner = make_runner(playing=True)
-    assert wait_for(lambda: runner.snapshot().step > 5)
+def test_step_while_playing_pauses_then_steps(make_runner, clock: FakeClock) -> None:
+    runner = make_runner(playing=True, clock=clock)
+    clock.waiters(1)
+    clock.advance(0.105)
+    assert runner.snapshot().step == 11
     runner.step()
     assert runner.wait_applied()
     k = runner.snapshot().step
-    time.sleep(0.1)
+    assert k == 12
+    clock.run_for(1.0, 0.1)
     assert runner.snapshot().step == k and not runner.snapshot().playing
 
 
@@ -167,18 +180,40 @@ def test_speed_is_validated() -> None:
             check_speed(bad)  # type: ignore[arg-type]
 
 
-def test_real_time_pacing(make_runner) -> None:
-    runner = make_runner(playing=True)
-    t0, w0 = runner.snapshot().t, time.monotonic()
-    time.sleep(1.0)
-    rate = (runner.snapshot().t - t0) / (time.monotonic() - w0)
-    assert 0.85 < rate < 1.15
-    runner.set_speed(4.0)
-    t0, w0 = runner.snapshot().t, time.monotonic()
-    time.sleep(0.75)
-    rate = (runner.snapshot().t - t0) / (time.monotonic() - w0)
-    assert 3.4 < rate < 4.6
-    assert runner.snapshot().slips == 0
+def test_real_time_pacing(make_runner, clock: FakeClock) -> None:
+    """At speed s the sample at simulated time t is taken once s·(clock time) reaches it —
+    not before; the measured speed is s."""
+    runner = make_runner(playing=True, clock=clock)
+    clock.waiters(1)
+    dt = runner.snapshot().dt
+    clock.advance(dt / 2)                      # half a sample: no time is a sample's own
+    for _ in range(100):
+        clock.advance(dt)
+        snap = runner.snapshot()               # t: the next sample, the first not yet due
+        assert snap.t - dt <= clock.now() < snap.t
+    assert snap.t == pytest.approx(1.01) and snap.measured_speed == pytest.approx(1.0, rel=0.01)
+    t0, w0 = snap.t, clock.now()               # the clock stands still: nothing runs now
+    runner.set_speed(4.0)                      # re-anchored: the sample at t0 is due at w0
+    assert runner.wait_applied()
+    clock.advance(dt / 8)
+    for _ in range(300):
+        clock.advance(dt / 4)
+        snap = runner.snapshot()
+        assert snap.t - dt <= t0 + 4.0 * (clock.now() - w0) < snap.t
+    assert snap.t - t0 == pytest.approx(3.01) and snap.measured_speed == pytest.approx(4.0, rel=0.01)
+    assert snap.slips == 0
+
+
+def test_a_run_that_falls_behind_drops_the_backlog(make_runner, clock: FakeClock) -> None:
+    runner = make_runner(playing=True, clock=clock, max_lag=1.0)
+    clock.waiters(1)
+    clock.advance(0.995)                      # about 1 s behind: still caught up
+    assert runner.snapshot().t == pytest.approx(1.0) and runner.snapshot().slips == 0
+    clock.advance(1.5)                        # more than max_lag: re-anchored, no burst
+    snap = runner.snapshot()
+    assert snap.slips == 1 and snap.t == pytest.approx(1.01)
+    clock.advance(0.495)                      # and real time again from there
+    assert runner.snapshot().t == pytest.approx(1.5) and runner.snapshot().slips == 1
 
 
 def test_concurrent_updates_never_corrupt_state(make_runner) -> None:
@@ -233,8 +268,10 @@ def test_concurrent_updates_never_corrupt_state(make_runner) -> None:
     assert runner.wait_applied() and runner.snapshot().step == k + 1
 
 
-def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner) -> None:
-    runner = make_runner(playing=True)
+def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner,
+                                                              clock: FakeClock) -> None:
+    runner = make_runner(playing=True, clock=clock)
+    clock.waiters(1)
     notices: list[Event] = []
     runner.notices.subscribe(notices.append)
 
@@ -243,8 +280,9 @@ def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner) -> No
             raise RuntimeError("disk full")
 
     runner.records.subscribe(broken)
-    assert wait_for(lambda: runner.error is not None)
+    clock.advance(0.505)
     snap = runner.snapshot()
+    assert snap.step == 21                   # paused right after the record of step 20
     assert "disk full" in (snap.error or "") and not snap.playing and runner.alive
     assert notices and notices[-1].level == "ERROR" and "disk full" in notices[-1].text
     assert runner.play() is False
@@ -252,8 +290,8 @@ def test_subscriber_failure_pauses_reports_and_reset_recovers(make_runner) -> No
     assert runner.wait_applied()
     assert runner.error is None and runner.snapshot().t < 0.2
     assert runner.play() is True
-    assert wait_for(lambda: runner.snapshot().t > 0.3)
-    assert runner.error is None
+    clock.advance(0.505)
+    assert runner.snapshot().t == pytest.approx(0.51) and runner.error is None
 
 
 class ExplodingOnce(Simulation):
@@ -280,10 +318,12 @@ def test_simulation_exception_pauses_without_killing_the_thread(make_runner) -> 
     assert runner.wait_applied() and runner.error is None and runner.snapshot().step == 1
 
 
-def test_divergence_pauses_with_the_message(make_runner) -> None:
+def test_divergence_pauses_with_the_message(make_runner, clock: FakeClock) -> None:
     params = presets.load("paper").replace({"sim.phi_limit": 10.0, "sim.x0": (30.0, 0.0)})
-    runner = make_runner(params, playing=True)
-    assert wait_for(lambda: runner.error is not None)
+    runner = make_runner(params, playing=True, clock=clock)
+    clock.waiters(1)
+    clock.advance(0.5)
+    assert runner.error is not None
     snap = runner.snapshot()
     assert snap.diverged and not snap.playing and "divergence" in (snap.error or "")
 
@@ -344,15 +384,17 @@ def test_a_failing_subscriber_of_any_topic_is_removed_and_reported(make_runner) 
     assert len(runner.rebuilds) == 0 and len(runner.param_changes) == 0
 
 
-def test_unsubscribe_stops_delivery(make_runner) -> None:
-    runner = make_runner(playing=True, speed=SPEED_FASTEST)
+def test_unsubscribe_stops_delivery(make_runner, clock: FakeClock) -> None:
+    runner = make_runner(clock=clock)
+    clock.waiters(1)
     got: list[StepRecord] = []
     unsubscribe = runner.records.subscribe(got.append)
-    assert wait_for(lambda: len(got) > 10)
+    runner.play()
+    clock.advance(0.195)
+    assert [r.step for r in got] == list(range(20))
     unsubscribe()
-    n = len(got)
-    time.sleep(0.1)
-    assert len(got) == n
+    clock.advance(0.5)                        # 50 more samples taken, none delivered
+    assert runner.snapshot().step == 70 and len(got) == 20
 
 
 def test_stop_ends_the_thread() -> None:

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 
 import viser
 
+from ..clock import MONOTONIC, Clock
 from ..core.params import Params
 from ..core.records import Event, StepRecord
 from ..runner import ComparedRecord, ParamsChanged, Rebuilt, Runner
@@ -88,6 +89,9 @@ class Dashboard:
     wait_for_browser
         Start playing when the first browser connects (``clmpc serve``); until then the run
         stays at t = 0 and the status says so.
+    commit_clock
+        The clock of the typed-value :class:`~clmpc_app.dashboard.commit.Settler`
+        (:mod:`clmpc_app.clock`; a test passes a :class:`~clmpc_app.clock.FakeClock`).
     """
 
     def __init__(self, runner: Runner, *, host: str = "127.0.0.1", port: int = 8080,
@@ -97,8 +101,9 @@ class Dashboard:
                  allow_origins: Iterable[str] = (),
                  plot_hz: float = 10.0, scene_hz: float = 30.0, slow_every: int = 4,
                  window_s: float = 20.0, points: int = 250,
-                 wait_for_browser: bool = False) -> None:
+                 wait_for_browser: bool = False, commit_clock: Clock = MONOTONIC) -> None:
         self.runner = runner
+        self._commit_clock = commit_clock
         self.session = Session(runner)
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
         self.origins = OriginPolicy(host, allow_origins)
@@ -135,7 +140,8 @@ class Dashboard:
         self.lesson_panel = LessonPanel(gui, self.lesson)   # at the top of the side panel
         self.figures = FiguresButton(gui, runner, self.panel.show_message)
         self.compare = ComparePanel(gui, runner, self.panel.show_message)
-        self.controls = Controls(gui, runner, self.panel.show_message, self.guard.expect)
+        self.controls = Controls(gui, runner, self.panel.show_message, self.guard.expect,
+                                 clock=self._commit_clock)
         charts_panel = gui.add_panel()
         plots_tab = charts_panel.add_tab("Plots")
         self.charts = Charts(gui, plots_tab, self.history, runner.params["controller"],

@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import sys
 import threading
-import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+from ..clock import MONOTONIC, Clock
 
 #: Seconds a widget must be quiet before its value is applied.
 SETTLE_S = 0.6
@@ -53,14 +54,23 @@ class Settler:
     commit
         Applies the value of one key; called on the settler's thread.
     settle_s, max_wait_s
-        The quiet time and the longest wait, in wall-clock seconds.
+        The quiet time and the longest wait, in seconds of ``clock``.
     clock
-        Monotonic clock, seconds.
+        What the settler's thread reads the time from and waits on for the deadlines
+        (:mod:`clmpc_app.clock`): the real time unless a test passes a
+        :class:`~clmpc_app.clock.FakeClock`.
+
+    Attributes
+    ----------
+    commits
+        Values committed so far (``commit`` calls that returned or raised).
+    touches
+        Values received so far (:meth:`touch` calls).
     """
 
     def __init__(self, commit: CommitCallback, *, settle_s: float = SETTLE_S,
                  max_wait_s: float = MAX_WAIT_S,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Clock = MONOTONIC) -> None:
         self._commit = commit
         self.settle_s = settle_s
         self.max_wait_s = max(max_wait_s, settle_s)
@@ -71,13 +81,14 @@ class Settler:
         self._busy: str | None = None
         self._closed = False
         self.commits = 0
+        self.touches = 0
         self._thread = threading.Thread(target=self._loop, name="clmpc-commit", daemon=True)
         self._thread.start()
 
     def touch(self, key: str, client: Any = None, settle_s: float | None = None) -> None:
         """A new value of ``key`` arrived from ``client``: (re)start its quiet time
         (``settle_s``, default :attr:`settle_s`)."""
-        now = self._clock()
+        now = self._clock.now()
         with self._cond:
             edit = self._edits.get(key)
             settle = -1.0 if settle_s is None else settle_s
@@ -85,6 +96,7 @@ class Settler:
                 self._edits[key] = _Edit(now, now, client, settle)
             else:
                 edit.last, edit.client, edit.settle = now, client, settle
+            self.touches += 1
             self._cond.notify_all()
 
     def flush(self, keys: tuple[str, ...] | None = None) -> None:
@@ -126,7 +138,7 @@ class Settler:
         """The next key to commit (waits for it); None when closed."""
         with self._cond:
             while not self._closed:
-                now = self._clock()
+                now = self._clock.now()
                 key = self._now.pop(0) if self._now else None
                 if key is None:
                     due = [(self._due(e), k) for k, e in self._edits.items()]
@@ -135,10 +147,10 @@ class Settler:
                         if at <= now:
                             key = k
                         else:
-                            self._cond.wait(at - now)
+                            self._clock.wait(self._cond, at - now)
                             continue
                     else:
-                        self._cond.wait(1.0)
+                        self._clock.wait(self._cond, 1.0)
                         continue
                 edit = self._edits.pop(key, None)
                 if edit is None:

@@ -47,6 +47,7 @@ from typing import Any
 import viser
 
 from .. import presets
+from ..clock import MONOTONIC, Clock
 from ..core.params import GROUPS, SPECS, ParamError, Params, ParamSpec
 from ..runner import Runner, UpdateResult
 from .commit import SETTLE_S, SLIDER_SETTLE_S, Settler
@@ -393,16 +394,19 @@ class Controls:
         :class:`~clmpc_app.dashboard.guard.UpdateGuard` (None: not guarded).
     settle_s
         Quiet time after which a typed value is applied (see :mod:`.commit`).
+    clock
+        The settler's clock (:mod:`clmpc_app.clock`).
     """
 
     def __init__(self, gui: viser.GuiApi, runner: Runner, on_message: MessageCallback,
-                 expect: ExpectCallback | None = None, settle_s: float = SETTLE_S) -> None:
+                 expect: ExpectCallback | None = None, settle_s: float = SETTLE_S,
+                 clock: Clock = MONOTONIC) -> None:
         self._runner = runner
         self._on_message = on_message
         self._lock = threading.RLock()
         self.controls: dict[str, _Control] = {}
         self.folders: dict[str, viser.GuiFolderHandle] = {}
-        self.settler = Settler(self._commit, settle_s=settle_s)
+        self.settler = Settler(self._commit, settle_s=settle_s, clock=clock)
         params = runner.params
         self.form = gui.add_form(None)
         self.form.on_submit(lambda event: self.settler.flush())
