@@ -12,6 +12,17 @@ from clmpc_app.core.params import Params
 from clmpc_app.runner import Runner
 
 
+@pytest.fixture(scope="session", autouse=True)
+def own_user_presets(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Each test process (each xdist worker) saves user presets in a folder of its own,
+    never in ``~/.config/clmpc/presets``: tests that save presets neither see each other's
+    files nor a developer's. A test that needs another folder sets ``$CLMPC_PRESET_DIR``
+    itself (monkeypatch restores this one)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CLMPC_PRESET_DIR", str(tmp_path_factory.mktemp("user-presets")))
+        yield
+
+
 @pytest.fixture
 def make_runner() -> Iterator[Callable[..., Runner]]:
     """Build started runners (the paper preset unless given parameters); every one is

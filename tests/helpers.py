@@ -49,10 +49,31 @@ def assert_same_value(got: Any, want: Any, rel: float = 1e-12, where: Any = "") 
         raise AssertionError(f"{where}: cannot compare a {type(want).__name__}")
 
 
+#: Ports :func:`free_port` hands out: below Linux's ephemeral range (32768–60999), so no
+#: ``bind(port 0)`` anywhere on the machine is given one of them; one slice per xdist worker.
+_PORT_BASE, _PORT_SLICE = 12000, 2000
+_handed_out: set[int] = set()
+
+
+def _worker_index() -> int:
+    """0 for ``gw0`` (and without xdist), 1 for ``gw1``, …"""
+    name = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    return int(name[2:]) if name[2:].isdigit() else 0
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A port on 127.0.0.1 that nothing listens on now and that no other test of this run
+    was given: from this worker's own slice of ports below the ephemeral range, never the
+    same twice in a process, so a server started a moment later (a ``clmpc serve``
+    subprocess) does not race another test or another xdist worker for it."""
+    lo = _PORT_BASE + (_worker_index() % 10) * _PORT_SLICE
+    start = lo + (os.getpid() * 7919) % _PORT_SLICE   # other runs on the machine start elsewhere
+    for i in range(_PORT_SLICE):
+        port = lo + (start - lo + i) % _PORT_SLICE
+        if port not in _handed_out and port_is_free(port):
+            _handed_out.add(port)
+            return port
+    raise RuntimeError(f"no free port in {lo}–{lo + _PORT_SLICE - 1}")
 
 
 def port_is_free(port: int) -> bool:

@@ -4,7 +4,6 @@ recording wiring, server lifecycle and ``clmpc serve`` signals."""
 from __future__ import annotations
 
 import math
-import os
 import re
 import signal
 import subprocess
@@ -40,13 +39,13 @@ STATUS_RE = re.compile(r"^t = \d+\.\d{2} s · (adaptive|MPC)$")
 
 @pytest.fixture(scope="module")
 def dash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
-    os.environ["CLMPC_PRESET_DIR"] = str(tmp_path_factory.mktemp("presets"))
-    runner = Runner(presets.load("paper")).start()
-    d = Dashboard(runner, port=free_port())
-    yield d
-    runner.stop()
-    d.stop()
-    os.environ.pop("CLMPC_PRESET_DIR", None)
+    with pytest.MonkeyPatch.context() as mp:    # restores the session's folder afterwards
+        mp.setenv("CLMPC_PRESET_DIR", str(tmp_path_factory.mktemp("presets")))
+        runner = Runner(presets.load("paper")).start()
+        d = Dashboard(runner, port=free_port())
+        yield d
+        runner.stop()
+        d.stop()
 
 
 @pytest.fixture

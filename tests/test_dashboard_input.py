@@ -10,7 +10,6 @@ run, and a browser that connects afterwards sees the values in use.
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -38,9 +37,9 @@ def wait_for(pred: Callable[[], Any], timeout: float = 5.0) -> Any:
 def folders(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]:
     out = {name: tmp_path_factory.mktemp(name) for name in ("presets", "recordings",
                                                               "outside")}
-    os.environ["CLMPC_PRESET_DIR"] = str(out["presets"])
-    yield out
-    os.environ.pop("CLMPC_PRESET_DIR", None)
+    with pytest.MonkeyPatch.context() as mp:    # restores the session's folder afterwards
+        mp.setenv("CLMPC_PRESET_DIR", str(out["presets"]))
+        yield out
 
 
 @pytest.fixture(scope="module")

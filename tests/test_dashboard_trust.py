@@ -19,10 +19,11 @@ import pytest
 from helpers import bench_module, free_port
 
 from clmpc_app import presets
+from clmpc_app.clock import FakeClock
 from clmpc_app.core.params import SPEC_BY_KEY, SPECS, ParamSpec
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard
-from clmpc_app.dashboard.commit import Settler
+from clmpc_app.dashboard.commit import MAX_WAIT_S, SETTLE_S, Settler
 from clmpc_app.dashboard.controls import (
     conflict_hint,
     control_label,
@@ -51,8 +52,13 @@ def dash() -> Iterator[Dashboard]:
     d.stop()
 
 
-@pytest.fixture
+@pytest.fixture(name="fresh")
+def fresh_fixture(dash: Dashboard) -> Dashboard:
+    return fresh(dash)
+
+
 def fresh(dash: Dashboard) -> Dashboard:
+    """``dash`` back on a paused ``paper``, every widget showing it, no message."""
     dash.session.load_preset("paper")
     dash.runner.pause()
     assert dash.runner.wait_applied()
@@ -66,6 +72,48 @@ def fresh(dash: Dashboard) -> Dashboard:
 def client(dash: Dashboard) -> Iterator[Any]:
     with bench_load.WireClient(dash.url) as c:
         yield c
+
+
+@pytest.fixture(scope="module")
+def timed_dash() -> Iterator[tuple[Dashboard, FakeClock]]:
+    """A dashboard whose settler runs on a fake clock: the tests move its time, so "not
+    applied yet" is checked at an exact time, not after a sleep. The production settle
+    times (0.6 s, a slider 0.25 s)."""
+    clock = FakeClock(settle_timeout=10.0)
+    runner = Runner(presets.load("paper")).start()
+    d = Dashboard(runner, port=free_port(), commit_clock=clock)
+    clock.waiters(1)
+    yield d, clock
+    runner.stop()
+    d.stop()
+
+
+@pytest.fixture
+def timed(timed_dash: tuple[Dashboard, FakeClock]) -> Iterator[tuple[Dashboard, FakeClock,
+                                                                     Any]]:
+    """The fake-clock dashboard on a fresh ``paper`` with a connected wire client."""
+    dash, clock = timed_dash
+    fresh(dash)
+    with bench_load.WireClient(dash.url) as c:
+        yield dash, clock, c
+
+
+def type_arrived(dash: Dashboard, client: Any, target: str, text: str) -> None:
+    """Type ``text`` as :func:`type_into` does, without gaps (the fake clock stands still
+    meanwhile), and return once every keystroke that changes the value has reached the
+    settler (viser runs the widget callbacks on a thread pool, in no fixed order)."""
+    before = dash.controls.settler.touches
+    shown, expected = client.values[target], 0
+    for i in range(1, len(text) + 1):
+        try:
+            value = float(text[:i])
+        except ValueError:
+            continue
+        expected += value != shown          # viser calls back only on a change
+        shown = value
+        send(client, target, value)
+    assert wait_for(lambda: dash.controls.settler.touches == before + expected), \
+        (dash.controls.settler.touches - before, expected)
 
 
 def uuid(client: Any, label: str) -> str:
@@ -105,23 +153,40 @@ def settle(dash: Dashboard) -> None:
 
 
 # ---------------------------------------------------------------- the commit
-def test_a_typed_number_is_applied_once_with_its_final_value(fresh: Dashboard,
-                                                             client: Any) -> None:
-    runner = fresh.runner
+def test_a_typed_number_is_applied_once_with_its_final_value(timed: tuple[Any, ...]) -> None:
+    dash, clock, client = timed
+    runner = dash.runner
     seen: list[StepRecord] = []
     unsubscribe = runner.records.subscribe(seen.append)
     try:
-        type_into(client, uuid(client, control_label(SPEC_BY_KEY["limits.p_max"])), "40")
-        time.sleep(SETTLE / 2)
+        type_arrived(dash, client, uuid(client, control_label(SPEC_BY_KEY["limits.p_max"])),
+                     "40")
+        clock.advance(SETTLE_S - 0.001)
         assert runner.params["limits.p_max"] == 80.0  # not yet: the user may type on
-        settle(fresh)
+        clock.advance(0.001)                          # 0.6 s after the last keystroke
         assert runner.params["limits.p_max"] == 40.0
+        clock.advance(MAX_WAIT_S)
+        assert dash.controls.settled() and dash.controls.settler.commits == 1
         runner.step()
         assert runner.wait_applied()
     finally:
         unsubscribe()
     assert changes(seen, "limits.p_max") == ["limits.p_max: 80 -> 40 (dashboard)"]
-    assert fresh.controls.controls["limits.p_max"].shown() == (40.0, 40.0)
+    assert dash.controls.controls["limits.p_max"].shown() == (40.0, 40.0)
+
+
+def test_a_slider_value_is_applied_0_25_s_after_it_arrived(timed: tuple[Any, ...]) -> None:
+    dash, clock, client = timed
+    control = dash.controls.controls["limits.p_max"]
+    target = uuid(client, str(control.handles[1].label))          # its practical slider
+    before = dash.controls.settler.touches
+    send(client, target, control.slider_value(50.0))
+    assert wait_for(lambda: dash.controls.settler.touches == before + 1)
+    clock.advance(0.249)
+    assert dash.runner.params["limits.p_max"] == 80.0
+    clock.advance(0.001)
+    assert dash.runner.params["limits.p_max"] == pytest.approx(50.0)
+    assert control.shown() == pytest.approx((50.0, 50.0))
 
 
 def test_n_p_typed_over_n_c_is_checked_with_its_final_value(fresh: Dashboard,
@@ -176,27 +241,27 @@ def test_a_refused_value_restores_the_value_in_use_not_a_prefix(fresh: Dashboard
         assert late.values[uuid(late, control_label(SPEC_BY_KEY["limits.p_max"]))] == 80.0
 
 
-def test_enter_applies_at_once(fresh: Dashboard, client: Any) -> None:
-    fresh.controls.settler.settle_s = 30.0
-    try:
-        type_into(client, uuid(client, control_label(SPEC_BY_KEY["switch.eps_tol"])), "0.05")
-        time.sleep(0.2)
-        assert fresh.runner.params["switch.eps_tol"] == 0.03
-        form = next(u for u, t in client.types.items() if t == "GuiFormMessage")
-        client.send("GuiFormSubmitMessage", uuid=form)  # what Enter in the form sends
-        assert wait_for(lambda: fresh.runner.params["switch.eps_tol"] == 0.05, 3.0)
-    finally:
-        fresh.controls.settler.settle_s = SETTLE
+def test_enter_applies_at_once(timed: tuple[Any, ...]) -> None:
+    dash, clock, client = timed
+    t0 = clock.now()
+    type_arrived(dash, client, uuid(client, control_label(SPEC_BY_KEY["switch.eps_tol"])),
+                 "0.05")
+    clock.advance(0.0)                  # the settler has seen every keystroke: still waiting
+    assert dash.runner.params["switch.eps_tol"] == 0.03
+    assert dash.controls.settler.is_waiting("switch.eps_tol")
+    form = next(u for u, t in client.types.items() if t == "GuiFormMessage")
+    client.send("GuiFormSubmitMessage", uuid=form)  # what Enter in the form sends
+    assert wait_for(lambda: dash.runner.params["switch.eps_tol"] == 0.05, 3.0)
+    assert clock.now() == t0                                      # and no time passed
 
 
-def test_a_checkbox_applies_at_once(fresh: Dashboard, client: Any) -> None:
-    fresh.controls.settler.settle_s = 30.0
-    try:
-        target = uuid(client, control_label(SPEC_BY_KEY["limits.saturate"]))
-        client.send("GuiUpdateMessage", uuid=target, updates={"value": False})
-        assert wait_for(lambda: fresh.runner.params["limits.saturate"] is False, 3.0)
-    finally:
-        fresh.controls.settler.settle_s = SETTLE
+def test_a_checkbox_applies_at_once(timed: tuple[Any, ...]) -> None:
+    dash, clock, client = timed
+    t0 = clock.now()
+    target = uuid(client, control_label(SPEC_BY_KEY["limits.saturate"]))
+    client.send("GuiUpdateMessage", uuid=target, updates={"value": False})
+    assert wait_for(lambda: dash.runner.params["limits.saturate"] is False, 3.0)
+    assert clock.now() == t0 and not dash.controls.settler.waiting()
 
 
 def test_a_refused_value_by_the_simulation_is_shown_back(fresh: Dashboard) -> None:
@@ -348,36 +413,41 @@ def test_conflict_hint_names_the_partner_key() -> None:
 def test_settler_applies_the_last_value_once_after_the_quiet_time() -> None:
     applied: list[tuple[str, float]] = []
     box = {"v": 0.0}
-    settler = Settler(lambda key, client: applied.append((key, box["v"])), settle_s=0.2,
-                      max_wait_s=5.0)
+    clock = FakeClock(settle_timeout=10.0)
+    settler = Settler(lambda key, client: applied.append((key, box["v"])), settle_s=0.25,
+                      max_wait_s=5.0, clock=clock)
     try:
-        for v in (4.0, 40.0, 400.0):
+        clock.waiters(1)
+        for v in (4.0, 40.0, 400.0):       # keystrokes at 0, 0.125 and 0.25 s
             box["v"] = v
             settler.touch("p", None)
-            time.sleep(0.05)
+            clock.advance(0.125)
+        clock.advance_to(0.499)             # 0.25 s after the last keystroke: not yet
         assert applied == []
-        assert settler.idle(2.0)
+        clock.advance_to(0.5)
         assert applied == [("p", 400.0)]
         box["v"] = 1.0
         settler.touch("p", None)
         settler.flush()
-        assert settler.idle(0.15)  # flush does not wait for the quiet time
-        assert applied[-1] == ("p", 1.0)
+        assert settler.idle(5.0)           # flush does not wait for the quiet time
+        assert applied[-1] == ("p", 1.0) and clock.now() == 0.5
     finally:
         settler.close()
 
 
 def test_settler_applies_during_a_long_drag() -> None:
+    clock = FakeClock(settle_timeout=10.0)
     applied: list[float] = []
-    settler = Settler(lambda key, client: applied.append(time.monotonic()), settle_s=0.2,
-                      max_wait_s=0.5)
+    settler = Settler(lambda key, client: applied.append(clock.now()), settle_s=0.2,
+                      max_wait_s=0.5, clock=clock)
     try:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 1.3:
+        clock.waiters(1)
+        for i in range(27):                # a value every 0.05 s for 1.3 s
+            clock.advance_to(round(0.05 * i, 10))
             settler.touch("slider", None)
-            time.sleep(0.05)
-        assert len(applied) >= 2  # not only after the drag
-        assert settler.idle(2.0)
+        assert applied == [0.5, 1.0]       # not only after the drag: every max_wait_s
+        clock.advance(0.2)
+        assert applied == [0.5, 1.0, 1.5] and settler.idle(5.0)
     finally:
         settler.close()
 
@@ -438,8 +508,7 @@ def test_a_parameter_of_one_controller_says_so_while_comparing(fresh: Dashboard,
         fresh.panel.message.content = ""
         send(client, uuid(client, control_label(SPEC_BY_KEY["limits.p_max"])), 70.0)
         settle(fresh)
-        assert runner.params["limits.p_max"] == 70.0
-        time.sleep(0.2)
+        assert runner.params["limits.p_max"] == 70.0   # committed: its message is set
         assert "means nothing" not in fresh.panel.message.content   # reaches every run
     finally:
         runner.set_compared([])

@@ -8,13 +8,18 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tools"))
+import compiled_core  # noqa: E402
 
 
 @pytest.mark.slow
 def test_wheel_contains_presets_static_and_every_subpackage(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps",
+    # Built from a copy: pip builds in the project folder, which a compiled build
+    # (tests/test_compiled.py, maybe on another xdist worker) must not share.
+    src = compiled_core.copy_sources(tmp_path / "src")
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps",
                            "--no-build-isolation", "-q", "-w", str(tmp_path)],
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=300, cwd=src)
     assert proc.returncode == 0, proc.stderr
     wheel = next(tmp_path.glob("clmpc-*.whl"))
     names = set(zipfile.ZipFile(wheel).namelist())

@@ -200,7 +200,8 @@ def test_real_time_pacing(make_runner, clock: FakeClock) -> None:
         clock.advance(dt / 4)
         snap = runner.snapshot()
         assert snap.t - dt <= t0 + 4.0 * (clock.now() - w0) < snap.t
-    assert snap.t - t0 == pytest.approx(3.01) and snap.measured_speed == pytest.approx(4.0, rel=0.01)
+    assert snap.t - t0 == pytest.approx(3.01)
+    assert snap.measured_speed == pytest.approx(4.0, rel=0.01)
     assert snap.slips == 0
 
 
