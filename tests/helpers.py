@@ -133,17 +133,20 @@ def require_chromium() -> None:
 
 
 @contextmanager
-def served_dashboard(preset: str = "paper", **runner_kw: Any) -> Iterator[tuple[Any, Any]]:
+def served_dashboard(preset: str = "paper", dash_kw: dict[str, Any] | None = None,
+                     **runner_kw: Any) -> Iterator[tuple[Any, Any]]:
     """A started :class:`Runner` on ``preset`` (``runner_kw``: ``playing``, ``speed``, …) and
-    a :class:`Dashboard` serving it on a free port, for a browser test; stopped afterwards.
-    Skipped (failed in CI) without Chromium, before anything starts."""
+    a :class:`Dashboard` serving it on a free port (``dash_kw``: more of its arguments), for
+    a browser test; stopped afterwards. Skipped (failed in CI) without Chromium, before
+    anything starts."""
     require_chromium()
-    with dashboard_on(preset, **runner_kw) as served:
+    with dashboard_on(preset, dash_kw, **runner_kw) as served:
         yield served
 
 
 @contextmanager
-def dashboard_on(preset: str = "paper", **runner_kw: Any) -> Iterator[tuple[Any, Any]]:
+def dashboard_on(preset: str = "paper", dash_kw: dict[str, Any] | None = None,
+                 **runner_kw: Any) -> Iterator[tuple[Any, Any]]:
     """A started :class:`Runner` on ``preset`` and a :class:`Dashboard` serving it on a free
     port (no browser needed); stopped afterwards."""
     from clmpc_app import presets
@@ -152,7 +155,7 @@ def dashboard_on(preset: str = "paper", **runner_kw: Any) -> Iterator[tuple[Any,
 
     runner = Runner(presets.load(preset), **runner_kw).start()
     try:
-        dash = Dashboard(runner, port=free_port())
+        dash = Dashboard(runner, port=free_port(), **(dash_kw or {}))
     except BaseException:
         runner.stop()
         raise

@@ -137,17 +137,20 @@ def test_page_loads_without_leaving_loopback(viewer: Viewer,
     assert {urlsplit(u).port for u in viewer.requests if u.startswith(("http", "ws"))} == {port}
 
 
-def test_status_time_advances_at_real_time_pace(viewer: Viewer,
-                                                served: tuple[Runner, Dashboard]) -> None:
+def test_status_time_advances_while_playing(viewer: Viewer,
+                                            served: tuple[Runner, Dashboard]) -> None:
+    """The status line follows the run. (The real-time pace itself is the runner's, tested
+    exactly on a fake clock in tests/test_runner.py; no wall-clock rate is asserted here.)"""
     runner = served[0]
     runner.set_speed(1.0)
     runner.play()
     viewer.button("Pause").wait_for(timeout=5_000)
-    t0, w0 = viewer.status()[0], time.monotonic()
-    time.sleep(3.0)
-    t1, w1 = viewer.status()[0], time.monotonic()
-    rate = (t1 - t0) / (w1 - w0)
-    assert 0.75 < rate < 1.25, f"sim time advanced {rate:.2f}× real time in the browser"
+    t0 = viewer.status()[0]
+    assert wait_for(lambda: viewer.status()[0] >= t0 + 0.5, 10.0), "the status stood still"
+    runner.pause()
+    assert runner.wait_applied()
+    t = round(runner.snapshot().t, 2)
+    assert wait_for(lambda: viewer.status()[0] == t, 5.0), (viewer.status(), t)
 
 
 def test_pause_stops_time(viewer: Viewer, served: tuple[Runner, Dashboard]) -> None:
@@ -156,10 +159,12 @@ def test_pause_stops_time(viewer: Viewer, served: tuple[Runner, Dashboard]) -> N
     viewer.button("Pause").click()
     viewer.button("Play").wait_for(timeout=5_000)
     assert wait_for(lambda: not runner.snapshot().playing, 5.0)
-    time.sleep(0.3)
-    t_a = viewer.status()[0]
-    time.sleep(1.0)
-    assert viewer.status()[0] == t_a == round(runner.snapshot().t, 2)
+    assert runner.wait_applied()
+    t = round(runner.snapshot().t, 2)
+    # the browser shows the time the run stopped at (that a paused runner takes no sample
+    # is tested on a fake clock in tests/test_runner.py)
+    assert wait_for(lambda: viewer.status()[0] == t, 5.0), (viewer.status(), t)
+    assert not runner.snapshot().playing and round(runner.snapshot().t, 2) == t
 
 
 def test_step_advances_one_sample(viewer: Viewer, served: tuple[Runner, Dashboard]) -> None:

@@ -21,6 +21,7 @@ from helpers import free_port, wait_for
 from PIL import Image
 
 from clmpc_app import presets
+from clmpc_app.clock import FakeClock
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard
 from clmpc_app.dashboard.history import COL
@@ -233,18 +234,21 @@ def test_compare_screenshot_shows_three_runs_and_the_plan(
 
 
 def test_serve_waits_for_the_first_browser(page: Any) -> None:
-    runner = Runner(presets.load("paper"), playing=False).start()
+    clock = FakeClock(settle_timeout=10.0)      # the run's time, moved by the test
+    runner = Runner(presets.load("paper"), playing=False, clock=clock).start()
     dash = Dashboard(runner, port=free_port(), wait_for_browser=True)
     try:
-        time.sleep(1.0)
+        clock.waiters(1)
+        clock.run_for(1.0, 0.1)                 # a second without a browser: no sample
         snap = runner.snapshot()
         assert not snap.playing and snap.t == 0.0
         assert "waiting for a browser" in dash.panel.info.content
         context = page.context.browser.new_context(viewport=LAPTOP)
         try:
             context.new_page().goto(dash.url)
-            assert wait_for(lambda: runner.snapshot().t > 0.2, 20.0)
-            assert runner.snapshot().playing
+            assert wait_for(lambda: runner.snapshot().playing, 20.0)
+            clock.advance(0.205)                # playing at 1× from the connection on
+            assert runner.snapshot().t == pytest.approx(0.21)
             assert wait_for(lambda: "waiting" not in dash.panel.info.content, 5.0)
         finally:
             context.close()

@@ -13,9 +13,11 @@ from typing import Any
 import helpers
 import pytest
 
+from clmpc_app.clock import FakeClock
 from clmpc_app.core.params import SPEC_BY_KEY
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard
+from clmpc_app.dashboard.commit import SETTLE_S
 from clmpc_app.dashboard.controls import control_label
 from clmpc_app.runner import Runner
 
@@ -29,8 +31,16 @@ def wait_for(pred: Callable[[], Any], timeout: float = 10.0, every: float = 0.02
 
 
 @pytest.fixture(scope="module")
-def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
-    with helpers.served_dashboard("paper", playing=False) as (runner, dash):
+def commit_clock() -> FakeClock:
+    """The settler's time: a keystroke is never applied early because the machine is slow
+    to deliver the next one; the tests move this clock past the quiet time."""
+    return FakeClock(settle_timeout=10.0)
+
+
+@pytest.fixture(scope="module")
+def served(commit_clock: FakeClock) -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
+    with helpers.served_dashboard("paper", {"commit_clock": commit_clock},
+                                  playing=False) as (runner, dash):
         seen: list[StepRecord] = []
         unsubscribe = runner.records.subscribe(seen.append)
         yield runner, dash, seen
@@ -69,14 +79,18 @@ def test_typing_a_multi_digit_number_applies_only_the_final_value(
     arrivals: list[tuple[float, Any]] = []
     dash.controls.controls["limits.p_max"].handles[0].on_update(
         lambda e: arrivals.append((time.monotonic(), e.target.value)))
+    touches = dash.controls.settler.touches
     box.click()
     box.press("Control+a")
     box.press_sequentially("40", delay=120)  # a user's typing pace
     box.press("Enter")
     assert wait_for(lambda: runner.params["limits.p_max"] == 40.0, 5.0)
+    # both keystrokes ("4", "40") have reached the settler and nothing waits in it: no
+    # later commit can come (instead of sleeping to see whether one does)
+    assert wait_for(lambda: dash.controls.settler.touches == touches + 2, 5.0), arrivals
+    assert dash.controls.settled()
     runner.step()
     assert runner.wait_applied()
-    time.sleep(1.0)  # a late keystroke commit would show up now
     assert runner.params["limits.p_max"] == 40.0
     assert param_events(seen, "limits.p_max") == ["limits.p_max: 80 -> 40 (dashboard)"], \
         arrivals
@@ -84,12 +98,17 @@ def test_typing_a_multi_digit_number_applies_only_the_final_value(
 
 
 def test_typing_without_enter_applies_after_a_pause(
-        page: Any, served: tuple[Runner, Dashboard, list[StepRecord]]) -> None:
+        page: Any, served: tuple[Runner, Dashboard, list[StepRecord]],
+        commit_clock: FakeClock) -> None:
     runner, dash, _ = served
     box = shown_box(page, "MPC", control_label(SPEC_BY_KEY["mpc.horizon"]))
+    touches = dash.controls.settler.touches
     box.click()
     box.press("Control+a")
     box.press_sequentially("60", delay=150)  # "6" alone is below N_c = 10
+    assert wait_for(lambda: dash.controls.settler.touches == touches + 2, 5.0)
+    assert runner.params["mpc.horizon"] == 30            # the settler's clock stood still
+    commit_clock.advance(SETTLE_S)                       # the pause after typing
     assert wait_for(lambda: runner.params["mpc.horizon"] == 60, 5.0)
     assert dash.controls.settled()
     assert "refused" not in dash.panel.message.content

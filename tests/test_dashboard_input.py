@@ -10,7 +10,6 @@ run, and a browser that connects afterwards sees the values in use.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -191,7 +190,7 @@ def test_an_unlisted_preset_path_is_refused(dash: Dashboard, client: Any,
     # and without the guard (a callback that was handed the value anyway)
     assert not dash.panel.load_preset(str(evil))
     assert "not one of the listed presets" in dash.panel.message.content
-    time.sleep(0.2)
+    assert dash.runner.wait_applied()    # a load it had asked for would be in effect now
     assert dash.runner.params["name"] == "paper"
     assert dash.runner.snapshot().generation == generation
     other = next(n for n in presets.builtin_names() if n != "paper")

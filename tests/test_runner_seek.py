@@ -9,6 +9,7 @@ import helpers
 import pytest
 
 from clmpc_app import presets, run
+from clmpc_app.clock import FakeClock
 from clmpc_app.core.params import ParamError, Params
 from clmpc_app.core.records import StepRecord
 from clmpc_app.runner import SEEK_KINDS, SPEED_FASTEST, ComparedRecord
@@ -41,9 +42,16 @@ def test_pacer_seek_is_due_at_once_while_paused_and_transport_cancels_it() -> No
         assert not pacer.seeking
 
 
-def test_seek_stops_right_after_full_rank_then_after_the_switch(make_runner,
-                                                                paper_events) -> None:
-    runner = make_runner(speed=2.0, compared=("mrac",))
+@pytest.fixture
+def clock() -> FakeClock:
+    """The runner's time, moved by the test."""
+    return FakeClock(settle_timeout=10.0)
+
+
+def test_seek_stops_right_after_full_rank_then_after_the_switch(make_runner, paper_events,
+                                                                clock: FakeClock) -> None:
+    runner = make_runner(speed=2.0, compared=("mrac",), clock=clock)
+    clock.waiters(1)
     records: list[StepRecord] = []
     compared: list[ComparedRecord] = []
     seeking: list[bool] = []
@@ -70,11 +78,14 @@ def test_seek_stops_right_after_full_rank_then_after_the_switch(make_runner,
     stops = {paper_events[k][0][1] for k in ("full_rank", "switch_to_mpc")}
     assert [k for k, s in enumerate(seeking) if not s] == sorted(stops)
     assert len(seeking) == max(stops) + 1
-    # Play goes on at the speed that was set
+    # Play goes on at the speed that was set: 2 s of simulated time a second
+    t0 = runner.snapshot().t
     assert runner.play()
-    assert wait_for(lambda: runner.snapshot().measured_speed > 0.0)
+    clock.run_for(0.5, 0.005)
     snap = runner.snapshot()
-    assert snap.playing and snap.speed == 2.0 and snap.measured_speed < 4.0
+    assert snap.playing and snap.speed == 2.0
+    assert snap.t - t0 == pytest.approx(1.0, abs=dt * 1.01)
+    assert snap.measured_speed == pytest.approx(2.0, rel=0.05)
 
 
 def test_seek_for_chosen_kinds_and_bad_kinds(make_runner, paper_events) -> None:
@@ -95,8 +106,9 @@ def _long_quiet_run() -> Params:
 
 
 @pytest.mark.parametrize("how", ["pause", "step", "reset", "play"])
-def test_transport_cancels_a_seek(make_runner, how: str) -> None:
-    runner = make_runner(_long_quiet_run())
+def test_transport_cancels_a_seek(make_runner, how: str, clock: FakeClock) -> None:
+    runner = make_runner(_long_quiet_run(), clock=clock)
+    clock.waiters(1)
     started = threading.Event()
     runner.records.subscribe(lambda rec: rec.step == 500 and started.set())
     assert runner.run_to_event(("switch_to_mpc",))
@@ -108,9 +120,10 @@ def test_transport_cancels_a_seek(make_runner, how: str) -> None:
     assert not snap.seeking and snap.playing == (how == "play")
     if how == "play":
         return
-    assert wait_for(lambda: runner.snapshot().measured_speed == 0.0)
+    assert runner.snapshot().measured_speed == 0.0
     k = runner.snapshot().step
-    assert not wait_for(lambda: runner.snapshot().step != k, timeout=0.3)
+    clock.run_for(1.0, 0.1)              # a second later: paused, not a sample more
+    assert runner.snapshot().step == k and runner.snapshot().measured_speed == 0.0
     assert k < snap.n_samples // 2
     if how == "reset":
         assert snap.generation == 1 and k == 0
