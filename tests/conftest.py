@@ -1,4 +1,10 @@
-"""Fixtures shared by several test files."""
+"""Fixtures shared by several test files, and the order the files are started in.
+
+Under pytest-xdist (the README's command: ``-n auto --dist loadfile --no-loadscope-reorder``)
+each test file runs on one worker, and the files are handed out in collection order. The
+longest files are collected first (:data:`EARLY`), so that the compiled-core build does not
+start last and leave the other workers idle meanwhile (docs/testing.md).
+"""
 
 from __future__ import annotations
 
@@ -10,6 +16,20 @@ import pytest
 from clmpc_app import presets
 from clmpc_app.core.params import Params
 from clmpc_app.runner import Runner
+
+#: Test files started first, longest first (``--durations`` on the 2-core machine): the build
+#: of the compiled core, the browser tests, the subprocess-heavy ones. Any other file keeps
+#: its place after these.
+EARLY = (
+    "test_compiled.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Collect the files of :data:`EARLY` first, in that order (a stable sort: the tests of a
+    file keep theirs, and so do all other files)."""
+    rank = {name: i for i, name in enumerate(EARLY)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -55,6 +55,13 @@ def test_ci_runs_exactly_the_readme_test_command():
     assert readme_commands()[1] in ci
 
 
+def test_ci_runs_ruff_after_the_install():
+    """CI lints the whole tree, with the ruff the ``[test]`` extra installs."""
+    ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    install = next(i for i, line in enumerate(ci) if line == readme_commands()[1])
+    assert "python -m ruff check ." in ci[install + 1:]
+
+
 def test_readme_describes_every_builtin_preset():
     """Every built-in preset has a row in the README's table (lessons, ``lesson_*``, are
     guided tours rather than scenarios and are documented with the lessons)."""
