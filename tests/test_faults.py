@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,15 +83,28 @@ def test_non_finite_true_weights_are_refused_before_they_reach_the_plant():
             raise AssertionError("non-finite W accepted")
 
 
+def running(proc: subprocess.Popen, folder: Path, partial: str, timeout: float = 120.0) -> bool:
+    """Wait until ``clmpc run`` is past its set-up and sampling: its first chunk of samples
+    (8192) is in the partial export ``folder/partial`` (instead of sleeping a guessed time).
+    False if the process ended first or the time ran out."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        if any(folder.glob(partial)):
+            return True
+        time.sleep(0.02)
+    return False
+
+
 def test_sigterm_during_a_run_writes_outputs_marked_incomplete(tmp_path):
     import signal
-    import time
 
     m, e = tmp_path / "m.json", tmp_path / "e.npz"
     proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "run", "paper", "--duration",
                              "3000", "--metrics", str(m), "--export", str(e), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
+    assert running(proc, tmp_path, ".e.npz.*.parts")
     proc.send_signal(signal.SIGTERM)
     _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -137,7 +151,7 @@ def test_more_signals_during_shutdown_do_not_lose_the_outputs(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "run", "paper", "--duration",
                              "3000", "--metrics", str(m), "--export", str(e), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
+    assert running(proc, tmp_path, ".e.npz.*.parts")
     proc.send_signal(signal.SIGTERM)
     time.sleep(0.05)
     sent = 1

@@ -217,7 +217,10 @@ def test_sigkill_mid_run_leaves_the_previous_export_and_metrics(suffix, partial,
     e.write_text("old export")
     proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "run", "paper", "--duration",
                              "3000", "--quiet", "--metrics", str(m), "--export", str(e)])
-    time.sleep(3.0)
+    deadline = time.monotonic() + 120.0       # mid-run: its first chunk is in the partial
+    while not any(tmp_path.glob(f".e{suffix}.*{partial}")) and time.monotonic() < deadline:
+        assert proc.poll() is None
+        time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert m.read_text() == "old metrics" and e.read_text() == "old export"
