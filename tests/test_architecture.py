@@ -61,6 +61,7 @@ def test_the_core_imports_nothing_from_the_application(path):
                                f"{module})"
 
 
+@pytest.mark.slow
 def test_importing_the_core_loads_no_ui_or_recorder():
     code = ("import sys, clmpc_app.core, clmpc_app.core.closed_loop; "
             "bad = [m for m in sys.modules if m.split('.')[0] in ('viser', 'rerun') "

@@ -16,6 +16,7 @@ def clmpc(*args, cwd=None, timeout=120):
                           text=True, cwd=cwd, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_run_writes_metrics_and_exports(tmp_path):
     m, e, c = tmp_path / "m.json", tmp_path / "e.npz", tmp_path / "e.csv"
     out = clmpc("run", "paper", "--duration", "12", "--metrics", str(m), "--export", str(e))
@@ -41,20 +42,20 @@ def test_run_writes_metrics_and_exports(tmp_path):
     assert rows.shape == (101, len(COLUMNS))
 
 
-def test_presets_lists_builtins():
-    out = clmpc("presets")
-    assert out.returncode == 0
+def test_presets_lists_builtins(capsys):
+    assert main(["presets"]) == 0
+    out = capsys.readouterr().out
     for name in ("paper", "clmrac", "mrac", "baseline", "plant_change", "noisy", "chirp"):
-        assert name in out.stdout
+        assert name in out
 
 
-def test_set_overrides_apply():
-    out = clmpc("run", "paper", "--duration", "2", "--set", "controller=baseline",
-                "--set", "adaptive.w0=[0.0,6.0,2.0,0.0,0.0,0.0]")
-    assert out.returncode == 0, out.stderr
-    assert "(baseline)" in out.stdout
+def test_set_overrides_apply(capsys):
+    assert main(["run", "paper", "--duration", "2", "--set", "controller=baseline",
+                 "--set", "adaptive.w0=[0.0,6.0,2.0,0.0,0.0,0.0]"]) == 0
+    assert "(baseline)" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_diverging_run_is_not_a_user_error(tmp_path):
     m = tmp_path / "m.json"
     out = clmpc("run", "paper", "--set", "controller=baseline", "--duration", "20",
@@ -112,6 +113,7 @@ def test_user_errors_are_one_line_with_status_2(args, needle, tmp_path, monkeypa
     assert out.out == ""
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args", [["run", "papr"], ["run", "paper", "--set", "sim.dt=0"],
                                   ["serve", "--port", "0"]])
 def test_user_errors_from_a_real_process(args, tmp_path):
@@ -121,23 +123,30 @@ def test_user_errors_from_a_real_process(args, tmp_path):
     assert "Traceback" not in out.stderr
 
 
-def test_bad_preset_files(tmp_path):
+def test_bad_preset_files(tmp_path, capsys):
+    """In-process (the real process's error path: test_user_errors_from_a_real_process)."""
     cases = {
         "syntax.toml": ("[sim\nduration = 1", "TOML syntax error"),
         "unknown.toml": ("[sim]\nduraton = 1.0", "did you mean 'sim.duration'"),
         "type.toml": ("[plant]\nW = 'heavy'", "plant.W"),
     }
+
+    def refused(path, needle):
+        code = main(["run", str(path)])
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
+        assert needle in lines[0], err
+
     for name, (text, needle) in cases.items():
         (tmp_path / name).write_text(text)
-        out = clmpc("run", str(tmp_path / name))
-        assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr
+        refused(tmp_path / name, needle)
     (tmp_path / "notes.txt").write_text("x")
-    out = clmpc("run", str(tmp_path / "notes.txt"))
-    assert out.returncode == 2 and ".toml" in out.stderr
-    out = clmpc("run", str(tmp_path / "missing.toml"))
-    assert out.returncode == 2 and "does not exist" in out.stderr
+    refused(tmp_path / "notes.txt", ".toml")
+    refused(tmp_path / "missing.toml", "does not exist")
 
 
+@pytest.mark.slow
 def test_unwritable_output_path(tmp_path):
     ro = tmp_path / "ro"
     ro.mkdir()

@@ -349,6 +349,7 @@ def test_dashboard_stops_cleanly_and_frees_its_port() -> None:
     assert port_is_free(port)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_clmpc_serve_stops_on_signal_and_frees_its_port(sig: signal.Signals) -> None:
     port = free_port()

@@ -195,6 +195,7 @@ def test_divergence_pauses_visibly_is_recorded_and_reset_recovers(serve) -> None
     assert any("restarted at t = 0" in e.text for e in after.events())
 
 
+@pytest.mark.slow
 def test_failed_qps_are_counted_logged_recorded_and_the_run_continues(serve) -> None:
     # 10 ADMM iterations (100 on the cold retry) are too few: once in MPC mode (switch at
     # 26.93 s, pinned by the Savitzky-Golay estimator) most QPs fail; no fallback to the
@@ -290,6 +291,7 @@ print("raced")
 """
 
 
+@pytest.mark.slow
 def test_a_notification_racing_a_disconnect_prints_nothing() -> None:
     """notify_all takes the client list, then notifies each client; one may leave in between
     (the load benchmark met it about once a minute) and viser then warned on stderr.

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from clmpc_app import presets
 from clmpc_app.core.records import COLUMNS
@@ -82,6 +83,7 @@ def test_custom_preset_compares_with_the_paper_and_saves_a_preset(tmp_path):
     assert saved["plant.W"] == presets.load("paper")["plant.W"]
 
 
+@pytest.mark.slow
 def test_recording_roundtrip_reads_back_what_it_wrote(tmp_path):
     out = run_example("recording_roundtrip.py", str(tmp_path), "--duration", "30")
     rec = load_recording(tmp_path / "run.rrd")

@@ -97,6 +97,7 @@ def running(proc: subprocess.Popen, folder: Path, partial: str, timeout: float =
     return False
 
 
+@pytest.mark.slow
 def test_sigterm_during_a_run_writes_outputs_marked_incomplete(tmp_path):
     import signal
 
@@ -116,6 +117,7 @@ def test_sigterm_during_a_run_writes_outputs_marked_incomplete(tmp_path):
     assert len(data["t"]) == metrics["steps"] > 10
 
 
+@pytest.mark.slow
 def test_sigterm_during_setup_acts_within_one_second(tmp_path):
     """9 000 001 samples take seconds to set up (the simulation's tables): a SIGTERM then
     stops the process within 1 s, with a one-line note and no output created."""
@@ -141,6 +143,7 @@ def test_sigterm_during_setup_acts_within_one_second(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.rrd"]
 
 
+@pytest.mark.slow
 def test_more_signals_during_shutdown_do_not_lose_the_outputs(tmp_path):
     """SIGTERM, SIGINT 50 ms later, then a signal every 10 ms until the process ends: the
     first stops the run, none of the others skips writing the metrics or the export."""

@@ -55,6 +55,7 @@ def paper_run():
     return result, metrics.compute(result)
 
 
+@pytest.mark.slow
 def test_figures_of_the_paper_preset(tmp_path, paper_run):
     out = tmp_path / "figs"
     res = clmpc("figures", "paper", "--out", str(out))
@@ -72,6 +73,7 @@ def test_figures_of_the_paper_preset(tmp_path, paper_run):
     assert "adaptive controller and MPC" in (out / "fig4_phase.svg").read_text()
 
 
+@pytest.mark.slow
 def test_figures_of_an_exported_run_match_the_preset(tmp_path, paper_run):
     result, m = paper_run
     npz = tmp_path / "run.npz"
@@ -95,6 +97,7 @@ def test_figures_of_an_exported_run_match_the_preset(tmp_path, paper_run):
     assert direct["fig3_weights.png"] == figures.render(from_file)["fig3_weights.png"]
 
 
+@pytest.mark.slow
 def test_the_limits_drawn_follow_the_run(tmp_path):
     result = run(presets.load("paper").replace({"sim.duration": 5.0, "limits.p_max": 55.0}))
     fr = figures.from_result(result)
@@ -108,6 +111,7 @@ def test_the_limits_drawn_follow_the_run(tmp_path):
     assert bounds == [-55.0, 55.0]
 
 
+@pytest.mark.slow
 def test_compare_overlays_the_other_controllers(tmp_path):
     out = tmp_path / "cmp"
     res = clmpc("figures", "paper", "--duration", "30", "--compare", "clmrac,mrac",
@@ -120,6 +124,7 @@ def test_compare_overlays_the_other_controllers(tmp_path):
     assert "W (clmrac)" in (out / "fig3_weights.svg").read_text()
 
 
+@pytest.mark.slow
 def test_compare_reads_sibling_exports_of_an_npz(tmp_path):
     base = presets.load("paper").replace({"sim.duration": 20.0})
     export.write_columns(tmp_path / "run.npz", run(base).columns)
@@ -137,6 +142,7 @@ def test_compare_reads_sibling_exports_of_an_npz(tmp_path):
     assert res.returncode == 2 and "run.clmrac.npz does not exist" in res.stderr
 
 
+@pytest.mark.slow
 def test_a_lesson_gives_the_figures_of_its_last_run(tmp_path):
     out = tmp_path / "lesson"
     res = clmpc("figures", "lesson_4_constraints", "--out", str(out), "--quiet")
@@ -168,6 +174,7 @@ def _bad_npz(tmp_path: Path) -> dict[str, Path]:
     (["paper", "--set", "switch.eps_tl=0.1"], "did you mean 'switch.eps_tol'"),
     (["lesson_3_switch", "--compare", "mrac"], "a lesson changes its controller"),
 ])
+@pytest.mark.slow
 def test_bad_input_is_one_error_line(tmp_path, args, match):
     paths = _bad_npz(tmp_path)
     args = [a.format(dir=tmp_path, **paths) for a in args]
@@ -188,6 +195,7 @@ def test_npz_accepts_only_the_limits(tmp_path):
     assert res.returncode == 2 and "only the limits drawn" in res.stderr
 
 
+@pytest.mark.slow
 def test_zip_for_the_dashboard_holds_every_file():
     import io
     import zipfile

@@ -94,6 +94,7 @@ def test_observed_rate_equals_polyfit_on_random_data(window):
         assert out[k] == pytest.approx(_slope(t[win], y[win]), rel=1e-9, abs=1e-12), k
 
 
+@pytest.mark.slow
 def test_observed_rate_stays_exact_over_long_runs():
     """60 s at dt = 0.01 s (every output), then an hour (the last minute): the running sums
     do not drift away from the direct fit."""

@@ -313,6 +313,7 @@ def _synthetic(n: int) -> Iterator[StepRecord]:
             W=tuple(w + math.exp(-0.01 * (t % 100)) for w in base.W_true), stack=stack)
 
 
+@pytest.mark.slow
 def test_memory_and_bytes_are_bounded_after_100000_pushes(make_view) -> None:
     view = make_view(paper())
     records = _synthetic(100_000)

@@ -94,6 +94,7 @@ def test_back_replays_the_previous_step_from_its_start(headless):
         player.stop()
 
 
+@pytest.mark.slow
 def test_live_and_reset_steps_apply_their_values():
     name = "lesson_4_constraints"
     headless = lessons.run(lessons.load(name))
@@ -112,6 +113,7 @@ def test_live_and_reset_steps_apply_their_values():
         player.stop()
 
 
+@pytest.mark.slow
 def test_collector_keeps_the_current_run_and_makes_the_figures():
     runner = Runner(presets.load("paper").replace({"sim.duration": 6.0}), playing=False,
                     speed=SPEED_FASTEST).start()

@@ -254,6 +254,7 @@ QUOTES: tuple[Quote, ...] = (
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("quote", QUOTES, ids=[q.id for q in QUOTES])
 def test_quoted_number_matches_the_headless_run(quote: Quote):
     lesson = played(quote.lesson).lesson
@@ -428,6 +429,7 @@ def test_bad_lesson_files_name_the_problem(body, match):
         presets.from_toml(body, "bad.toml")
 
 
+@pytest.mark.slow
 def test_a_bad_lesson_file_is_an_error_line_with_status_2(tmp_path):
     bad = tmp_path / "lesson_bad.toml"
     bad.write_text(HEAD + '[[lesson.steps]]\ntext = "x"\nuntil = "switch_to_mcp"\n')
@@ -457,6 +459,7 @@ def clmpc(*args: str) -> subprocess.CompletedProcess:
                           text=True, timeout=180)
 
 
+@pytest.mark.slow
 def test_presets_lists_lessons_with_their_titles():
     out = clmpc("presets")
     assert out.returncode == 0, out.stderr

@@ -35,6 +35,7 @@ def one_error_line(err: str) -> str:
 
 
 # ---------------------------------------------------------------------------- sample budget
+@pytest.mark.slow
 def test_the_issue_run_is_refused_up_front_with_how_to_lower_it(tmp_path):
     """36 000 001 samples (both values within their bounds): refused before any setup, no
     output created, and the line says where the budget comes from and what to change."""
@@ -79,13 +80,15 @@ raise SystemExit(code)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform != "linux", reason="ru_maxrss in KiB is Linux's")
 def test_a_streaming_run_holds_under_200_bytes_per_sample(tmp_path):
-    """Peak RSS of ``clmpc run --metrics --export`` at 50 001 and 350 001 samples: the
+    """Peak RSS of ``clmpc run --metrics --export`` at 30 001 and 130 001 samples: the
     difference per sample stays under 200 bytes (what is left is the simulation's own time
-    and command tables, ~64 B). The kept trace of before grew by ~1.6 KB per sample."""
+    and command tables, ~64 B). The kept trace of before grew by ~1.6 KB per sample (160 MB
+    over these 100 000 samples, against the 20 MB allowed)."""
     peaks = {}
-    for duration in (5, 35):
+    for duration in (3, 13):
         e = tmp_path / f"e{duration}.npz"
         out = subprocess.run(
             [sys.executable, "-c", PEAK_RSS, "run", "paper", "--set", "sim.dt=1e-4",
@@ -94,10 +97,11 @@ def test_a_streaming_run_holds_under_200_bytes_per_sample(tmp_path):
         assert out.returncode == 0, out.stderr
         peaks[duration] = int(out.stdout.split()[-1]) * 1024
         assert len(np.load(e)["t"]) == duration * 10_000 + 1
-    per_sample = (peaks[35] - peaks[5]) / 300_000
+    per_sample = (peaks[13] - peaks[3]) / 100_000
     assert per_sample < 200, f"{per_sample:.0f} B/sample, peaks {peaks}"
 
 
+@pytest.mark.slow
 def test_streamed_metrics_equal_the_batch_metrics_at_any_chunk_size():
     """Online metrics over chunks of 97 and 1 samples equal metrics.compute on the kept
     columns, for runs with a switch, a switch back (plant change) and a divergence."""

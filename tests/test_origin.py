@@ -143,6 +143,7 @@ def test_an_allowed_origin_must_be_an_origin(text: str) -> None:
         parse_origin(text)
 
 
+@pytest.mark.slow
 def test_clmpc_serve_refuses_a_bad_allow_origin() -> None:
     proc = subprocess.run([sys.executable, "-m", "clmpc_app", "serve", "--port",
                            str(free_port()), "--allow-origin", "evil.example"],

@@ -80,6 +80,7 @@ FULL = '(cat /dev/zero > "$D/fill") 2>/dev/null; '   # fill what is left of the 
 
 
 # ------------------------------------------------------------------------- a full disk
+@pytest.mark.slow
 @pytest.mark.parametrize("flag, name", [("--metrics", "m.json"), ("--export", "e.npz"),
                                         ("--export", "e.csv")])
 def test_enospc_is_an_error_line_and_the_previous_file_survives(flag, name, tmp_path):
@@ -98,6 +99,7 @@ def test_enospc_is_an_error_line_and_the_previous_file_survives(flag, name, tmp_
     assert left <= {name, "fill"}, f"temporary files left behind: {left}"
 
 
+@pytest.mark.slow
 def test_enospc_on_every_output_at_once_stops_the_run_with_one_line(tmp_path):
     """The first output to fail (the recording or the export, both written during the run)
     stops the run; the partial files are removed, nothing is left behind."""
@@ -110,6 +112,7 @@ def test_enospc_on_every_output_at_once_stops_the_run_with_one_line(tmp_path):
     assert set(out.stdout.splitlines()[1:]) <= {"fill"}
 
 
+@pytest.mark.slow
 def test_a_record_on_a_full_disk_is_an_error_line(tmp_path):
     """rerun reports a failed file sink as a RuntimeError when the recording is closed; its own
     log lines are silenced (RUST_LOG=off unless set), so stderr holds our one line."""
@@ -119,6 +122,7 @@ def test_a_record_on_a_full_disk_is_an_error_line(tmp_path):
     assert "--record" in one_error_line(out.stderr)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("flag, name, limit", [("--metrics", "m.json", 256),
                                                ("--export", "e.npz", 100_000),
                                                ("--export", "e.csv", 100_000)])
@@ -135,6 +139,7 @@ def test_efbig_is_an_error_line_and_the_previous_file_survives(flag, name, limit
 
 
 # ------------------------------------------------------------------------- unwritable places
+@pytest.mark.slow
 def test_a_read_only_file_system_is_refused_up_front(tmp_path):
     out = in_small_tmpfs(tmp_path / "mnt", (
         'printf previous > "$D/m.json"; mount -o remount,ro "$D"; '
@@ -153,6 +158,7 @@ def unprivileged() -> list[str]:
     return ["setpriv", "--bounding-set=-dac_override,-dac_read_search"]
 
 
+@pytest.mark.slow
 def test_no_permission_is_refused_up_front(tmp_path):
     folder = tmp_path / "ro"
     folder.mkdir()
@@ -164,6 +170,7 @@ def test_no_permission_is_refused_up_front(tmp_path):
     assert f"folder '{folder}' is not writable (no permission)" in one_error_line(out.stderr)
 
 
+@pytest.mark.slow
 def test_no_permission_at_write_time_is_an_error_line(tmp_path):
     """The folder becomes read-only during the run: the export's rename and the metrics'
     temporary file then fail with EACCES; the previous files stay."""
@@ -173,9 +180,9 @@ def test_no_permission_at_write_time_is_an_error_line(tmp_path):
     m.write_text("old metrics")
     e.write_text("old export")
     proc = subprocess.Popen([*unprivileged(), sys.executable, "-m", "clmpc_app", "run",
-                             "paper", "--duration", "1000", "--quiet", "--metrics", str(m),
+                             "paper", "--duration", "300", "--quiet", "--metrics", str(m),
                              "--export", str(e)], stderr=subprocess.PIPE, text=True)
-    try:
+    try:   # the first chunk is 8192 of the 30 001 samples: most of the run is still ahead
         deadline = time.monotonic() + 60
         while not list(tmp_path.glob(".e.csv.*.tmp")):     # the export is being written
             assert proc.poll() is None and time.monotonic() < deadline
@@ -205,6 +212,7 @@ def test_a_failed_export_leaves_no_temporary_files_and_the_old_export(tmp_path):
     assert target.read_bytes() == b"old" and list(tmp_path.iterdir()) == [target]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("suffix, partial", [(".csv", ".tmp"), (".npz", ".parts")])
 def test_sigkill_mid_run_leaves_the_previous_export_and_metrics(suffix, partial, tmp_path):
     """The partial export stays beside the target: ``.e.csv.XXXXXXXX.tmp``, or for an npz

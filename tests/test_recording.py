@@ -275,6 +275,7 @@ def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 30.0) ->
     pytest.fail("no recording data appeared")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [pytest.param(signal.SIGTERM, id="SIGTERM"),
                                  pytest.param(signal.SIGINT, id="SIGINT")])
 def test_interrupted_recording_is_readable(tmp_path: Path, sig: signal.Signals) -> None:

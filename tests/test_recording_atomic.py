@@ -86,6 +86,7 @@ def test_a_replaced_recording_keeps_its_mode_and_a_link_stays_a_link(tmp_path: P
     assert not partial_path(real).exists() and not partial_path(link).exists()
 
 
+@pytest.mark.slow
 def test_sigkill_leaves_the_previous_recording_and_the_partial_one(tmp_path: Path) -> None:
     path = tmp_path / "run.rrd"
     done = subprocess.run([*CLMPC, "run", "paper", "--duration", "1", "--record", str(path),
@@ -128,6 +129,7 @@ def _serve(tmp_path: Path, path: Path) -> subprocess.Popen:
     return proc
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL])
 def test_clmpc_serve_record_is_atomic(tmp_path: Path, sig: signal.Signals) -> None:
     path = tmp_path / "session.rrd"

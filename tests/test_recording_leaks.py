@@ -21,6 +21,7 @@ from clmpc_app.recording.recorder import run_file
 bench_load = bench_module("bench_load")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("live", [False, True])
 def test_a_hundred_resets_and_record_toggles_leave_threads_and_rss_flat(live: bool) -> None:
     toggles = 10 if live else 30

@@ -140,6 +140,7 @@ def test_observed_rate_is_the_least_squares_slope_of_ln_weight_error(paper, load
         assert observed.values[k, 0] == pytest.approx(-slope, rel=1e-9, abs=1e-12), k
 
 
+@pytest.mark.slow
 def test_a_plant_change_restarts_the_fit_and_a_purge_empties_the_stack(tmp_path: Path) -> None:
     """The flipped W*₀ of the paper's plant change: the observed rate starts a new 1 s fit at
     the change; the switch back purges the stack, so the stack frame and the last replaced
@@ -216,6 +217,7 @@ def test_controllers_without_a_stack_log_rates_but_no_stack(tmp_path: Path, cont
     assert len(loaded.scalars(OBSERVED).step) == len(run.records)
 
 
+@pytest.mark.slow
 def test_compared_runs_get_the_inspector_under_compare(tmp_path: Path) -> None:
     rrd = tmp_path / "cmp.rrd"
     assert main(["run", "paper", "--duration", "25", "--compare", "clmrac,mrac",

@@ -198,6 +198,7 @@ def test_bad_options(args, expected, tmp_path, capsys):
 
 # ---------------------------------------------------------------- results rows
 
+@pytest.mark.slow
 def test_results_have_one_typed_row_per_run(small):
     file, out, proc = small
     table = pq.read_table(out / "results.parquet")
@@ -217,6 +218,7 @@ def test_results_have_one_typed_row_per_run(small):
     assert "8/8 runs" in proc.stderr  # the progress lines (not a terminal here)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("run", [1, 6])
 def test_a_row_equals_clmpc_run_with_the_same_parameters(small, run, tmp_path, capsys):
     file, out, _ = small
@@ -232,6 +234,7 @@ def test_a_row_equals_clmpc_run_with_the_same_parameters(small, run, tmp_path, c
                  json.loads(metrics.read_text()))
 
 
+@pytest.mark.slow
 def test_run_from_sweep_reproduces_a_row(small, tmp_path, capsys):
     _, out, _ = small
     metrics = tmp_path / "m.json"
@@ -248,6 +251,7 @@ def test_run_from_sweep_reproduces_a_row(small, tmp_path, capsys):
     assert "expected DIR:RUN" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_finished_sweep_reruns_nothing_and_a_changed_file_is_refused(small, tmp_path,
                                                                         capsys):
     file, out, _ = small
@@ -276,6 +280,7 @@ def _floats(values):
     return np.array([np.nan if v is None else v for v in values], dtype=float)
 
 
+@pytest.mark.slow
 def test_the_summary_table_matches_the_parquet(small):
     _, out, proc = small
     data = json.loads((out / "summary" / "summary.json").read_text())
@@ -305,6 +310,7 @@ def test_the_summary_table_matches_the_parquet(small):
     assert f"{groups['0.4']['t_switch_median']:.2f}" in proc.stdout
 
 
+@pytest.mark.slow
 def test_the_summary_writes_figures_and_a_page(small):
     _, out, _ = small
     folder = out / "summary"
@@ -324,6 +330,7 @@ def test_the_summary_writes_figures_and_a_page(small):
     assert "<td>0.03</td>" in page and "switch.eps_tol" in page
 
 
+@pytest.mark.slow
 def test_summary_of_a_partial_sweep_uses_the_parts(small, tmp_path, capsys):
     _, out, _ = small
     partial = tmp_path / "partial"

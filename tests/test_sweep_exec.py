@@ -74,6 +74,7 @@ def workers_of(proc: subprocess.Popen) -> list[psutil.Process]:
     return [k for k in kids if "resource_tracker" not in " ".join(k.cmdline())]
 
 
+@pytest.mark.slow
 def test_sigterm_to_the_client_then_the_same_command_resumes(tmp_path):
     file, out = sweep_file(tmp_path), tmp_path / "out"
     proc = start(file, out, "--workers", "1")
@@ -106,6 +107,7 @@ def test_sigterm_to_the_client_then_the_same_command_resumes(tmp_path):
     assert table["sim.seed"].to_pylist() == list(range(30))
 
 
+@pytest.mark.slow
 def test_sigkill_to_the_client_takes_its_workers_and_its_lock_along(tmp_path):
     file, out = sweep_file(tmp_path, n=16), tmp_path / "out"
     proc = start(file, out, "--workers", "2")
@@ -124,6 +126,7 @@ def test_sigkill_to_the_client_takes_its_workers_and_its_lock_along(tmp_path):
     assert f"resuming {out}: {len(first)} of 16 runs already done" in err
 
 
+@pytest.mark.slow
 def test_a_killed_worker_is_replaced_and_its_runs_are_redone(tmp_path):
     file, out = sweep_file(tmp_path), tmp_path / "out"
     proc = start(file, out, "--workers", "2")
@@ -211,6 +214,7 @@ samples = 3
 """
 
 
+@pytest.mark.slow
 def test_dask_and_local_workers_give_the_same_table_row_for_row(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     file = tmp_path / "dask.toml"
