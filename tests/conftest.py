@@ -21,7 +21,12 @@ from clmpc_app.runner import Runner
 #: of the compiled core, the browser tests, the subprocess-heavy ones. Any other file keeps
 #: its place after these.
 EARLY = (
-    "test_compiled.py",
+    "test_compiled.py", "test_limits.py", "test_outputs.py", "test_figures.py",
+    "test_browser.py", "test_browser_timeline.py", "test_load.py", "test_cli.py",
+    "test_sweep.py", "test_sweep_exec.py", "test_lesson_browser.py",
+    "test_browser_inspector.py", "test_browser_panel.py", "test_browser_trust.py",
+    "test_recording_leaks.py", "test_inspector_view.py", "test_recording_atomic.py",
+    "test_lessons.py",
 )
 
 
