@@ -350,11 +350,15 @@ def test_a_recorded_dashboard_session_uses_only_loopback_sockets(serve) -> None:
         s.runner.play()
         me = psutil.Process()
         seen: set[tuple[str, str | None, str]] = set()
-        deadline = time.monotonic() + 1.5
-        while time.monotonic() < deadline:
+        # watched until the stream has carried a second of the run (however slow the
+        # machine), not for a fixed wall-clock time
+        deadline = time.monotonic() + 60.0
+        while s.runner.snapshot().t <= 1.0 and time.monotonic() < deadline:
             for c in me.net_connections(kind="inet"):
                 seen.add((c.laddr.ip, _ip(c.raddr), c.status))
             time.sleep(0.1)
+        for c in me.net_connections(kind="inet"):
+            seen.add((c.laddr.ip, _ip(c.raddr), c.status))
         assert s.runner.error is None and s.runner.snapshot().t > 1.0
     finally:
         detach()

@@ -261,12 +261,14 @@ def test_record_toggle_mid_run(tmp_path: Path) -> None:
     assert loaded.events()[0].text.startswith("recording starts at t = 0.30 s")
 
 
-def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 30.0) -> None:
-    """Wait until the recording to ``path`` (written as its partial file) holds data."""
+def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 60.0,
+                   size: int = 200_000) -> None:
+    """Wait until the recording to ``path`` (written as its partial file) holds more than
+    ``size`` bytes."""
     partial = partial_path(path)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if partial.exists() and partial.stat().st_size > 200_000:
+        if partial.exists() and partial.stat().st_size > size:
             return
         if proc.poll() is not None:
             pytest.fail(f"clmpc run ended early: {proc.communicate()}")
@@ -285,7 +287,9 @@ def test_interrupted_recording_is_readable(tmp_path: Path, sig: signal.Signals) 
         [sys.executable, "-m", "clmpc_app", "run", "paper", "--duration", "3600",
          "--record", str(path), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for_data(path, proc)
+    # about 540 B a sample with the blueprint: 1 MB holds more than 1000 samples, whatever
+    # the machine's load (200 kB was once reached at 616)
+    _wait_for_data(path, proc, size=1_000_000)
     assert not path.exists()  # written under the partial name until it is closed
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)
