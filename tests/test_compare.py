@@ -128,6 +128,7 @@ def _main(*argv):
 TIMING = {"wall_s", "realtime_factor", "qp_us_p50", "qp_us_p99"}
 
 
+@pytest.mark.slow
 def test_cli_compare_writes_one_document_and_one_export_per_controller(tmp_path, capsys):
     metrics_path, export_path = tmp_path / "m.json", tmp_path / "run.npz"
     rc = _main("run", "paper", "--duration", "30", "--compare", "clmrac,mrac",
@@ -170,6 +171,7 @@ def test_cli_compare_user_errors(arg, why, capsys):
     assert err.startswith("error:") and why in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_cli_compare_records_the_compared_runs_under_compare(tmp_path):
     """The compared runs land under /compare/<ctrl>/ with the main run's entity names, their
     values equal the compared run's own export, and the table rows are /events at the end."""

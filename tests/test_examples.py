@@ -43,6 +43,7 @@ def test_every_example_is_tested():
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
+@pytest.mark.slow
 def test_headless_run_prints_the_metrics_it_writes(tmp_path):
     out = run_example("headless_run.py", str(tmp_path))
     m = json.loads((tmp_path / "metrics.json").read_text())
@@ -60,6 +61,7 @@ def test_headless_run_prints_the_metrics_it_writes(tmp_path):
     assert abs(float(line(out, "|W - W*| at the end:")) - m["w_err_final"]) < 6e-4
 
 
+@pytest.mark.slow
 def test_headless_run_defaults_to_a_temporary_folder(tmp_path):
     out = run_example("headless_run.py", "--preset", "clmrac", "--duration", "10",
                       env={"TMPDIR": str(tmp_path)})
@@ -69,6 +71,7 @@ def test_headless_run_defaults_to_a_temporary_folder(tmp_path):
     assert str(folder / "metrics.json") in out
 
 
+@pytest.mark.slow
 def test_custom_preset_compares_with_the_paper_and_saves_a_preset(tmp_path):
     out = run_example("custom_preset.py", str(tmp_path))
     row = line(out, "switches to MPC at [s]")

@@ -54,6 +54,7 @@ def wait_for(pred: Callable[[], Any], timeout: float = 5.0) -> Any:
     return helpers.wait_for(pred, timeout, 0.01)
 
 
+@pytest.mark.slow
 def test_the_catalog_sorts_by_a_metric_with_missing_values_last(folder: Path) -> None:
     cat = SweepCatalog(folder)
     assert cat.n_runs == 6 and cat.complete and cat.swept == ("switch.eps_tol", "plant.W")
@@ -71,6 +72,7 @@ def test_the_catalog_sorts_by_a_metric_with_missing_values_last(folder: Path) ->
         cat.order("plant.W")
 
 
+@pytest.mark.slow
 def test_the_catalog_rebuilds_each_run_exactly(folder: Path) -> None:
     cat = SweepCatalog(folder)
     for row in cat.rows:
@@ -105,6 +107,7 @@ def dash(folder: Path) -> Iterator[Dashboard]:
     d.stop()
 
 
+@pytest.mark.slow
 def test_the_sweep_folder_sorts_lists_and_loads_a_run(dash: Dashboard, folder: Path) -> None:
     browser = dash.sweep_browser
     cat = browser.catalog
