@@ -93,6 +93,7 @@ def timed(timed_dash: tuple[Dashboard, FakeClock]) -> Iterator[tuple[Dashboard, 
                                                                      Any]]:
     """The fake-clock dashboard on a fresh ``paper`` with a connected wire client."""
     dash, clock = timed_dash
+    clock.advance(MAX_WAIT_S)           # whatever an earlier test left typed is applied now
     fresh(dash)
     with bench_load.WireClient(dash.url) as c:
         yield dash, clock, c
