@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pytest
 import viser
-from helpers import bench_module, free_port, port_is_free
+from helpers import bench_module, free_port, port_is_free, wait_for
 
 from clmpc_app import presets
 from clmpc_app.core.params import GROUPS, SPEC_BY_KEY, SPECS, Params
@@ -54,6 +54,9 @@ def fresh(dash: Dashboard) -> Dashboard:
     dash.session.load_preset("paper")
     dash.runner.pause()
     assert dash.runner.wait_applied()
+    # the UI thread has started the new run's panel (it clears the events list then), so an
+    # event the test shows now is not cleared after it under a busy machine
+    assert wait_for(lambda: dash._new_run is None, 10.0)
     dash.controls.sync(dash.runner.params)
     return dash
 
