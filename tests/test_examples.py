@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from clmpc_app.config import presets
 from clmpc_app.core.records import COLUMNS
@@ -42,6 +43,7 @@ def test_every_example_is_tested():
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
+@pytest.mark.slow
 def test_headless_run_prints_the_metrics_it_writes(tmp_path):
     out = run_example("headless_run.py", str(tmp_path))
     m = json.loads((tmp_path / "metrics.json").read_text())
@@ -59,6 +61,7 @@ def test_headless_run_prints_the_metrics_it_writes(tmp_path):
     assert abs(float(line(out, "|W - W*| at the end:")) - m["w_err_final"]) < 6e-4
 
 
+@pytest.mark.slow
 def test_headless_run_defaults_to_a_temporary_folder(tmp_path):
     out = run_example("headless_run.py", "--preset", "clmrac", "--duration", "10",
                       env={"TMPDIR": str(tmp_path)})
@@ -68,6 +71,7 @@ def test_headless_run_defaults_to_a_temporary_folder(tmp_path):
     assert str(folder / "metrics.json") in out
 
 
+@pytest.mark.slow
 def test_custom_preset_compares_with_the_paper_and_saves_a_preset(tmp_path):
     out = run_example("custom_preset.py", str(tmp_path))
     row = line(out, "switches to MPC at [s]")
@@ -82,6 +86,7 @@ def test_custom_preset_compares_with_the_paper_and_saves_a_preset(tmp_path):
     assert saved["plant.W"] == presets.load("paper")["plant.W"]
 
 
+@pytest.mark.slow
 def test_recording_roundtrip_reads_back_what_it_wrote(tmp_path):
     out = run_example("recording_roundtrip.py", str(tmp_path), "--duration", "30")
     rec = load_recording(tmp_path / "run.rrd")

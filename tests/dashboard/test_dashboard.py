@@ -4,7 +4,6 @@ recording wiring, server lifecycle and ``clmpc serve`` signals."""
 from __future__ import annotations
 
 import math
-import os
 import re
 import signal
 import subprocess
@@ -18,7 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pytest
 import viser
-from helpers import bench_module, free_port, port_is_free
+from helpers import bench_module, free_port, port_is_free, wait_for
 
 from clmpc_app.config import presets
 from clmpc_app.core.params import GROUPS, SPEC_BY_KEY, SPECS, Params
@@ -40,13 +39,13 @@ STATUS_RE = re.compile(r"^t = \d+\.\d{2} s · (adaptive|MPC)$")
 
 @pytest.fixture(scope="module")
 def dash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
-    os.environ["CLMPC_PRESET_DIR"] = str(tmp_path_factory.mktemp("presets"))
-    runner = Runner(presets.load("paper")).start()
-    d = Dashboard(runner, port=free_port())
-    yield d
-    runner.stop()
-    d.stop()
-    os.environ.pop("CLMPC_PRESET_DIR", None)
+    with pytest.MonkeyPatch.context() as mp:    # restores the session's folder afterwards
+        mp.setenv("CLMPC_PRESET_DIR", str(tmp_path_factory.mktemp("presets")))
+        runner = Runner(presets.load("paper")).start()
+        d = Dashboard(runner, port=free_port())
+        yield d
+        runner.stop()
+        d.stop()
 
 
 @pytest.fixture
@@ -55,6 +54,9 @@ def fresh(dash: Dashboard) -> Dashboard:
     dash.session.load_preset("paper")
     dash.runner.pause()
     assert dash.runner.wait_applied()
+    # the UI thread has started the new run's panel (it clears the events list then), so an
+    # event the test shows now is not cleared after it under a busy machine
+    assert wait_for(lambda: dash._new_run is None, 10.0)
     dash.controls.sync(dash.runner.params)
     return dash
 
@@ -353,6 +355,7 @@ def test_dashboard_stops_cleanly_and_frees_its_port() -> None:
     assert port_is_free(port)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_clmpc_serve_stops_on_signal_and_frees_its_port(sig: signal.Signals) -> None:
     port = free_port()

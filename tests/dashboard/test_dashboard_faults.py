@@ -17,7 +17,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -50,10 +49,7 @@ LOOPBACK_IPS = {"127.0.0.1", "::1", "::ffff:127.0.0.1"}
 WireClient = bench_module("bench_load").WireClient
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+free_port = helpers.free_port
 
 
 def wait_for(pred: Callable[[], Any], timeout: float = 10.0) -> Any:
@@ -200,6 +196,7 @@ def test_divergence_pauses_visibly_is_recorded_and_reset_recovers(serve) -> None
     assert any("restarted at t = 0" in e.text for e in after.events())
 
 
+@pytest.mark.slow
 def test_failed_qps_are_counted_logged_recorded_and_the_run_continues(serve) -> None:
     # 10 ADMM iterations (100 on the cold retry) are too few: once in MPC mode (switch at
     # 26.93 s, pinned by the Savitzky-Golay estimator) most QPs fail; no fallback to the
@@ -295,6 +292,7 @@ print("raced")
 """
 
 
+@pytest.mark.slow
 def test_a_notification_racing_a_disconnect_prints_nothing() -> None:
     """notify_all takes the client list, then notifies each client; one may leave in between
     (the load benchmark met it about once a minute) and viser then warned on stderr.
@@ -354,11 +352,15 @@ def test_a_recorded_dashboard_session_uses_only_loopback_sockets(serve) -> None:
         s.runner.play()
         me = psutil.Process()
         seen: set[tuple[str, str | None, str]] = set()
-        deadline = time.monotonic() + 1.5
-        while time.monotonic() < deadline:
+        # watched until the stream has carried a second of the run (however slow the
+        # machine), not for a fixed wall-clock time
+        deadline = time.monotonic() + 60.0
+        while s.runner.snapshot().t <= 1.0 and time.monotonic() < deadline:
             for c in me.net_connections(kind="inet"):
                 seen.add((c.laddr.ip, _ip(c.raddr), c.status))
             time.sleep(0.1)
+        for c in me.net_connections(kind="inet"):
+            seen.add((c.laddr.ip, _ip(c.raddr), c.status))
         assert s.runner.error is None and s.runner.snapshot().t > 1.0
     finally:
         detach()

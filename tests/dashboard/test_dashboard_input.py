@@ -10,8 +10,6 @@ run, and a browser that connects afterwards sees the values in use.
 from __future__ import annotations
 
 import math
-import os
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -38,9 +36,9 @@ def wait_for(pred: Callable[[], Any], timeout: float = 5.0) -> Any:
 def folders(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]:
     out = {name: tmp_path_factory.mktemp(name) for name in ("presets", "recordings",
                                                               "outside")}
-    os.environ["CLMPC_PRESET_DIR"] = str(out["presets"])
-    yield out
-    os.environ.pop("CLMPC_PRESET_DIR", None)
+    with pytest.MonkeyPatch.context() as mp:    # restores the session's folder afterwards
+        mp.setenv("CLMPC_PRESET_DIR", str(out["presets"]))
+        yield out
 
 
 @pytest.fixture(scope="module")
@@ -192,7 +190,7 @@ def test_an_unlisted_preset_path_is_refused(dash: Dashboard, client: Any,
     # and without the guard (a callback that was handed the value anyway)
     assert not dash.panel.presets.load_preset(str(evil))
     assert "not one of the listed presets" in dash.panel.messages.line.content
-    time.sleep(0.2)
+    assert dash.runner.wait_applied()    # a load it had asked for would be in effect now
     assert dash.runner.params["name"] == "paper"
     assert dash.runner.snapshot().generation == generation
     other = next(n for n in presets.builtin_names() if n != "paper")

@@ -138,8 +138,8 @@ def test_a_user_preset_lesson_chosen_in_the_dropdown_shows_its_payloads_as_text(
     problems: list[str] = []
     with dashboard_on("paper", playing=False) as (_runner, dash), chromium() as browser:
         page = open_page(browser, dash.url, problems)
-        assert "evil_user" in dash.panel.preset.options
-        assert dash.panel.load_preset("evil_user")   # the Preset dropdown's callback
+        assert "evil_user" in dash.panel.presets.preset.options
+        assert dash.panel.presets.load_preset("evil_user")   # the Preset dropdown's callback
         assert wait_for(lambda: dash.lesson.view.lesson is not None, 10.0)
         assert_inert(page, problems, [PAYLOADS[1], PAYLOADS[2], PAYLOADS[3], PAYLOADS[6]
                                       .replace("\\:", ":")])

@@ -96,13 +96,13 @@ def test_every_unused_message_type_is_refused_and_the_dashboard_still_works(
             c.send(kind, **{k: v.format(uuid=box) if isinstance(v, str) else v
                             for k, v in fields.items()})
         assert wait_for(lambda: dash.guards.messages.refused == before + len(UNUSED), 5.0)
-        assert dash.panel.save_name.value == ""   # no UploadedFile became its value
+        assert dash.panel.presets.save_name.value == ""   # no UploadedFile became its value
         # the same connection still sets a widget ...
         c.send("GuiUpdateMessage", uuid=box, updates={"value": "still-works"})
-        assert wait_for(lambda: dash.panel.save_name.value == "still-works", 5.0)
+        assert wait_for(lambda: dash.panel.presets.save_name.value == "still-works", 5.0)
         # ... and a preset load still reaches every widget (no subscriber was dropped)
         dash.runner.set_param("adaptive.gamma_w", 7.0)
-        assert dash.panel.load_preset("noisy")
+        assert dash.panel.presets.load_preset("noisy")
         assert wait_for(lambda: dash.controls.controls["adaptive.gamma_w"].handles[0].value
                         == dash.runner.params["adaptive.gamma_w"] != 7.0, 5.0)
         c.drain()
@@ -130,7 +130,7 @@ def test_the_longest_text_a_box_takes_fits_the_frame_limit(dash: Dashboard) -> N
     assert len(frame) < MAX_FRAME
     with bench_load.WireClient(dash.url) as c:
         c.send("GuiUpdateMessage", uuid=text_box(c), updates={"value": longest})
-        assert wait_for(lambda: dash.panel.save_name.value == longest, 10.0)
+        assert wait_for(lambda: dash.panel.presets.save_name.value == longest, 10.0)
 
 
 class Hammer:
