@@ -1,0 +1,108 @@
+"""History-stack branches no other test reaches (issue 20 §4): the nearly repeated smallest
+eigenvalue of Ω = Σ zn_j zn_jᵀ, where the closed-form screen steps aside and the eigenvalues
+decide, and the final acceptance guard of the replacement (σ_min must rise).
+
+The stack is built with a known spectrum: Z = U diag(s) Vᵀ with random orthogonal U, V, so
+Ω = Z Zᵀ = U diag(s²) Uᵀ and the two smallest eigenvalues are 1 and 1 + 1e-13 (nearly
+repeated, relative to λ_max = 9). Every expectation comes from numpy eigenvalues of the
+candidate matrices Ω − z_i z_iᵀ + v vᵀ, not from the stack's own arithmetic.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clmpc_app.core.history_stack import HistoryStack
+
+EPS = 1e-13
+S = np.array([1.0, np.sqrt(1.0 + EPS), 2.0, 2.0, 2.5, 3.0])
+
+
+def orthogonal(rng):
+    return np.linalg.qr(rng.normal(size=(6, 6)))[0]
+
+
+def nearly_repeated_stack(seed=1):
+    """A full stack (capacity 6, raw columns) whose Ω has λ₁ ≈ λ₂ and the columns of Z."""
+    rng = np.random.default_rng(seed)
+    u, v = orthogonal(rng), orthogonal(rng)
+    z = u @ np.diag(S) @ v.T
+    stack = HistoryStack(6, normalize=False, novelty_tol=0.0)
+    for j in range(6):
+        assert stack.offer(z[:, j], float(j))
+    assert stack.full_rank and stack.count == 6
+    return stack, z
+
+
+def best_replacement_lambda(z, x):
+    """max over slots i of λ_min(Ω − z_i z_iᵀ + x xᵀ), by numpy."""
+    omega = z @ z.T
+    return max(np.linalg.eigvalsh(omega + np.outer(x, x) - np.outer(zi, zi))[0] for zi in z.T)
+
+
+def aligned_offer(z, j, factor=1.5):
+    """A point whose components on the two bottom eigenvectors of Ω are ``factor`` times those
+    of column j and whose other components are zero: the 2 × 2 interlacing screen passes slot
+    j alone, but the point drops column j's other directions."""
+    _, q = np.linalg.eigh(z @ z.T)
+    zh = q.T @ z[:, j]
+    vh = np.zeros(6)
+    vh[:2] = factor * zh[:2]
+    return q @ vh
+
+
+def test_the_construction_has_a_nearly_repeated_smallest_eigenvalue():
+    stack, z = nearly_repeated_stack()
+    lam = np.linalg.eigvalsh(z @ z.T)
+    assert lam[0] == pytest.approx(1.0, abs=1e-12)
+    assert 0.0 < lam[1] - lam[0] <= 1e-12 * lam[-1]
+    assert stack.sigma_min == pytest.approx(1.0, abs=1e-12)
+    assert stack.sigma_min == pytest.approx(stack.sigma_min_of_z(), abs=1e-12)
+
+
+@pytest.mark.parametrize("j", [0, 1, 2, 4, 5])
+def test_a_lowering_replacement_is_refused_when_the_smallest_eigenvalue_is_repeated(j):
+    stack, z = nearly_repeated_stack()
+    x = aligned_offer(z, j)
+    best = best_replacement_lambda(z, x)
+    assert np.sqrt(best) < stack.sigma_min - 1e-3      # every slot would lower σ_min
+    before = (stack.sigma_min, stack.z.copy(), stack.dhat.copy(), stack.version)
+    assert not stack.offer(x, 99.0)
+    assert stack.sigma_min == before[0]
+    np.testing.assert_array_equal(stack.z, before[1])
+    np.testing.assert_array_equal(stack.dhat, before[2])
+    assert stack.version == before[3]
+    assert stack.sigma_min == pytest.approx(stack.sigma_min_of_z(), abs=1e-12)
+
+
+def test_in_the_repeated_case_the_screen_hands_its_survivor_to_the_eigenvalues():
+    """The screen passes the aligned slot (interlacing cannot exclude it) and marks the
+    result uncertain, so the replacement computes eigenvalues instead of storing blindly."""
+    stack, z = nearly_repeated_stack()
+    x = aligned_offer(z, 1)
+    slots, certain = stack._screen(tuple(x.tolist()), 1.0)
+    assert slots == [1] and certain is False
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_sigma_min_never_falls_in_the_repeated_case(seed):
+    """Random aligned and unaligned offers: σ_min never falls and stays equal to the SVD of
+    the stored columns; an offer whose best slot (numpy) lowers σ_min is refused. With λ₁
+    doubled no rank-one swap can lift it past λ₂ (interlacing), so nothing rises by more
+    than that gap: the test checks that bound too, and expects no stored offer to matter."""
+    stack, _ = nearly_repeated_stack(seed + 10)
+    rng = np.random.default_rng(seed)
+    for k in range(40):
+        z = stack.z[:, : stack.count].copy()
+        x = aligned_offer(z, k % 6, factor=rng.uniform(1.05, 2.0)) if k % 2 else \
+            rng.normal(size=6) * 1.5
+        old = stack.sigma_min
+        lam2 = np.linalg.eigvalsh(z @ z.T)[1]
+        best = np.sqrt(max(best_replacement_lambda(z, x), 0.0))
+        got = stack.offer(x, 0.0)
+        if best < old - 1e-9:
+            assert not got
+        assert stack.sigma_min >= old
+        assert stack.sigma_min ** 2 <= lam2 + 1e-12
+        assert stack.sigma_min == pytest.approx(stack.sigma_min_of_z(), rel=1e-9)
