@@ -106,3 +106,31 @@ def test_sigma_min_never_falls_in_the_repeated_case(seed):
         assert stack.sigma_min >= old
         assert stack.sigma_min ** 2 <= lam2 + 1e-12
         assert stack.sigma_min == pytest.approx(stack.sigma_min_of_z(), rel=1e-9)
+
+
+# ------------------------------------------------------------------ settings and the SVD check
+def test_settings_retune_and_the_svd_check_below_full_rank():
+    from clmpc_app.core.history_stack import StackSettings
+    from clmpc_app.core.params import Params
+
+    settings = StackSettings.from_params(Params({"adaptive.stack_size": 12,
+                                                 "adaptive.rank_tol": 0.2,
+                                                 "adaptive.novelty_tol": 0.3,
+                                                 "adaptive.normalize": False}))
+    assert settings == StackSettings(12, 0.2, 0.3, False)
+    stack = HistoryStack.from_settings(settings)
+    assert (stack.capacity, stack.m, stack.rank_tol, stack.novelty_tol, stack.normalize) == (
+        12, 6, 0.2, 0.3, False)
+    assert stack.z.shape == (6, 12)
+    assert stack.sigma_min_of_z() == 0.0                 # empty
+    e = np.eye(6)
+    for i in range(3):
+        assert stack.offer(e[i], 0.0)
+    assert stack.sigma_min_of_z() == 0.0 == stack.sigma_min   # below full rank: 0, not σ₃
+    assert np.linalg.svd(stack.zn[:, :3], compute_uv=False)[-1] == pytest.approx(1.0)
+    # retune: new tolerances from the next offer on, capacity and normalization kept
+    stack.retune(StackSettings(50, 0.9, 0.0, True))
+    assert (stack.rank_tol, stack.novelty_tol) == (0.9, 0.0)
+    assert (stack.capacity, stack.normalize) == (12, False)
+    assert not stack.offer(e[3] + 0.5 * e[0], 0.0)       # 0.89 of its norm is new: < 0.9
+    assert stack.offer(e[3], 0.0)

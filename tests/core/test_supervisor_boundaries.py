@@ -121,6 +121,14 @@ def test_dwell_boundary_is_inclusive_within_a_nanosecond(dwell):
     assert sup.decide(t0 + 2 * dwell, True) == "back"
 
 
+def test_dwell_tolerance_itself_is_inclusive():
+    """t − t_switch exactly equal to dwell − 1e-9 (the same float expression) may switch."""
+    sup = in_mpc(dwell=1.0, eps_back=0.5)
+    fill(sup, 1.0, 20.0)
+    assert sup.decide(1.0 - 1e-9, True) == "back"
+    assert sup.decide(math.nextafter(1.0 - 1e-9, 0.0), True) is None
+
+
 def test_first_switch_needs_no_dwell_and_commit_of_nothing_changes_nothing():
     sup = Supervisor(N, SwitchSettings(dwell=100.0))
     assert sup.last_switch_t == -math.inf
