@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from oracles import basis
 
 from clmpc_app.core.history_stack import HistoryStack
 
@@ -134,3 +135,95 @@ def test_settings_retune_and_the_svd_check_below_full_rank():
     assert (stack.capacity, stack.normalize) == (12, False)
     assert not stack.offer(e[3] + 0.5 * e[0], 0.0)       # 0.89 of its norm is new: < 0.9
     assert stack.offer(e[3], 0.0)
+
+
+# ------------------------------------------------------------------ the screen's margin
+def random_full_stack(seed=0):
+    rng = np.random.default_rng(seed)
+    stack = HistoryStack(10, novelty_tol=0.0, normalize=False)
+    for _ in range(300):
+        stack.offer(basis(*rng.uniform(-1.2, 1.2, size=2)), 0.0)
+    assert stack.full_rank and stack.count == 10
+    return stack
+
+
+def replacement_gains(stack, v):
+    """λ_min(Ω − z_i z_iᵀ + v vᵀ) − λ_min(Ω) for every slot i, by numpy."""
+    zn = stack.zn[:, : stack.count]
+    omega = zn @ zn.T
+    lam1 = np.linalg.eigvalsh(omega)[0]
+    return np.array([np.linalg.eigvalsh(omega + np.outer(v, v) - np.outer(z, z))[0] - lam1
+                     for z in zn.T])
+
+
+def borderline_offer(stack, slot=3):
+    """v(θ) = 1.001 z_slot + θ q_max, and θ* where replacing ``slot`` by v stops raising λ₁
+    (bisection on the numpy gain): offers near θ* change σ_min by about 1e-12."""
+    zn = stack.zn[:, : stack.count]
+    q_max = np.linalg.eigh(zn @ zn.T)[1][:, -1]
+    z = zn[:, slot]
+
+    def v(theta):
+        return 1.001 * z + theta * q_max
+
+    a, b = 0.0, 1.0
+    assert replacement_gains(stack, v(a))[slot] > 0 > replacement_gains(stack, v(b))[slot]
+    for _ in range(60):
+        m = 0.5 * (a + b)
+        a, b = (m, b) if replacement_gains(stack, v(m))[slot] > 0 else (a, m)
+    return v, b
+
+
+@pytest.mark.parametrize(("offset", "raises"), [(-1e-8, True), (1e-8, False)])
+def test_a_replacement_inside_the_screens_margin_is_decided_by_eigenvalues(offset, raises):
+    """Within the screen's margin (z_iᵀA⁻¹z_i within 1e-9 of 1) the slot goes to the
+    eigenvalue test: stored if it raises σ_min by however little, refused if it lowers it."""
+    stack = random_full_stack()
+    v, theta = borderline_offer(stack)
+    x = v(theta + offset)
+    gains = replacement_gains(stack, x)
+    assert 1e-13 < abs(gains.max()) < 1e-10           # borderline for every slot
+    assert (gains.max() > 0) == raises and int(np.argmax(gains)) == 3
+    old, lam1 = stack.sigma_min, stack.sigma_min ** 2
+    version = stack.version
+    assert stack.offer(x, 1.0) == raises
+    if raises:
+        assert stack.sigma_min > old
+        assert stack.sigma_min ** 2 == pytest.approx(lam1 + gains.max(), rel=0, abs=1e-14)
+        np.testing.assert_array_equal(stack.z[:, 3], x)
+    else:
+        assert stack.sigma_min == old and stack.version == version
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_offer_reports_exactly_whether_the_data_changed(seed):
+    """True from offer ⇔ the stored data changed (every path: rank growth, append, the
+    single clear slot, the eigenvalue decision); a stored replacement raised σ_min."""
+    stack = HistoryStack(8, novelty_tol=0.0)
+    rng = np.random.default_rng(seed + 100)
+    replaced = 0
+    for _ in range(300):
+        x = basis(*rng.uniform(-1.3, 1.3, size=2))
+        before_z, before_version, old = stack.z.copy(), stack.version, stack.sigma_min
+        full = stack.count == stack.capacity
+        stored = stack.offer(x, 0.5)
+        assert stored == (stack.version != before_version)
+        assert stored == (not np.array_equal(stack.z, before_z))
+        if stored and full:
+            replaced += 1
+            assert stack.replaced and stack.sigma_min > old
+    assert replaced >= 3
+
+
+def test_gram_lambda_min_is_that_of_the_raw_stored_regressors():
+    stack = HistoryStack(10)                   # normalized judging, raw Gram matrix
+    rng = np.random.default_rng(4)
+    while not stack.full_rank:
+        assert stack.gram_lambda_min() == 0.0
+        stack.offer(basis(*rng.uniform(-1.2, 1.2, size=2)), 0.0)
+    for _ in range(50):
+        stack.offer(basis(*rng.uniform(-1.2, 1.2, size=2)), 0.0)
+        z = stack.z[:, : stack.count]
+        want = np.linalg.eigvalsh(z @ z.T)[0]
+        assert 0.0 < want < 1.0                 # small: a clamp at 1 or λ₂ would show
+        assert stack.gram_lambda_min() == pytest.approx(want, rel=1e-9)
