@@ -4,6 +4,8 @@
 #   tools/mutation.sh                 every configured module, then the per-module table
 #   tools/mutation.sh supervisor mpc  only these modules (their mutants are re-run)
 #   tools/mutation.sh --summary       only the table of the last results
+#   tools/mutation.sh --sample N mpc  a fixed random sample (seed 20) of N mutants per module,
+#                                     for modules too big to run whole in the time at hand
 #
 # Configuration: [tool.mutmut] in pyproject.toml (which files are mutated, which tests run);
 # results live in build/mutmut/ (delete it for a fresh start). MUTMUT_CHILDREN sets the
@@ -42,6 +44,27 @@ PY
 }
 
 if [[ "${1:-}" == "--summary" ]]; then
+    summary
+    exit 0
+fi
+if [[ "${1:-}" == "--sample" ]]; then
+    n=$2
+    shift 2
+    for module in "$@"; do
+        mapfile -t names < <(python - "$module" "$n" <<'PY'
+import json
+import random
+import sys
+
+module, n = sys.argv[1], int(sys.argv[2])
+with open(f"build/mutmut/clmpc_app/core/{module}.py.meta") as f:
+    keys = sorted(json.load(f)["exit_code_by_key"])
+for key in sorted(random.Random(20).sample(keys, min(n, len(keys)))):
+    print(key)
+PY
+)
+        nice -n 10 mutmut run --max-children "$children" "${names[@]}"
+    done
     summary
     exit 0
 fi
