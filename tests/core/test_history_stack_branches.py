@@ -227,3 +227,16 @@ def test_gram_lambda_min_is_that_of_the_raw_stored_regressors():
         want = np.linalg.eigvalsh(z @ z.T)[0]
         assert 0.0 < want < 1.0                 # small: a clamp at 1 or λ₂ would show
         assert stack.gram_lambda_min() == pytest.approx(want, rel=1e-9)
+
+
+@pytest.mark.parametrize("full", [False, True])
+def test_zero_and_non_finite_points_are_refused(full):
+    stack = random_full_stack() if full else HistoryStack(10)
+    good = basis(0.3, -0.4)
+    state = (stack.count, stack.version, stack.z.copy())
+    for x, d in [(np.zeros(6), 0.0), (np.full(6, np.inf), 0.0), (np.full(6, np.nan), 0.0),
+                 (np.r_[np.inf, np.zeros(5)], 0.0), (good, np.nan), (good, np.inf)]:
+        assert stack.offer(x, d) is False
+        assert (stack.count, stack.version) == state[:2]
+        np.testing.assert_array_equal(stack.z, state[2])
+    assert stack.offer(good, 0.0) or full        # a finite point is still taken when new
