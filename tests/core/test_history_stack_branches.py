@@ -240,3 +240,14 @@ def test_zero_and_non_finite_points_are_refused(full):
         assert (stack.count, stack.version) == state[:2]
         np.testing.assert_array_equal(stack.z, state[2])
     assert stack.offer(good, 0.0) or full        # a finite point is still taken when new
+
+
+def test_below_full_rank_only_the_rank_test_applies():
+    """The novelty test starts at full rank: below it a point close to the last stored one
+    is stored if it adds a direction (novelty_tol above rank_tol makes the two differ)."""
+    stack = HistoryStack(10, rank_tol=0.1, novelty_tol=0.5)
+    e = np.eye(6)
+    assert stack.offer(e[0], 0.0)
+    x = e[0] + 0.3 * e[1]                     # 29 % of it is new, 29 % from the last point
+    assert np.linalg.norm(x - e[0]) < 0.5 * np.linalg.norm(x)
+    assert stack.offer(x, 0.0) and stack.rank == 2
