@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from oracles import basis
+from oracles import basis, mpc_predict
 
 from clmpc_app.core.adaptive_law import AdaptiveGains, weight_rate
 from clmpc_app.core.controller import Controller, ControlSettings
@@ -19,6 +19,7 @@ from clmpc_app.core.params import Params
 from clmpc_app.core.records import MODE_ADAPTIVE, MODE_MPC
 
 RAD = math.pi / 180.0
+DEG = 180.0 / math.pi
 W0 = (0.1, -0.2, 0.3, 0.05, -0.04, 0.02)
 
 
@@ -172,9 +173,21 @@ def test_mpc_law_is_eq_12_with_the_bounds_of_eq_14():
         lo = (s.d_min + nu_ad - nu_fb) / s.kb
         hi = (s.d_max + nu_ad - nu_fb) / s.kb
         if plan is not None:                    # a solve: the QP got x, ν(k−1), r and (14)
-            x, _, r, got_lo, got_hi, p_bound = ctrl.mpc.last_args
+            x, nu_prev, r, got_lo, got_hi, p_bound = ctrl.mpc.last_args
             assert tuple(x) == (phi, p) and r == 0.2 and p_bound == s.p_plan
             assert (got_lo, got_hi) == pytest.approx((lo, hi), rel=1e-12)
+            # the plan in record units (deg): times, the predicted states of (17), the bounds
+            t_solve = 1.01 + 0.01 * k
+            nu_plan = plan.nu_avail / DEG
+            assert nu_plan[0] == pytest.approx(ctrl._nu_avail, rel=1e-12)
+            np.testing.assert_allclose(plan.t, t_solve + 0.02 * np.arange(1, 31), rtol=1e-12)
+            du = np.diff(nu_plan, prepend=nu_prev)
+            want = mpc_predict(ctrl.mpc, np.array([phi, p]), nu_prev, du) * DEG
+            np.testing.assert_allclose(plan.phi, want[:, 0], rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(plan.p, want[:, 1], rtol=1e-9, atol=1e-9)
+            assert (plan.nu_lo, plan.nu_hi) == pytest.approx((lo * DEG, hi * DEG), rel=1e-12)
+            assert plan.p_max == pytest.approx(s.p_plan * DEG, rel=1e-15)
+            assert plan.solve_us > 0.0 and plan.slack >= -1e-9   # s ≥ 0 to OSQP's tolerance
         nu = ctrl._nu_avail
         assert lo - 1e-12 <= nu <= hi + 1e-12
         assert d == pytest.approx(nu_fb + s.kb * nu - nu_ad, rel=1e-12, abs=1e-12)
@@ -204,7 +217,7 @@ def test_switch_back_is_bumpless_resets_the_model_and_purges(purge):
     assert [(e.kind, e.level) for e in events] == [("switch_back", "WARN")]
     assert "eps_back" in events[0].text
     if purge:
-        assert ctrl.stack.count == 0 and "purged" in events[0].text
+        assert ctrl.stack.count == 0 and events[0].text.endswith("; history stack purged")
     else:
         assert ctrl.stack.count == count and "purged" not in events[0].text
     # the next adaptive δ is eq. (6) again plus the (vanished, τ = 0) offset
@@ -221,6 +234,7 @@ def test_failed_qps_fall_back_after_n_in_a_row_and_keep_the_stack():
     assert plan is None and ctrl.qp_failures == 1      # OSQP: max iterations reached
     assert [e.kind for e in events] == ["switch_to_mpc", "qp_failure"]
     assert "max iter reached" in events[1].text and events[1].level == "WARN"
+    assert (events[1].t, events[1].step) == (1.0, 100)
     count = ctrl.stack.count
     events = []
     ctrl.advance(-0.4)
@@ -231,6 +245,7 @@ def test_failed_qps_fall_back_after_n_in_a_row_and_keep_the_stack():
     events = []
     ctrl.command(1.02, 102, 0.5, 0.6, -0.4, events)
     assert ctrl.mode == MODE_ADAPTIVE and ctrl.qp_failures == 2
+    assert ctrl.supervisor.mode == MODE_ADAPTIVE and ctrl.supervisor.last_switch_t == 1.02
     assert [e.kind for e in events] == ["switch_back"]
     assert "2 QP failures in a row" in events[0].text and "kept" in events[0].text
     assert ctrl.stack.count == count                   # the model is not in doubt
@@ -268,3 +283,27 @@ def test_retune_reaches_only_the_named_blocks():
     base, _ = make(controller="clmrac")
     base.retune(new, frozenset({"mpc"}))
     assert base.mpc is None
+
+
+def test_after_switching_back_the_offset_decays_from_the_bumpless_value():
+    """τ > 0: at the switch back δ is continuous; then δ − (eq. 6) decays by exp(−Δt/τ)."""
+    ctrl, _ = make(full_rank=True, **{"switch.bumpless_tau": 0.3})
+    to_mpc(ctrl)
+    for k in range(3):
+        ctrl.advance(0.2)
+        ctrl.command(1.01 + 0.01 * k, 101 + k, 0.1, -0.05, 0.2, [])
+    ctrl.advance(0.2)
+    fill_window(ctrl, residual=10.0)
+    d_back = ctrl.command(1.04, 104, 0.1, -0.05, 0.2, [])[0]
+    assert ctrl.mode == MODE_ADAPTIVE and ctrl.supervisor.mode == MODE_ADAPTIVE
+    assert (ctrl.ref.phi, ctrl.ref.p) == (0.1, -0.05)
+    eq6, _ = adaptive_delta(ctrl, 0.1, -0.05, 0.2)
+    offset = d_back - eq6
+    assert abs(offset) > 1e-3
+    decay = math.exp(-0.01 / 0.3)
+    for k in range(3):
+        ctrl.advance(0.2)
+        eq6, _ = adaptive_delta(ctrl, 0.1, -0.05, 0.2)
+        d = ctrl.command(1.05 + 0.01 * k, 105 + k, 0.1, -0.05, 0.2, [])[0]
+        offset *= decay
+        assert d - eq6 == pytest.approx(offset, rel=1e-9)
