@@ -49,13 +49,13 @@ def test_noise_free_samples_draw_nothing_from_the_generator():
 def test_scheduled_changes_fall_due_once_with_a_nanosecond_tolerance():
     w1, w2, w3 = (1.0,) * 6, (2.0,) * 6, (3.0,) * 6
     plant = WingRockPlant(PlantSettings(W, (0.0, 0.0)), (0.0, 0.0), seed=0,
-                          changes=[(1.0, w1), (1.0, w2), (2.5, w3)])
+                          changes=[(1.0, w1), (1.0, w2), (1.5, w3)])
     assert plant.due_changes(0.5) == []
     assert plant.due_changes(1.0 - 1e-6) == []
     assert plant.due_changes(1.0 - 1e-10) == [w1, w2]     # both at t = 1, in order
     assert plant.due_changes(1.0) == []                   # not again
-    assert plant.due_changes(2.0) == []
-    assert plant.due_changes(2.5) == [w3]
+    assert plant.due_changes(1.4) == []
+    assert plant.due_changes(1.5) == [w3]
     assert plant.due_changes(100.0) == []
 
 
