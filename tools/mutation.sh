@@ -4,8 +4,9 @@
 #   tools/mutation.sh                 every configured module, then the per-module table
 #   tools/mutation.sh supervisor mpc  only these modules (their mutants are re-run)
 #   tools/mutation.sh --summary       only the table of the last results
-#   tools/mutation.sh --sample N mpc  a fixed random sample (seed 20) of N mutants per module,
-#                                     for modules too big to run whole in the time at hand
+#   tools/mutation.sh --sample N mpc controller:80
+#                                     a fixed random sample (seed 20) of N mutants of each
+#                                     module (MODULE:N for another size), in one mutmut run
 #
 # Configuration: [tool.mutmut] in pyproject.toml (which files are mutated, which tests run);
 # results live in build/mutmut/ (delete it for a fresh start). MUTMUT_CHILDREN sets the
@@ -48,23 +49,22 @@ if [[ "${1:-}" == "--summary" ]]; then
     exit 0
 fi
 if [[ "${1:-}" == "--sample" ]]; then
-    n=$2
-    shift 2
-    for module in "$@"; do
-        mapfile -t names < <(python - "$module" "$n" <<'PY'
+    # one mutmut run over the samples of all named modules; MODULE:N overrides N
+    mapfile -t names < <(python - "${@:2}" <<'PY'
 import json
 import random
 import sys
 
-module, n = sys.argv[1], int(sys.argv[2])
-with open(f"build/mutmut/clmpc_app/core/{module}.py.meta") as f:
-    keys = sorted(json.load(f)["exit_code_by_key"])
-for key in sorted(random.Random(20).sample(keys, min(n, len(keys)))):
-    print(key)
+n = int(sys.argv[1])
+for arg in sys.argv[2:]:
+    module, _, k = arg.partition(":")
+    with open(f"build/mutmut/clmpc_app/core/{module}.py.meta") as f:
+        keys = sorted(json.load(f)["exit_code_by_key"])
+    for key in sorted(random.Random(20).sample(keys, min(int(k or n), len(keys)))):
+        print(key)
 PY
 )
-        nice -n 10 mutmut run --max-children "$children" "${names[@]}"
-    done
+    nice -n 10 mutmut run --max-children "$children" "${names[@]}"
     summary
     exit 0
 fi
