@@ -41,3 +41,13 @@ def test_plan_times_are_the_horizon_steps(dt, horizon):
     np.testing.assert_allclose(mpc.t_ahead, dt * np.arange(1, horizon + 1), rtol=1e-15)
     x, nu_plan = np.array([0.1, 0.0]), np.linspace(0.0, 0.1, 5)
     assert mpc.predict_plan(x, nu_plan).shape == (horizon, 2)
+
+
+def test_settings_from_params_take_every_key():
+    from clmpc_app.core.params import Params
+
+    values = {"mpc.dt": 0.02, "mpc.horizon": 17, "mpc.control_horizon": 4, "mpc.q_phi": 3.0,
+              "mpc.r_du": 0.2, "mpc.slack_quadratic": 50.0, "mpc.slack_linear": 7.0,
+              "mpc.eps": 1e-6, "mpc.max_iter": 900}
+    assert MPCSettings.from_params(Params(values)) == MPCSettings(0.02, 17, 4, 3.0, 0.2, 50.0,
+                                                                  7.0, 1e-6, 900)

@@ -52,7 +52,8 @@ def test_scheduled_changes_fall_due_once_with_a_nanosecond_tolerance():
                           changes=[(1.0, w1), (1.0, w2), (1.5, w3)])
     assert plant.due_changes(0.5) == []
     assert plant.due_changes(1.0 - 1e-6) == []
-    assert plant.due_changes(1.0 - 1e-10) == [w1, w2]     # both at t = 1, in order
+    assert (1.0 - 1e-9) + 1e-9 == 1.0                     # t + tolerance lands exactly on 1
+    assert plant.due_changes(1.0 - 1e-9) == [w1, w2]      # both at t = 1, in order
     assert plant.due_changes(1.0) == []                   # not again
     assert plant.due_changes(1.4) == []
     assert plant.due_changes(1.5) == [w3]
