@@ -212,6 +212,8 @@ def test_offer_reports_exactly_whether_the_data_changed(seed):
         if stored and full:
             replaced += 1
             assert stack.replaced and stack.sigma_min > old
+        elif stored:
+            assert not stack.replaced and stack.newest == stack.count - 1   # appended
     assert replaced >= 3
 
 
