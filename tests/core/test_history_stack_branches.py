@@ -253,3 +253,20 @@ def test_below_full_rank_only_the_rank_test_applies():
     x = e[0] + 0.3 * e[1]                     # 29 % of it is new, 29 % from the last point
     assert np.linalg.norm(x - e[0]) < 0.5 * np.linalg.norm(x)
     assert stack.offer(x, 0.0) and stack.rank == 2
+
+
+def test_rank_and_novelty_thresholds_on_the_boundary():
+    """Exactly rank_tol of the norm is not a new direction ("exceeds"); exactly novelty_tol
+    away from the last point is novel ("at least"). Raw integer columns make both exact."""
+    stack = HistoryStack(10, rank_tol=0.8, novelty_tol=0.8, normalize=False)
+    e = np.eye(6)
+    assert stack.offer(3.0 * e[0], 0.0)
+    assert not stack.offer(3.0 * e[0] + 4.0 * e[1], 0.0)     # residual 4 = 0.8 · 5
+    assert stack.offer(3.0 * e[0] + 4.5 * e[1], 0.0)         # residual above 0.8 of the norm
+    stack = HistoryStack(10, rank_tol=0.1, novelty_tol=0.8, normalize=False)
+    for i in (1, 2, 3, 4, 5):
+        assert stack.offer(e[i], 0.0)
+    assert stack.offer(3.0 * e[0], 0.0) and stack.full_rank and stack.count == 6
+    assert stack.offer(3.0 * e[0] + 4.0 * e[1], 0.0)         # ‖x − last‖ = 4 = 0.8 · 5
+    assert stack.count == 7
+    assert not stack.offer(3.0 * e[0] + 4.0 * e[1] + 0.1 * e[2], 0.0)   # close to the last
