@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterable
 from typing import TextIO
 
 
-def _duration(seconds: float) -> str:
+def duration(seconds: float) -> str:
     s = int(round(seconds))
     if s < 60:
         return f"{s} s"
@@ -71,7 +71,7 @@ class Progress:
         left = (self.total - self.done) / rate if rate > 0 else None
         parts = [f"{self.done}/{self.total} runs", f"{self.failed} failed",
                  f"{self.diverged} diverged", f"{rate:.1f} runs/s",
-                 f"{_duration(left)} left" if left is not None else "time left: —"]
+                 f"{duration(left)} left" if left is not None else "time left: —"]
         if self._tty:
             filled = int(frac * 30)
             return f"[{'#' * filled}{'.' * (30 - filled)}] {frac:4.0%} " + " · ".join(parts)
