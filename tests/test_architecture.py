@@ -75,11 +75,11 @@ def test_importing_the_core_loads_no_ui_or_recorder():
 # ------------------------------------------------------------------ the application's layers
 #: The layers of docs/architecture.md, top to bottom (pyproject's import-linter contract says
 #: the same; test_the_layer_contract_names_these_layers keeps the two in step).
-LAYERS = ("cli", "dashboard", "sweep", "runner", "outputs", "analysis", "config", "support",
-          "core")
+LAYERS = ("cli", "dashboard", "tune", "sweep", "runner", "outputs", "analysis", "config",
+          "support", "core")
 #: Libraries slow to import or needed by one command only: a function may import a module of
 #: ours that loads one of them, so that the other commands start without it.
-HEAVY = ("viser", "rerun", "matplotlib", "distributed")
+HEAVY = ("viser", "rerun", "matplotlib", "distributed", "optuna")
 
 
 @pytest.fixture(scope="module")
@@ -189,7 +189,7 @@ def test_no_private_name_crosses_a_module(path):
 
 def test_function_level_imports_only_defer_heavy_libraries(graph):
     """An import of ours inside a function is there only to keep a heavy library (viser,
-    rerun, matplotlib, Dask) out of the commands that do not need it, never to dodge a
+    rerun, matplotlib, Dask, Optuna) out of the commands that do not need it, never to dodge a
     cycle."""
     bad = []
     for path in _app_modules():
