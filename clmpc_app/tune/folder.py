@@ -98,6 +98,9 @@ class TuneFolder:
             else:
                 write_text_atomic(have, json.dumps(new, indent=1) + "\n")
                 manifest = new
+        except TuneError:
+            lock.close()
+            raise
         except (OSError, ValueError) as exc:
             lock.close()
             raise TuneError(f"{have}: cannot be read ({exc})") from None

@@ -23,7 +23,7 @@ from ..support.atomic import write_bytes_atomic, write_text_atomic
 from .metrics import NUMBERS
 from .results import StudyResults, TrialRecord
 from .spec import Tune
-from .validate import Validation, as_json
+from .validate import Validation, as_json, preset_name
 
 TRIALS = "trials.parquet"
 PARETO = "pareto"
@@ -90,10 +90,19 @@ def write_trials(folder: Path, tune: Tune, results: StudyResults) -> Path:
 
 
 def preset_text(tune: Tune, t: TrialRecord, i: int) -> str:
-    """Pareto point ``i`` as a preset file: the base with ``[set]`` and its values."""
+    """Pareto point ``i`` as a preset file: the base with ``[set]`` and its values.
+
+    Command segments and plant changes that start after the end of the run (a shortened
+    ``sim.duration``) are left out, as a preset file requires: they do not act in the run.
+    """
     values = ", ".join(f"{k} = {show(v)}" for k, v in t.params.items())
-    params = tune.trial_params(t.params).replace({
-        "name": f"{tune.name}_pareto_{i:02d}",
+    params = tune.trial_params(t.params)
+    end = params["sim.duration"]
+    params = params.replace({
+        "command.segments": tuple(s for s in params["command.segments"] if s[0] < end),
+        "plant.changes": tuple(c for c in params["plant.changes"] if c[0] < end)})
+    params = params.replace({
+        "name": preset_name(tune, t),
         "description": f"Pareto point {i:02d} of tune '{tune.name}' (trial {t.number}): "
                        f"{values}"})
     return presets.to_toml(params)

@@ -43,7 +43,7 @@ def validate(tune: Tune, points: Sequence[TrialRecord], backend: Backend, stop: 
     per = len(held) + 1
     items: list[tuple[int, Mapping[str, Any]]] = []
     for j, p in enumerate(points):
-        items.append((j * per, dict(p.params)))                       # the preset itself
+        items.append((j * per, {**p.params, "name": preset_name(tune, p)}))   # its preset
         items += [(j * per + 1 + r, {**values, **p.params}) for r, values in enumerate(held)]
     rows = run_rows(backend, items, stop, warn)
     if stop.requested:
@@ -52,10 +52,16 @@ def validate(tune: Tune, points: Sequence[TrialRecord], backend: Backend, stop: 
     for j, p in enumerate(points):
         mine = [rows[j * per + 1 + r] for r in range(len(held))]
         s = summarize(tune, mine)
-        nominal = {k: v for k, v in rows[j * per].items() if k not in ("run",)}
+        nominal = {k: v for k, v in rows[j * per].items()
+                   if k not in ("run", "status", "error")}
         out.append(Validation(p.number, tuple(s["values"]), tuple(s["constraints"]),
                               tuple(failing(tune, s["constraints"])), nominal))
     return out
+
+
+def preset_name(tune: Tune, point: TrialRecord) -> str:
+    """The ``name`` of a Pareto point's preset: stable, by its trial number."""
+    return f"{tune.name}_trial_{point.number}"
 
 
 def as_json(v: Validation) -> dict[str, Any]:

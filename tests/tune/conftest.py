@@ -43,15 +43,16 @@ points = 3
 
 @pytest.fixture
 def small_tune(tmp_path: Path) -> Callable[..., Path]:
-    """Write the small tune file (placeholders overridable) and return its path."""
+    """Write the small tune file (placeholders overridable, ``extra``: top-level lines
+        put first) and return its path."""
 
     def write(name: str = "small.toml", trials: int = 8, batch: int = 4, sampler: str = "tpe",
               constraints: str = '["qp_failures == 0"]', duration: float = 3.0,
               aggregate: str = "mean", extra: str = "") -> Path:
         path = tmp_path / name
-        path.write_text(SMALL.format(trials=trials, batch=batch, sampler=sampler,
-                                     constraints=constraints, duration=duration,
-                                     aggregate=aggregate) + extra)
+        path.write_text(extra + SMALL.format(trials=trials, batch=batch, sampler=sampler,
+                                             constraints=constraints, duration=duration,
+                                             aggregate=aggregate))
         return path
 
     return write
