@@ -1,5 +1,6 @@
 """The ``clmpc`` command (docs/contracts.md): the parser and the dispatch to the subcommands'
-modules (:mod:`.run`, :mod:`.serve`, :mod:`.list_presets`, :mod:`.figures`, :mod:`.sweep`, :mod:`.tune`).
+modules (:mod:`.run`, :mod:`.serve`, :mod:`.list_presets`, :mod:`.figures`, :mod:`.sweep`,
+:mod:`.tune`).
 
 User errors print one ``error:`` line on stderr and exit with status 2, never a traceback.
 """

@@ -41,6 +41,7 @@ class TuneOutcome:
     ran: int = 0
     interrupted: str | None = None
     optuna_s: float = 0.0
+    store_s: float = 0.0
     sim_s: float = 0.0
     wall_s: float = 0.0
     timings: list[float] = field(default_factory=list)
@@ -97,6 +98,7 @@ def run_tune(tune: Tune, out: Path, backend_factory: Callable[[dict[str, Any]], 
                       warn, note)
         finally:
             studies.flush()
+            result.store_s = studies.store_s
     finally:
         folder.close()
     result.wall_s = time.perf_counter() - t_start

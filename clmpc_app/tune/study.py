@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -95,6 +96,8 @@ class Studies:
         self._queue: queue.Queue[optuna.trial.FrozenTrial | None] = queue.Queue()
         self._writer: threading.Thread | None = None
         self._error: Exception | None = None
+        #: Seconds the writer thread spent adding trials to SQLite (overlapping the runs).
+        self.store_s = 0.0
 
     @property
     def complete(self) -> int:
@@ -111,8 +114,10 @@ class Studies:
 
     def _write(self) -> None:
         while (trial := self._queue.get()) is not None:
+            t0 = time.perf_counter()
             try:
                 self.stored.add_trial(trial)
+                self.store_s += time.perf_counter() - t0
             except Exception as exc:  # reported by flush(), in the caller's thread
                 self._error = exc
 
