@@ -1,6 +1,7 @@
 """The progress line of a tune: trials done, feasible, rate and time left.
 
-On a terminal a bar redrawn in place; elsewhere (a log, CI) one line per tenth of the tune.
+On a terminal a bar redrawn in place with the time left; elsewhere (a log, CI: not a
+terminal) nothing at all.
 """
 
 from __future__ import annotations
@@ -19,6 +20,10 @@ class TrialProgress(Progress):
         self.diverged += sum(not f for f in flags)      # here: infeasible trials
         super().update("ok" for _ in flags)
 
+    def _show(self, force: bool = False) -> None:
+        if self._tty:
+            super()._show(force)
+
     def line(self) -> str:
         frac = self.done / self.total if self.total else 1.0
         rate = self.rate
@@ -29,4 +34,4 @@ class TrialProgress(Progress):
         if self._tty:
             filled = int(frac * 30)
             return f"[{'#' * filled}{'.' * (30 - filled)}] {frac:4.0%} " + " · ".join(parts)
-        return f"tune {frac:4.0%}: " + ", ".join(parts)
+        return f"tune {frac:4.0%}: " + ", ".join(parts)  # pragma: no cover - tty only

@@ -164,3 +164,16 @@ def test_aggregates_and_constraint_violations():
     assert parse_constraint("no_switch_back").violation({"switch_back_times": [3.0]}) == 1.0
     assert parse_constraint("not_diverged").violation({"diverged": True}) == 1.0
     assert parse_constraint("qp_failures == 0").violation({"qp_failures": 2}) == 2.0
+
+
+def test_every_example_tune_file_validates_and_quick_is_small():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "presets" / "tunes"
+    files = sorted(root.glob("*.toml"))
+    assert {f.stem for f in files} >= {"quick", "paper_tradeoff"}
+    for f in files:
+        spec.load(f)
+    quick = spec.load(root / "quick.toml")
+    runs = quick.trials * len(quick.robust.runs) * quick.start["sim.duration"]
+    assert quick.trials <= 40 and runs <= 2000          # simulated seconds in all
