@@ -14,7 +14,7 @@ robustness set is 5 seeds, each with its own draw of W* × U(0.8, 1.2) elementwi
   each of ``--seeds`` sampler seeds: hypervolume, wall time, Optuna's time per trial (ask +
   tell on the in-memory study, and the SQLite writes on their thread) against the trial's
   simulation time (the runs' own wall time, summed).
-- The grid: the product of ``--grid`` points per key (log-spaced on log keys), 200 by
+- The grid (run first): the product of ``--grid`` points per key (log-spaced on log keys), 200 by
   default, every point on the same robustness set through the same backend, aggregated and
   checked by the same code.
 
@@ -136,14 +136,19 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=60)
     ap.add_argument("--grid", default="5,5,4,2")
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--first-seed", type=int, default=0, help="sampler seeds from this one")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--duration", type=float, default=60.0)
     args = ap.parse_args()
     counts = [int(x) for x in args.grid.split(",")]
     print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    tune = spec.parse(tune_text(args.trials, 0, args.duration), source="bench.toml")
+    hv_grid, n_front, wall_grid = grid_hypervolume(tune, counts, args.workers)
+    print(f"grid {args.grid}: hypervolume {hv_grid:.4g} ({n_front} feasible), wall "
+          f"{wall_grid:.1f} s", flush=True)
     stats = []
     with tempfile.TemporaryDirectory() as tmp:
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             s = one_tune(tune_text(args.trials, seed, args.duration), args.workers,
                          Path(tmp) / f"t{seed}")
             stats.append(s)
@@ -151,8 +156,6 @@ def main() -> int:
                   f"{s['pareto']} Pareto, wall {s['wall']:.1f} s; per trial: Optuna "
                   f"{s['optuna_ms']:.1f} ms + SQLite {s['store_ms']:.1f} ms (on its thread), "
                   f"simulation {s['sim_s']:.3f} s", flush=True)
-    tune = spec.parse(tune_text(args.trials, 0, args.duration), source="bench.toml")
-    hv_grid, n_front, wall_grid = grid_hypervolume(tune, counts, args.workers)
     n_grid = int(np.prod(counts))
     hvs = [s["hv"] for s in stats]
     print(f"\ngrid {args.grid} = {n_grid} points x {len(tune.robust.runs)} runs: hypervolume "
