@@ -25,6 +25,9 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                        help="start paused (default: play at 1× when the first browser connects)")
     serve.add_argument("--sweep", metavar="DIR",
                        help="list the runs of the sweep in DIR and replay one (docs/sweeps.md)")
+    serve.add_argument("--tune", metavar="DIR",
+                       help="list the Pareto points of the tune in DIR and apply one "
+                            "(docs/tuning.md)")
     serve.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
                        help="also accept browsers on this web origin, e.g. "
                             "https://proxy.example (repeatable; default: same origin only)")
@@ -41,9 +44,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     os.environ.setdefault("RUST_LOG", "off")   # rerun's failures are reported in our words
     from ..dashboard import serve
     from ..dashboard.sweep_browser import SweepCatalog
+    from ..dashboard.tune_view import TuneCatalog
 
     sweep = SweepCatalog(args.sweep) if args.sweep else None   # a bad DIR: an error line
+    tune = TuneCatalog(args.tune) if args.tune else None
     lesson = getattr(lesson_runner(args.preset, params), "lesson", None)   # serve LESSON
     return serve(params, host=args.host, port=args.port, record=record,
                  rerun_port=args.rerun_port, paused=args.paused,
-                 allow_origins=args.allow_origin, sweep=sweep, lesson=lesson)
+                 allow_origins=args.allow_origin, sweep=sweep, lesson=lesson,
+                 tune=tune)

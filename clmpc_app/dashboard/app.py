@@ -44,6 +44,8 @@ from .session import Session
 from .sweep_browser import SweepCatalog
 from .sweep_browser import attach as attach_sweep
 from .timeline import Timeline
+from .tune_view import TuneCatalog
+from .tune_view import attach as attach_tune
 
 if TYPE_CHECKING:
     from ..config.lessons import Lesson
@@ -394,7 +396,8 @@ def exposure_warning(host: str) -> str | None:
 def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
           record: Path | None = None, rerun_port: int | None = None,
           paused: bool = False, allow_origins: Iterable[str] = (),
-          sweep: SweepCatalog | None = None, lesson: Lesson | None = None) -> int:
+          sweep: SweepCatalog | None = None, lesson: Lesson | None = None,
+          tune: TuneCatalog | None = None) -> int:
     """Run the dashboard until SIGINT or SIGTERM (``clmpc serve``).
 
     Parameters
@@ -415,6 +418,8 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         Web origins allowed besides the dashboard's own (``--allow-origin``).
     sweep
         A sweep whose runs the Sweep folder lists and replays (``--sweep DIR``).
+    tune
+        A tune whose Pareto points the Tune folder lists and applies (``--tune DIR``).
     lesson
         The lesson to open in the Lesson panel (``clmpc serve LESSON``, also a file); a
         built-in or saved lesson named by ``params`` opens without it.
@@ -451,6 +456,8 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         dashboard.attach_recorder(live)
     if sweep is not None:  # clmpc serve --sweep DIR (docs/sweeps.md)
         attach_sweep(dashboard, sweep)
+    if tune is not None:  # clmpc serve --tune DIR (docs/tuning.md)
+        attach_tune(dashboard, tune)
     if lesson is not None and dashboard.lesson.view.lesson != lesson:
         dashboard.lesson.open(lesson)
     with _until_signal() as stop:

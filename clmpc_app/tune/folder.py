@@ -85,6 +85,7 @@ class TuneFolder:
             new = {"tool": "clmpc tune", "clmpc": __version__, "name": tune.name,
                    "description": tune.description, "source": tune.source,
                    "hash": tune.digest(), "normalized": tune.normalized(),
+                   "trials": tune.trials,
                    "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
             if have.exists():
                 old = json.loads(have.read_text(encoding="utf-8"))

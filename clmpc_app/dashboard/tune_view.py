@@ -1,0 +1,191 @@
+"""The dashboard's **Tune** folder (``clmpc serve --tune DIR``): a tune's Pareto points, one
+applied.
+
+:class:`TuneCatalog` reads a tune folder without Optuna: ``tune.json`` (what was tuned), the
+trials told so far (counted in ``study.db`` with the standard library's sqlite3, so a tune
+running in another process shows its progress on Refresh) and the Pareto points
+(``pareto/NN.json`` and the presets ``pareto/NN.toml``). :class:`TuneView` shows it in the
+side panel: a progress line, the trade-off table (robust set and held-out values, the failed
+held-out constraints), a dropdown of the points and **Apply**, which loads the chosen
+point's preset through the normal path (a rebuild at t = 0, like a preset load), where every
+control then tunes it live. A point is applied only if it is one of the folder's.
+
+Not here yet (docs/tuning.md): starting or stopping a tune from the dashboard and a live
+Pareto scatter.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ..config import presets
+from ..core.params import ParamError, Params
+from ..core.text import show
+from ..sweep.spec import SweepError
+
+
+class TuneCatalog:
+    """A tune folder's progress and Pareto points.
+
+    Raises
+    ------
+    SweepError
+        If ``folder`` holds no tune (no ``tune.json``).
+    """
+
+    def __init__(self, folder: Path | str) -> None:
+        self.folder = Path(folder)
+        try:
+            self.manifest = json.loads((self.folder / "tune.json").read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise SweepError(f"--tune {self.folder}: not a tune folder (no tune.json)") from None
+        except (OSError, ValueError) as exc:
+            raise SweepError(f"--tune {self.folder}: tune.json cannot be read ({exc})") from None
+        normalized = self.manifest.get("normalized", {})
+        self.objectives: tuple[str, ...] = tuple(normalized.get("objectives", {}))
+        self.keys: tuple[str, ...] = tuple(normalized.get("params", {}))
+        self.points: list[dict[str, Any]] = []
+        self.told = 0
+        self.refresh()
+
+    @property
+    def name(self) -> str:
+        return str(self.manifest.get("name", self.folder.name))
+
+    def refresh(self) -> None:
+        """Re-read the trials told and the Pareto points."""
+        self.told = self._count()
+        points = []
+        for path in sorted((self.folder / "pareto").glob("[0-9][0-9].json")):
+            try:
+                info = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                continue
+            info["index"] = int(path.stem)
+            points.append(info)
+        self.points = points
+
+    def _count(self) -> int:
+        db = self.folder / "study.db"
+        if not db.is_file():
+            return 0
+        try:
+            with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1) as con:
+                return int(con.execute("select count(*) from trials where state = 'COMPLETE'"
+                                       ).fetchone()[0])
+        except sqlite3.Error:
+            return self.told
+
+    def progress(self) -> str:
+        target = self.manifest.get("trials")
+        of = f" of {target}" if target else ""
+        return (f"**{self.name}**: {self.told}{of} trials told, {len(self.points)} Pareto "
+                "points" + ("" if self.points else " (written when the tune ends)"))
+
+    def label(self, point: dict[str, Any]) -> str:
+        values = point.get("values", {})
+        text = ", ".join(f"{k} {show(values.get(k), 4)}" for k in self.objectives)
+        return f"{point['index']:02d} · trial {point['trial']} · {text}"
+
+    def markdown(self) -> str:
+        """The trade-off table: every point on the robust and the held-out set."""
+        cols = ["NN", *self.keys, *self.objectives,
+                *(f"{o} (held-out)" for o in self.objectives), "held-out"]
+        head = "| " + " | ".join(cols) + " |\n|" + "---|" * len(cols) + "\n"
+        rows = []
+        for p in self.points:
+            held = p.get("holdout_values")
+            failing = p.get("holdout_failing")
+            status = "—" if failing is None else ("holds" if not failing else
+                                                  "FAILS " + "; ".join(failing))
+            cells = [f"{p['index']:02d}", *(show(p["params"].get(k), 4) for k in self.keys),
+                     *(show(p["values"].get(o), 4) for o in self.objectives),
+                     *(show(held[i], 4) if held else "—" for i in range(len(self.objectives))),
+                     status]
+            rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |\n")
+        return head + "".join(rows)
+
+    def params(self, index: Any) -> Params:
+        """The preset of Pareto point ``index`` (an integer among the folder's points)."""
+        known = {p["index"] for p in self.points}
+        if isinstance(index, bool) or not isinstance(index, int) or index not in known:
+            raise SweepError(f"Pareto point {index!r} is not in tune '{self.name}'; points: "
+                             + (", ".join(f"{i:02d}" for i in sorted(known)) or "none yet"))
+        return presets.load(str(self.folder / "pareto" / f"{index:02d}.toml"))
+
+
+class TuneView:
+    """The Tune folder of the side panel.
+
+    Parameters
+    ----------
+    gui
+        viser's ``server.gui``.
+    catalog
+        The tune folder to show.
+    load
+        Called with a point's parameters and a reason text to apply it (``Runner.load``).
+    message
+        Called as ``message(kind, text, client)`` ("info" or "refused").
+    """
+
+    def __init__(self, gui: Any, catalog: TuneCatalog, load: Callable[[Params, str], None],
+                 message: Callable[[str, str, Any], None]) -> None:
+        self.catalog = catalog
+        self._load = load
+        self._message = message
+        self.applied: int | None = None
+        self._labels: dict[str, int] = {}
+        with gui.add_folder("Tune"):
+            self.progress = gui.add_markdown("")
+            self.table = gui.add_markdown("")
+            self.choice = gui.add_dropdown("Pareto point", ("—",),
+                                           hint="a point of the Pareto front")
+            self.apply_button = gui.add_button("Apply", hint="load the point's preset from "
+                                               "t = 0; every control then tunes it live")
+            self.refresh_button = gui.add_button("Refresh", hint="read the folder again (a "
+                                                 "tune running elsewhere)")
+        self.apply_button.on_click(lambda e: self._apply_choice(e.client))
+        self.refresh_button.on_click(lambda _e: self.refresh())
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Re-read the folder and redraw."""
+        self.catalog.refresh()
+        self.progress.content = self.catalog.progress()
+        self.table.content = self.catalog.markdown()
+        self._labels = {self.catalog.label(p): p["index"] for p in self.catalog.points}
+        options = tuple(self._labels) or ("—",)
+        self.choice.options = options
+        self.choice.value = options[0]
+
+    def _apply_choice(self, client: Any) -> None:
+        index = self._labels.get(self.choice.value)
+        if index is None:
+            self._message("refused", "no Pareto point to apply yet", client)
+            return
+        self.apply(index, client)
+
+    def apply(self, index: Any, client: Any = None) -> Params | None:
+        """Load Pareto point ``index``; one that is not the folder's is refused."""
+        try:
+            params = self.catalog.params(index)
+        except ParamError as exc:
+            self._message("refused", str(exc), client)
+            return None
+        self.applied = int(index)
+        self._load(params, f"tune '{self.catalog.name}' point {index:02d} applied")
+        self._message("info", f"tune '{self.catalog.name}': point {index:02d} applied", client)
+        return params
+
+
+def attach(dashboard: Any, tune: TuneCatalog | Path | str) -> TuneView:
+    """Add the Tune folder to a running :class:`~clmpc_app.dashboard.app.Dashboard`."""
+    catalog = tune if isinstance(tune, TuneCatalog) else TuneCatalog(tune)
+    return TuneView(dashboard.server.gui, catalog,
+                    lambda p, why: dashboard.runner.load(p, reason=why, source="tune"),
+                    dashboard.panel.show_message)
