@@ -8,16 +8,22 @@ running in another process shows its progress on Refresh) and the Pareto points
 side panel: a progress line, the trade-off table (robust set and held-out values, the failed
 held-out constraints), a dropdown of the points and **Apply**, which loads the chosen
 point's preset through the normal path (a rebuild at t = 0, like a preset load), where every
-control then tunes it live. A point is applied only if it is one of the folder's.
+control then tunes it live. A point is applied only if it is one of the folder's. **Start**
+runs (or resumes) the folder's own tune (``clmpc tune FILE --out DIR``, the file it was
+started from) as a child process and the folder follows its progress; **Stop** sends it
+SIGTERM (it stops resumable, exit 130).
 
-Not here yet (docs/tuning.md): starting or stopping a tune from the dashboard and a live
-Pareto scatter.
+Not here yet (docs/tuning.md): a live Pareto scatter.
 """
 
 from __future__ import annotations
 
 import json
+import signal
 import sqlite3
+import subprocess
+import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -86,6 +92,15 @@ class TuneCatalog:
         return (f"**{self.name}**: {self.told}{of} trials told, {len(self.points)} Pareto "
                 "points" + ("" if self.points else " (written when the tune ends)"))
 
+    def command(self) -> list[str]:
+        """The ``clmpc tune`` command that resumes this folder's tune."""
+        source = self.manifest.get("source")
+        if not source or not Path(source).is_file():
+            raise SweepError(f"tune '{self.name}': its tune file {source!r} is not there any "
+                             "more; run clmpc tune FILE --out DIR by hand")
+        return [sys.executable, "-m", "clmpc_app", "tune", str(Path(source).resolve()),
+                "--out", str(self.folder.resolve()), "--quiet"]
+
     def label(self, point: dict[str, Any]) -> str:
         values = point.get("values", {})
         text = ", ".join(f"{k} {show(values.get(k), 4)}" for k in self.objectives)
@@ -149,8 +164,16 @@ class TuneView:
                                                "t = 0; every control then tunes it live")
             self.refresh_button = gui.add_button("Refresh", hint="read the folder again (a "
                                                  "tune running elsewhere)")
+            self.start_button = gui.add_button("Start", hint="run or resume this tune in a "
+                                               "child process")
+            self.stop_button = gui.add_button("Stop", hint="stop the tune (resumable)",
+                                              disabled=True)
         self.apply_button.on_click(lambda e: self._apply_choice(e.client))
         self.refresh_button.on_click(lambda _e: self.refresh())
+        self.start_button.on_click(lambda e: self.start(e.client))
+        self.stop_button.on_click(lambda _e: self.stop())
+        self.process: subprocess.Popen[bytes] | None = None
+        self.exit_status: int | None = None
         self.refresh()
 
     def refresh(self) -> None:
@@ -162,6 +185,47 @@ class TuneView:
         options = tuple(self._labels) or ("—",)
         self.choice.options = options
         self.choice.value = options[0]
+
+    def start(self, client: Any = None, every: float = 1.0) -> bool:
+        """Run the folder's tune as a child process; the folder refreshes while it runs."""
+        if self.process is not None and self.process.poll() is None:
+            self._message("refused", "the tune is already running", client)
+            return False
+        try:
+            command = self.catalog.command()
+        except ParamError as exc:
+            self._message("refused", str(exc), client)
+            return False
+        self.exit_status = None
+        self.process = subprocess.Popen(command, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.DEVNULL)
+        self.start_button.disabled = True
+        self.stop_button.disabled = False
+        self._message("info", f"tune '{self.catalog.name}' started", client)
+        threading.Thread(target=self._follow, args=(self.process, every), daemon=True,
+                         name="clmpc-tune-follow").start()
+        return True
+
+    def _follow(self, process: subprocess.Popen[bytes], every: float) -> None:
+        while True:
+            try:
+                status = process.wait(timeout=every)
+            except subprocess.TimeoutExpired:
+                self.refresh()
+                continue
+            self.exit_status = status
+            self.refresh()
+            self.start_button.disabled = False
+            self.stop_button.disabled = True
+            done = {0: "finished", 130: "stopped (resumable: Start resumes it)"}
+            self._message("info", f"tune '{self.catalog.name}' "
+                          f"{done.get(status, f'ended with exit status {status}')}", None)
+            return
+
+    def stop(self) -> None:
+        """Ask the running tune to stop (SIGTERM: it keeps every told trial)."""
+        if self.process is not None and self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
 
     def _apply_choice(self, client: Any) -> None:
         index = self._labels.get(self.choice.value)

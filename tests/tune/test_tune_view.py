@@ -85,3 +85,44 @@ def test_the_tune_folder_applies_a_pareto_point(dash: Dashboard) -> None:
         assert dash.runner.params == expected
         client.drain()
     assert faults == [], faults
+
+
+def _partial(root: Path, name: str, trials: int, first: int) -> Path:
+    from conftest import SMALL
+
+    file = root / f"{name}.toml"
+    file.write_text(SMALL.format(trials=trials, batch=2, sampler="tpe",
+                                 constraints='["qp_failures == 0"]', duration=3.0,
+                                 aggregate="mean"))
+    out = root / name
+    proc = subprocess.run([sys.executable, "-m", "clmpc_app", "tune", str(file), "--out",
+                           str(out), "--workers", "1", "--quiet", "--trials", str(first)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_start_resumes_the_folders_tune_and_stop_stops_it_resumably(tmp_path: Path) -> None:
+    out = _partial(tmp_path, "resume", trials=6, first=2)
+    runner = Runner(presets.load("paper")).start()
+    d = Dashboard(runner, port=free_port())
+    try:
+        view = attach(d, out)
+        assert view.catalog.told == 2 and view.catalog.points      # the 2-trial front
+        with bench_load.WireClient(d.url) as client:
+            client.click(client.button("Start"))
+            assert helpers.wait_for(lambda: view.exit_status is not None, 240, 0.1)
+            assert view.exit_status == 0 and view.catalog.told == 6
+            assert view.progress.content.startswith("**small**: 6 of 6 trials told")
+            client.drain()
+        long = _partial(tmp_path, "long", trials=500, first=1)
+        view = attach(d, long)
+        assert view.start()
+        assert not view.start()                                    # one at a time
+        assert helpers.wait_for(lambda: TuneCatalog(long).told >= 3, 240, 0.1)
+        view.stop()
+        assert helpers.wait_for(lambda: view.exit_status is not None, 60, 0.1)
+        assert view.exit_status == 130 and 3 <= view.catalog.told < 500
+    finally:
+        runner.stop()
+        d.stop()
