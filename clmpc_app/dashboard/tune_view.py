@@ -13,12 +13,15 @@ runs (or resumes) the folder's own tune (``clmpc tune FILE --out DIR``, the file
 started from) as a child process and the folder follows its progress; **Stop** sends it
 SIGTERM (it stops resumable, exit 130).
 
-Not here yet (docs/tuning.md): a live Pareto scatter.
+The **Pareto front** chart plots the first two objectives of every trial told so far (from
+``study.db``, refreshed while a started tune runs): the Pareto points, the dominated feasible
+ones and the infeasible ones told apart.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import signal
 import sqlite3
 import subprocess
@@ -28,10 +31,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..config import presets
 from ..core.params import ParamError, Params
 from ..core.text import show
 from ..sweep.spec import SweepError
+from ..tune.pareto import nondominated
+
+#: A chart series: (label, colour, point size).
+KINDS = (("Pareto", "#d62728", 9), ("dominated", "#1f77b4", 6), ("infeasible", "#7f7f7f", 5))
 
 
 class TuneCatalog:
@@ -91,6 +100,56 @@ class TuneCatalog:
         of = f" of {target}" if target else ""
         return (f"**{self.name}**: {self.told}{of} trials told, {len(self.points)} Pareto "
                 "points" + ("" if self.points else " (written when the tune ends)"))
+
+    def told_points(self) -> list[tuple[int, tuple[float | None, ...], bool]]:
+        """Every told trial: (number, its aggregated values, feasible), from ``study.db``."""
+        db = self.folder / "study.db"
+        if not db.is_file():
+            return []
+        try:
+            with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1) as con:
+                rows = con.execute(
+                    "select t.number, a.key, a.value_json from trials t join "
+                    "trial_user_attributes a on a.trial_id = t.trial_id where t.state = "
+                    "'COMPLETE' and a.key in ('values', 'constraints')").fetchall()
+        except sqlite3.Error:
+            return []
+        attrs: dict[int, dict[str, Any]] = {}
+        for number, key, value in rows:
+            attrs.setdefault(int(number), {})[key] = json.loads(value)
+        out = []
+        for number in sorted(attrs):
+            values = tuple(attrs[number].get("values") or ())
+            cons = attrs[number].get("constraints") or [1.0]
+            ok = all(v <= 0 for v in cons) and bool(values) and None not in values
+            out.append((number, values, ok))
+        return out
+
+    def chart(self) -> tuple[tuple[list[float], ...], str, str]:
+        """The Pareto chart's data (x sorted, one y per kind, None where not that kind) and
+        the axis labels: the first two objectives (one objective: against the trial)."""
+        points = self.told_points()
+        two = len(self.objectives) >= 2
+        minimize = [d.get("direction") != "maximize" for d in
+                    self.manifest.get("normalized", {}).get("objectives", {}).values()]
+        feas = [(n, v) for n, v, ok in points if ok]
+        signed = [tuple(x if m else -x for x, m in zip(v, minimize, strict=False))
+                  for _, v in feas]
+        front = {feas[i][0] for i in nondominated(signed)}
+        rows = []
+        for n, v, ok in points:
+            x = v[0] if two else float(n)
+            y = v[1] if two else (v[0] if v else None)
+            if x is None or y is None or abs(x) >= 1e5 or abs(y) >= 1e5:
+                continue
+            kind = 0 if n in front else (1 if ok else 2)
+            rows.append((float(x), float(y), kind))
+        rows.sort()
+        xs = [r[0] for r in rows]
+        ys = tuple([r[1] if r[2] == k else None for r in rows] for k in range(len(KINDS)))
+        xlabel = self.objectives[0] if two else "trial"
+        ylabel = self.objectives[1] if two else (self.objectives[0] if self.objectives else "")
+        return (xs, *ys), xlabel, ylabel
 
     def command(self) -> list[str]:
         """The ``clmpc tune`` command that resumes this folder's tune."""
@@ -157,6 +216,15 @@ class TuneView:
         self._labels: dict[str, int] = {}
         with gui.add_folder("Tune"):
             self.progress = gui.add_markdown("")
+            data, xlabel, ylabel = catalog.chart()
+            self.scatter = gui.add_uplot(
+                self._arrays(data),
+                ({"label": xlabel}, *({"label": label, "stroke": colour, "width": 0,
+                                        "points": {"show": True, "size": size,
+                                                   "fill": colour}}
+                                       for label, colour, size in KINDS)),
+                title="Pareto front", scales={"x": {"time": False}},
+                axes=({"label": xlabel}, {"label": ylabel, "size": 50}), aspect=1.3)
             self.table = gui.add_markdown("")
             self.choice = gui.add_dropdown("Pareto point", ("—",),
                                            hint="a point of the Pareto front")
@@ -180,11 +248,18 @@ class TuneView:
         """Re-read the folder and redraw."""
         self.catalog.refresh()
         self.progress.content = self.catalog.progress()
+        self.scatter.data = self._arrays(self.catalog.chart()[0])
         self.table.content = self.catalog.markdown()
         self._labels = {self.catalog.label(p): p["index"] for p in self.catalog.points}
         options = tuple(self._labels) or ("—",)
         self.choice.options = options
         self.choice.value = options[0]
+
+    @staticmethod
+    def _arrays(data: tuple[list[float], ...]) -> tuple[np.ndarray, ...]:
+        xs = data[0] or [0.0]
+        ys = [[math.nan if y is None else y for y in col] or [math.nan] for col in data[1:]]
+        return (np.asarray(xs, float), *(np.asarray(col, float) for col in ys))
 
     def start(self, client: Any = None, every: float = 1.0) -> bool:
         """Run the folder's tune as a child process; the folder refreshes while it runs."""

@@ -126,3 +126,21 @@ def test_start_resumes_the_folders_tune_and_stop_stops_it_resumably(tmp_path: Pa
     finally:
         runner.stop()
         d.stop()
+
+
+def test_the_chart_tells_pareto_dominated_and_infeasible_trials_apart(folder: Path) -> None:
+    import pyarrow.parquet as pq
+
+    cat = TuneCatalog(folder)
+    (xs, pareto_y, dominated_y, infeasible_y), xlabel, ylabel = cat.chart()
+    assert (xlabel, ylabel) == ("rms_cmd", "w_err_final") and xs == sorted(xs)
+    rows = pq.read_table(folder / "trials.parquet").to_pylist()
+    want = {r["class"]: sorted((r["rms_cmd"], r["w_err_final"]) for r in rows
+                               if r["class"] == c) for c in ("pareto", "dominated")
+            for r in rows if r["class"] == c}
+    got = {"pareto": sorted((x, y) for x, y in zip(xs, pareto_y, strict=True) if y is not None),
+           "dominated": sorted((x, y) for x, y in zip(xs, dominated_y, strict=True)
+                               if y is not None)}
+    assert got["pareto"] == want.get("pareto", []) and got["pareto"]
+    assert got["dominated"] == want.get("dominated", [])
+    assert len(xs) == len(rows)
