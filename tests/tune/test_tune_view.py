@@ -132,7 +132,7 @@ def test_the_chart_tells_pareto_dominated_and_infeasible_trials_apart(folder: Pa
     import pyarrow.parquet as pq
 
     cat = TuneCatalog(folder)
-    (xs, pareto_y, dominated_y, infeasible_y), xlabel, ylabel = cat.chart()
+    (xs, pareto_y, dominated_y, _infeasible), xlabel, ylabel = cat.chart()
     assert (xlabel, ylabel) == ("rms_cmd", "w_err_final") and xs == sorted(xs)
     rows = pq.read_table(folder / "trials.parquet").to_pylist()
     want = {r["class"]: sorted((r["rms_cmd"], r["w_err_final"]) for r in rows
@@ -144,3 +144,19 @@ def test_the_chart_tells_pareto_dominated_and_infeasible_trials_apart(folder: Pa
     assert got["pareto"] == want.get("pareto", []) and got["pareto"]
     assert got["dominated"] == want.get("dominated", [])
     assert len(xs) == len(rows)
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_in_chromium_the_tune_folder_shows_the_table_and_apply_loads_a_point(folder: Path):
+    with helpers.served_dashboard("paper", playing=False) as (runner, dash):
+        view = attach(dash, folder)
+        expected = view.catalog.params(view.catalog.points[0]["index"])
+        with helpers.dashboard_page(dash.url, {"width": 1366, "height": 900}) as page:
+            page.get_by_text("Tune", exact=True).first.wait_for(timeout=30_000)
+            page.get_by_text("Pareto front").first.wait_for(timeout=30_000)
+            assert page.locator("th", has_text="adaptive.gamma_w").count() >= 1
+            assert page.get_by_text("6 of 6 trials told").count() == 1
+            page.get_by_role("button", name="Apply").click()
+            assert helpers.wait_for(lambda: runner.params == expected, 10.0, 0.05)
+            page.get_by_text("point 00 applied").first.wait_for(timeout=10_000)
