@@ -11,6 +11,7 @@ anything runs; a mistake is a :class:`TuneError` with one line.
 
 from __future__ import annotations
 
+import importlib.util
 import itertools
 import json
 import math
@@ -173,6 +174,9 @@ def from_document(doc: Mapping[str, Any], source: str, folder: Path | None = Non
     if sampler not in SAMPLERS:
         raise TuneError(f"{source}: sampler = {sampler!r}{suggest(sampler, SAMPLERS)}; "
                         f"allowed: {', '.join(SAMPLERS)}")
+    if sampler == "gp" and importlib.util.find_spec("torch") is None:
+        raise TuneError(f"{source}: sampler = \"gp\" needs PyTorch (pip install torch); or "
+                        "use sampler = \"tpe\"")
     fixed = {}
     for key, value in _table(doc, "set", source).items():
         fixed[key] = _spec_value(key, value, f"{source}: [set]")

@@ -97,6 +97,9 @@ REFUSALS = [
     (BASE.replace("[objectives]\n\"switch_times[0]\" = \"minimize\"", ""), "[objectives] is empty"),
     ('sampler = "cmaes"\n' + BASE, "sampler = 'cmaes'"),
     ('trials = 0\n' + BASE, "trials = 0"),
+    pytest.param('sampler = "gp"\n' + BASE, "needs PyTorch",
+                 marks=pytest.mark.skipif(bool(__import__("importlib.util").util.find_spec(
+                     "torch")), reason="PyTorch is installed")),
     (BASE + '[robust]\nrandom = { "switch.eps_tol" = { dist = "uniform", low = 0.01, '
      'high = 0.02 } }\n', "is tuned in [params]"),
     (BASE + '[robust]\nrandom = { "plant.W" = { dist = "gauss", low = 1, high = 2 } }\n',
@@ -112,7 +115,8 @@ REFUSALS = [
 ]
 
 
-@pytest.mark.parametrize("text, needle", REFUSALS, ids=[n for _, n in REFUSALS])
+@pytest.mark.parametrize("text, needle", REFUSALS,
+                         ids=[r.values[1] if hasattr(r, "values") else r[1] for r in REFUSALS])
 def test_a_mistake_is_refused_with_one_line(text, needle):
     with pytest.raises(spec.TuneError) as info:
         parse(text)
