@@ -306,15 +306,17 @@ def raw_finite_difference_var(sig, p_m):
     return float(np.var(fd - mid))
 
 
-@pytest.mark.parametrize(("est", "factor", "state_factor"), [
-    (SmootherEstimator(10, DT, 3), 150.0, 6.0),
-    (SmootherEstimator(10, DT, 1), 1000.0, 6.0),
-    (KalmanEstimator(KalmanSettings()), 2000.0, 15.0),
+@pytest.mark.parametrize(("make", "factor", "state_factor"), [
+    (lambda: SmootherEstimator(10, DT, 3), 150.0, 6.0),
+    (lambda: SmootherEstimator(10, DT, 1), 1000.0, 6.0),
+    (lambda: KalmanEstimator(KalmanSettings()), 2000.0, 15.0),
 ], ids=["smoother-cubic", "smoother-slope", "kalman"])
-def test_noise_is_filtered_by_the_stated_factor(est, factor, state_factor):
+def test_noise_is_filtered_by_the_stated_factor(make, factor, state_factor):
     """With σ_φ = 0.1°, σ_p = 0.5 deg/s on a sinusoidal Δ, the error variance of Δ̂ is below
     the raw finite difference's by ``factor`` (the raw one is about 1.5 (rad/s²)²), and that
-    of φ̂, p̂ below the raw measurement's by ``state_factor``."""
+    of φ̂, p̂ below the raw measurement's by ``state_factor``. Each run builds its estimator
+    (a stateful one built at collection would carry a first run's state into a second)."""
+    est = make()
     rng = np.random.default_rng(8)
     u = np.repeat(rng.normal(size=300) * 0.5, 10)
     sig = sinusoid(n=3000, u=u)
