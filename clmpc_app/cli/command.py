@@ -1,5 +1,6 @@
 """The ``clmpc`` command (docs/contracts.md): the parser and the dispatch to the subcommands'
-modules (:mod:`.run`, :mod:`.serve`, :mod:`.list_presets`, :mod:`.figures`, :mod:`.sweep`).
+modules (:mod:`.run`, :mod:`.serve`, :mod:`.list_presets`, :mod:`.figures`, :mod:`.sweep`,
+:mod:`.view`).
 
 User errors print one ``error:`` line on stderr and exit with status 2, never a traceback.
 """
@@ -12,13 +13,13 @@ import sys
 from collections.abc import Callable, Sequence
 
 from ..core.params import ParamError
-from . import figures, list_presets, run, serve, sweep
+from . import figures, list_presets, run, serve, sweep, view
 from .errors import EXIT_USAGE, Parser, UserError, error_line
 
 #: Subcommand → the function that carries it out (exit status).
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "run": run.cmd_run, "serve": serve.cmd_serve, "presets": list_presets.cmd_presets,
-    "sweep": sweep.main, "figures": figures.main,
+    "sweep": sweep.main, "figures": figures.main, "view": view.cmd_view,
 }
 
 
@@ -26,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``clmpc`` parser with every subcommand."""
     parser = Parser(prog="clmpc", description="Concurrent Learning Adaptive MPC on wing rock.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    for module in (run, serve, list_presets, sweep, figures):
+    for module in (run, serve, list_presets, sweep, figures, view):
         module.add_parser(sub)
     return parser
 

@@ -69,10 +69,14 @@ class FileRecorder:
         except (OSError, RuntimeError) as exc:  # rerun's failures are RuntimeErrors
             raise self.out.error(exc) from None
 
-    def close(self, reason: str | None, discard: bool = False) -> None:
+    def close(self, reason: str | None, discard: bool = False,
+              metrics: dict[str, Any] | None = None) -> None:
+        """Close the recording; ``metrics`` (those of ``--metrics``) go in its run summary."""
         if self.recorder is None:
             return
         try:
+            if metrics is not None:
+                self.recorder.set_metrics(metrics)
             self.recorder.close(reason, discard=discard)
         except (OSError, RuntimeError) as exc:
             raise self.out.error(exc) from None
@@ -143,6 +147,7 @@ class CompareRecorder:
             return
         try:
             main = comparison.runs[0].metrics
+            self.recorder.set_metrics(main)
             self.recorder.log_comparison_table(comparison.table().splitlines(),
                                                main["duration_s"], main["steps"] - 1)
             self.recorder.close(reason)
@@ -175,7 +180,7 @@ def write_outputs(outs: dict[str, Output], m: dict[str, Any], writer: Any,
             failures.append(outs["--export"].error(exc))
     if recorder is not None:
         try:
-            recorder.close(reason)
+            recorder.close(reason, metrics=m)
         except OutputError as exc:
             failures.append(exc)
     return failures

@@ -23,16 +23,12 @@ import numpy as np
 import viser
 import viser.uplot as up
 
+from ..analysis.aircraft import COMPARE_COLORS
 from .history import COL, RunHistory
 
 if TYPE_CHECKING:
     from .plan_view import PlanOverlay
 
-#: Colour of each compared controller, in every chart, legend, table and ghost aircraft (the
-#: main run is always blue).
-COMPARE_COLORS: dict[str, str] = {
-    "clmpc": "#e64980", "clmrac": "#7048e8", "mrac": "#a0522d", "baseline": "#495057",
-}
 MAIN_COLOR = "#1f77b4"
 _W_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2")
 _MPC_FILL = "rgba(255, 140, 0, 0.16)"

@@ -10,15 +10,19 @@ positive φ turns the aircraft clockwise on screen.
 from __future__ import annotations
 
 import math
-from importlib import resources
-from pathlib import Path
 
 import numpy as np
 import viser
 
-from .plots import COMPARE_COLORS
+from ..analysis.aircraft import (  # re-exported: the tests import them from here
+    COMPARE_COLORS,
+    MESH_FILE,
+    load_obj,
+    roll_wxyz,
+    static_path,
+)
 
-MESH_FILE = "fighter.obj"
+__all__ = ["MESH_FILE", "Scene", "load_obj", "roll_wxyz", "static_path"]
 
 _COLORS: dict[str, tuple[int, int, int]] = {
     "fuselage": (150, 160, 172),
@@ -35,56 +39,6 @@ _COMMAND = (255, 140, 0)
 _DIAL = (150, 150, 150)
 _DIAL_RADIUS = 1.45
 _DIAL_X = 1.3
-
-
-def static_path(name: str) -> Path:
-    """Path of a file shipped in ``static/`` (package ``clmpc_app.static``)."""
-    try:
-        path = Path(str(resources.files("clmpc_app.static") / name))
-        if path.is_file():
-            return path
-    except (ModuleNotFoundError, TypeError):
-        pass
-    return Path(__file__).resolve().parents[2] / "static" / name
-
-
-def load_obj(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Read the triangles of a Wavefront OBJ file, one entry per ``o`` object.
-
-    Returns
-    -------
-    dict
-        Object name -> (vertices (V, 3) float32, faces (F, 3) uint32, indices local to the
-        object).
-    """
-    verts: list[tuple[float, float, float]] = []
-    objects: dict[str, list[tuple[int, int, int]]] = {}
-    current = "mesh"
-    for line in path.read_text(encoding="utf-8").splitlines():
-        parts = line.split()
-        if not parts or parts[0].startswith("#"):
-            continue
-        if parts[0] == "o":
-            current = parts[1] if len(parts) > 1 else f"object{len(objects)}"
-        elif parts[0] == "v":
-            verts.append((float(parts[1]), float(parts[2]), float(parts[3])))
-        elif parts[0] == "f":
-            idx = [int(p.split("/")[0]) - 1 for p in parts[1:]]
-            tris = objects.setdefault(current, [])
-            tris.extend((idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1))
-    all_v = np.asarray(verts, dtype=np.float32)
-    out = {}
-    for name, tris in objects.items():
-        faces = np.asarray(tris, dtype=np.int64)
-        used, local = np.unique(faces, return_inverse=True)
-        out[name] = (all_v[used], local.reshape(-1, 3).astype(np.uint32))
-    return out
-
-
-def roll_wxyz(phi_deg: float) -> tuple[float, float, float, float]:
-    """Quaternion (w, x, y, z) of a roll by ``phi_deg`` about +x."""
-    half = math.radians(phi_deg) / 2.0
-    return (math.cos(half), math.sin(half), 0.0, 0.0)
 
 
 class Scene:

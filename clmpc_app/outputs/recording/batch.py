@@ -43,6 +43,7 @@ from .layout import (
     TIMELINE_TIME,
 )
 from .learning import LearningLog
+from .review import RunReview
 
 _SCALARS = rr.Scalars.descriptor_scalars()
 _SCALAR_META = {
@@ -135,10 +136,13 @@ def _index_arrays(steps: np.ndarray, times: np.ndarray) -> list[pa.Array]:
 
 
 def scalar_chunks(records: Sequence[StepRecord], thresholds: Mapping[str, float],
-                  prefix: str = "", learning: LearningLog | None = None) -> list[Chunk]:
+                  prefix: str = "", learning: LearningLog | None = None,
+                  review: RunReview | None = None) -> list[Chunk]:
     """One chunk per entity of :data:`~.layout.SERIES` holding every sample of ``records``;
     ``prefix`` (e.g. ``/compare/clmrac``) goes before every entity path; ``learning`` gives
-    the rates (and queues the stack rows, see :func:`source_matrix`)."""
+    the rates (and queues the stack rows, see :func:`source_matrix`); ``review`` adds the
+    3D rolls (``Transform3D`` columns of its own entities, no prefix) and queues the state
+    lanes."""
     src = source_matrix(records, thresholds, learning)
     fields = list(_INDEX_FIELDS)
     arrays = _index_arrays(src[:, _STEP], src[:, _T])
@@ -148,6 +152,10 @@ def scalar_chunks(records: Sequence[StepRecord], thresholds: Mapping[str, float]
         meta = {**_SCALAR_META, b"rerun:entity_path": path.encode()}
         fields.append(pa.field(f"{path}:{_SCALARS.component}", arr.type, metadata=meta))
         arrays.append(arr)
+    if review is not None:
+        for fld, col in review.push(records, src, _SOURCE_INDEX):
+            fields.append(fld)
+            arrays.append(col)
     batch = pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
     return Chunk.from_record_batch(batch, index=[TIMELINE_STEP, TIMELINE_TIME])
 
@@ -276,16 +284,18 @@ def plan_chunks(plans: Sequence[StepRecord], prefix: str = "") -> list[Chunk]:
 
 def send_batch(streams: Sequence[rr.RecordingStream], buf: SampleBuffer,
                thresholds: Mapping[str, float], learning: LearningLog | None = None,
-               prefix: str = "") -> None:
-    """Send a buffer to every stream (below ``prefix``): scalars and plans as chunks, the
-    stack rows of ``learning``, then events."""
+               prefix: str = "", review: RunReview | None = None) -> None:
+    """Send a buffer to every stream (below ``prefix``): scalars, 3D rolls and plans as
+    chunks, the stack rows of ``learning``, the lane rows of ``review``, then events."""
     records = buf.records
-    chunks = scalar_chunks(records, thresholds, prefix, learning) if records else []
+    chunks = scalar_chunks(records, thresholds, prefix, learning, review) if records else []
     chunks += plan_chunks([r for r in records if r.prediction is not None], prefix)
     for stream in streams:
         if chunks:
             rr.send_chunks(chunks, recording=stream)
     if learning is not None:
         learning.send(streams, prefix)
+    if review is not None:
+        review.send(streams)
     for stream in streams:
         send_events(stream, buf.events, prefix)

@@ -84,6 +84,21 @@ STACK_REPLACED = "/learning/stack/replaced"
 STACK_BOUNDS = "/learning/stack/bounds"
 RATE_PREDICTED = "/learning/rate/predicted"
 RATE_OBSERVED = "/learning/rate/observed"
+PLAN_LEGEND = "/mpc/prediction/legend"
+STACK_LEGEND = "/learning/stack/legend"
+#: The run summary (markdown, static): logged as a placeholder when a stream opens and with
+#: the metrics when the run's recording closes (:mod:`.review`).
+SUMMARY = "/summary"
+#: The state lanes (``rr.StateChange``): mode, history-stack rank, plant (:mod:`.review`).
+STATE = "/state"
+LANE_MODE = "/state/mode"
+LANE_RANK = "/state/rank"
+LANE_PLANT = "/state/plant"
+STATE_COMPARE = "/state/compare"
+#: The 3D scene (:mod:`.scene`).
+SCENE = "/scene"
+#: Tabs of the default blueprint's lower half, in order.
+TABS = ("Tracking", "Learning", "MPC and switch", "Parameters")
 
 #: x units per second of time ahead in the plan view.
 PLAN_X_PER_S = 100.0
@@ -107,6 +122,9 @@ GRAY: Color = (127, 127, 127)
 DARK: Color = (60, 60, 60)
 LIGHT_BLUE: Color = (120, 180, 230)
 WEIGHT_COLORS: tuple[Color, ...] = (BLUE, ORANGE, GREEN, RED, PURPLE, (140, 86, 75))
+#: W* is drawn as a wide translucent band in its weight's colour behind the thin W line.
+W_TRUE_ALPHA = 70
+W_TRUE_COLORS: tuple[tuple[int, ...], ...] = tuple((*c, W_TRUE_ALPHA) for c in WEIGHT_COLORS)
 
 #: Per-sample fields kept by the recorder's buffer (export columns plus a few extras).
 FIELDS: tuple[str, ...] = (
@@ -139,7 +157,7 @@ class Series:
 
     path: str
     names: tuple[str, ...]
-    colors: tuple[Color, ...]
+    colors: tuple[tuple[int, ...], ...]
     widths: tuple[float, ...]
     step: bool = False
 
@@ -150,7 +168,7 @@ class Series:
                               widths=list(self.widths), interpolation_mode=mode)
 
 
-def _s(path: str, names: tuple[str, ...], colors: tuple[Color, ...],
+def _s(path: str, names: tuple[str, ...], colors: tuple[tuple[int, ...], ...],
        widths: tuple[float, ...] | None = None, step: bool = False) -> Series:
     return Series(path, names, colors, widths or (2.0,) * len(names), step)
 
@@ -164,8 +182,8 @@ SERIES: tuple[Series, ...] = (
     _s("/control/delta_cmd", ("delta_cmd",), (LIGHT_BLUE,), (1.0,)),
     _s("/control/delta_limits", ("delta_min", "delta_max"), (RED, RED), (1.0, 1.0)),
     _s("/control/nu_ad", ("nu_ad",), (GREEN,), (1.0,)),
-    _s("/weights/W", tuple(f"W{i}" for i in range(6)), WEIGHT_COLORS),
-    _s("/weights/W_true", tuple(f"Wtrue{i}" for i in range(6)), WEIGHT_COLORS, (1.0,) * 6),
+    _s("/weights/W", tuple(f"W{i}" for i in range(6)), WEIGHT_COLORS, (1.5,) * 6),
+    _s("/weights/W_true", tuple(f"Wtrue{i}" for i in range(6)), W_TRUE_COLORS, (7.0,) * 6),
     _s("/mode", ("mode",), (PURPLE,), step=True),
     _s("/learning/sigma_min", ("sigma_min",), (GREEN,)),
     _s("/learning/rank", ("rank",), (GRAY,), (1.0,), step=True),
@@ -206,24 +224,63 @@ REPLACED_COLOR, REPLACED_RADIUS = GRAY, 6.0
 
 @functools.cache
 def static_styling() -> tuple[tuple[str, Any], ...]:
-    """Every static (entity, archetype) pair: series styling and plan legends (cached)."""
+    """Every static (entity, archetype) pair: series styling and plan legends (cached).
+
+    The stack's points and the plan's strips carry no labels of their own (ten "stored
+    point" labels on top of each other); each view has a legend entity instead
+    (:func:`legends`), one entry per class.
+    """
     items: list[tuple[str, Any]] = [(s.path, s.styling()) for s in SERIES]
     radius = rr.Radius.ui_points(1.5)
     items.append((PLAN, rr.LineStrips2D.from_fields(
-        colors=list(PLAN_COLORS), labels=list(PLAN_LABELS), radii=radius, show_labels=True)))
+        colors=list(PLAN_COLORS), labels=list(PLAN_LABELS), radii=radius, show_labels=False)))
     items.append((PLAN_GUIDES, rr.LineStrips2D.from_fields(
         colors=list(GUIDE_COLORS), labels=list(GUIDE_LABELS), radii=rr.Radius.ui_points(0.75),
         show_labels=False)))
     items.append((STACK, rr.AnnotationContext(
         [rr.AnnotationInfo(id=i, label=label, color=color)
          for i, label, color, _ in STACK_CLASSES])))
+    items.append((STACK, rr.Points2D.from_fields(show_labels=False)))
     items.append((STACK_REPLACED, rr.Points2D.from_fields(
         colors=[REPLACED_COLOR], radii=rr.Radius.ui_points(REPLACED_RADIUS),
-        labels=[REPLACED_LABEL], show_labels=True)))
+        labels=[REPLACED_LABEL], show_labels=False)))
     items.append((STACK_BOUNDS, rr.LineStrips2D.from_fields(
         colors=[RED, RED], labels=["+p_max", "-p_max"], radii=rr.Radius.ui_points(0.75),
         show_labels=False)))
     return tuple(items)
+
+
+def _plan_bounds(horizon_s: float) -> tuple[list[float], list[float]]:
+    x_end = horizon_s * PLAN_X_PER_S
+    return [-0.05 * x_end, 1.05 * x_end], [-100.0, 100.0]
+
+
+def _stack_bounds(p_max: float) -> tuple[list[float], list[float]]:
+    y_end = 1.25 * abs(p_max)
+    return [-90.0, 90.0], [-y_end, y_end]
+
+
+def legends(horizon_s: float = 1.5, p_max: float = 80.0) -> tuple[tuple[str, Any], ...]:
+    """The static legends of the plan and stack views: one labelled marker per class, in the
+    views' top-left corner (:data:`PLAN_LEGEND`, :data:`STACK_LEGEND`)."""
+    (x0, x1), (y0, y1) = _plan_bounds(horizon_s)
+    dx, dy = (x1 - x0), (y1 - y0)
+    plan_entries = [*zip(PLAN_LABELS, PLAN_COLORS, strict=True), ("r (deg)", DARK),
+                    ("±p_max (deg/s)", RED)]
+    strips = [[[x0 + 0.03 * dx, y0 + (0.05 + 0.06 * k) * dy],
+               [x0 + 0.09 * dx, y0 + (0.05 + 0.06 * k) * dy]] for k in range(len(plan_entries))]
+    plan = rr.LineStrips2D(strips, colors=[c for _, c in plan_entries],
+                           labels=[label for label, _ in plan_entries],
+                           radii=rr.Radius.ui_points(2.0), show_labels=True)
+    (sx0, sx1), (sy0, sy1) = _stack_bounds(p_max)
+    stack_entries = [(label, color, radius) for _, label, color, radius in STACK_CLASSES]
+    stack_entries.append((REPLACED_LABEL, REPLACED_COLOR, REPLACED_RADIUS))
+    pts = [[sx0 + 0.04 * (sx1 - sx0), sy0 + (0.05 + 0.06 * k) * (sy1 - sy0)]
+           for k in range(len(stack_entries))]
+    stack = rr.Points2D(pts, colors=[c for _, c, _ in stack_entries],
+                        radii=[-r for _, _, r in stack_entries],
+                        labels=[label for label, _, _ in stack_entries], show_labels=True)
+    return ((PLAN_LEGEND, plan), (STACK_LEGEND, stack))
 
 
 def params_document(params: Mapping[str, Any]) -> rr.TextDocument:
@@ -232,14 +289,22 @@ def params_document(params: Mapping[str, Any]) -> rr.TextDocument:
     return rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN)
 
 
-def _plot(name: str, *paths: str, legend: bool = True) -> rrb.TimeSeriesView:
+def _plot(name: str, *paths: str, y_range: tuple[float, float] | None = None
+          ) -> rrb.TimeSeriesView:
+    """A time-series view whose series are named in its title (the legend, which would sit
+    on the curves, is hidden; hovering a curve names it too)."""
+    axis = rrb.ScalarAxis(range=y_range) if y_range is not None else None
     return rrb.TimeSeriesView(
-        name=name, origin="/", contents=list(paths),
-        plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=legend))
+        name=name, origin="/", contents=list(paths), axis_y=axis,
+        plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=False))
 
 
-def blueprint(horizon_s: float = 1.5, p_max: float = 80.0) -> rrb.Blueprint:
-    """The default layout: the loop on the left, learning, switch, plan and events on the right.
+def blueprint(horizon_s: float = 1.5, p_max: float = 80.0,
+              active_tab: int | str = 0) -> rrb.Blueprint:
+    """The default layout (1600 × 1000 in mind): on top the run summary, the aircraft in 3D,
+    the state lanes and the events; below, in tabs (:data:`TABS`), the tracking plots, the
+    learning diagnostics with the stack's phase plane, the MPC plan with the switch residual,
+    and the parameters.
 
     Parameters
     ----------
@@ -247,40 +312,67 @@ def blueprint(horizon_s: float = 1.5, p_max: float = 80.0) -> rrb.Blueprint:
         MPC prediction horizon (N_p · Δt_MPC), s; sets the plan view's x range.
     p_max
         Roll-rate bound, deg/s; sets the stack view's y range.
+    active_tab
+        The tab shown first (index into :data:`TABS` or its name).
     """
-    x_end = horizon_s * PLAN_X_PER_S
+    (px, py), (sx, sy) = _plan_bounds(horizon_s), _stack_bounds(p_max)
     plan = rrb.Spatial2DView(
-        name="MPC plan at the last solve (x: time ahead, 1/100 s)", origin=PLAN,
-        contents=["$origin/**"],
-        visual_bounds=rrb.VisualBounds2D(x_range=[-0.05 * x_end, 1.05 * x_end],
-                                         y_range=[-100.0, 100.0]))
-    y_end = 1.25 * abs(p_max)
+        name="MPC plan at the last solve (x: time ahead in 1/100 s)", origin=PLAN,
+        contents=["$origin/**"], visual_bounds=rrb.VisualBounds2D(x_range=px, y_range=py))
     stack = rrb.Spatial2DView(
-        name="History stack: φ (deg) →, p (deg/s) ↑; blue stored, orange/red newest (red: it "
-             "replaced one), gray the last replaced, red ±p_max",
+        name="History stack: φ (deg) →, p (deg/s) ↑, ±p_max red",
         origin=STACK, contents=["$origin/**"],
-        visual_bounds=rrb.VisualBounds2D(x_range=[-90.0, 90.0], y_range=[-y_end, y_end]))
-    left = rrb.Vertical(
-        _plot("Roll angle φ, φ_rm, r (deg)", "/roll/angle"),
-        _plot("Roll rate p, p_rm and ±p_max (deg/s)", "/roll/rate", "/roll/rate_limits"),
-        _plot("Input δ and its limits (deg/s²)", "/control/delta", "/control/delta_cmd",
-              "/control/delta_limits"),
-        _plot("Weights W vs W* (thin)", "/weights/W", "/weights/W_true"),
+        visual_bounds=rrb.VisualBounds2D(x_range=sx, y_range=sy))
+    top = rrb.Horizontal(
+        rrb.TextDocumentView(name="Run summary", origin=SUMMARY),
+        rrb.Spatial3DView(
+            name="Aircraft φ (grey), reference φ_rm (blue ghost), command r (orange)",
+            origin=SCENE, contents=["$origin/**"], line_grid=rrb.LineGrid3D(visible=False),
+            eye_controls=rrb.EyeControls3D(position=[-4.2, -1.2, 1.4],
+                                           look_target=[0.4, 0.0, 0.0], eye_up=[0, 0, 1])),
+        rrb.Vertical(
+            rrb.StateTimelineView(name="Mode · history-stack rank · plant", origin=STATE,
+                                  contents=["$origin/**"]),
+            rrb.TextLogView(name="Events", origin=EVENTS),
+            row_shares=[1.0, 1.0]),
+        column_shares=[1.25, 1.0, 1.35],
     )
-    right = rrb.Vertical(
-        _plot("History stack: σ_min(Z), rank", "/learning/sigma_min", "/learning/rank"),
-        _plot("Convergence rate (1/s): predicted Γ λ_min(Σφφᵀ)/p, observed −d/dt ln‖W − W*‖",
-              RATE_PREDICTED, RATE_OBSERVED),
-        _plot("Switch residual and ε_tol, ε_back (rad/s²)", "/switch/residual",
-              "/switch/thresholds"),
-        _plot("Mode (0 adaptive, 1 MPC)", "/mode", legend=False),
-        rrb.Horizontal(plan, stack),
-        rrb.TextLogView(name="Events", origin=EVENTS),
-        row_shares=[1.0, 1.0, 1.0, 0.5, 1.6, 1.2],
-    )
+    tracking = rrb.Vertical(
+        _plot("Roll angle (deg): φ blue, φ_rm orange, command r black", "/roll/angle"),
+        _plot("Roll rate (deg/s): p blue, p_rm orange, ±p_max red", "/roll/rate",
+              "/roll/rate_limits"),
+        _plot("Input (deg/s²): δ applied blue, δ_cmd light blue, limits red", "/control/delta",
+              "/control/delta_cmd", "/control/delta_limits"),
+        name=TABS[0])
+    learning = rrb.Horizontal(
+        rrb.Vertical(
+            _plot("Weights W₀…W₅ (thin lines) and W* (wide pale bands, same colour)",
+                  "/weights/W", "/weights/W_true"),
+            rrb.Horizontal(
+                _plot("σ_min(Z) of the history stack", "/learning/sigma_min"),
+                _plot("Rank (grey) and points stored (black)", "/learning/rank",
+                      "/learning/stack_points"),
+            ),
+            _plot("Convergence rate (1/s): predicted Γ λ_min/p green, observed blue",
+                  RATE_PREDICTED, RATE_OBSERVED),
+            row_shares=[1.3, 1.0, 1.0]),
+        stack,
+        column_shares=[1.4, 1.0], name=TABS[1])
+    mpc = rrb.Horizontal(
+        plan,
+        rrb.Vertical(
+            _plot("Switch residual (blue) against ε_tol green, ε_back red (rad/s²)",
+                  "/switch/residual", "/switch/thresholds"),
+            _plot("QP solve time (µs; 0: no QP)", "/mpc/qp_us"),
+            _plot("Applied δ (deg/s²) and its limits", "/control/delta",
+                  "/control/delta_limits"),
+        ),
+        column_shares=[1.3, 1.0], name=TABS[2])
+    params = rrb.TextDocumentView(name=TABS[3], origin=PARAMS_DOC)
     return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[3.0, 2.0]),
+        rrb.Vertical(top, rrb.Tabs(tracking, learning, mpc, params, active_tab=active_tab),
+                     row_shares=[1.0, 1.75]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline=TIMELINE_TIME, state="expanded"),
+        rrb.TimePanel(timeline=TIMELINE_TIME, state="collapsed"),
     )

@@ -18,11 +18,23 @@ from typing import Any, Literal
 
 import rerun as rr
 
+from ...analysis.aircraft import COMPARE_COLORS
 from ...core.records import Event, StepRecord
 from ...support.atomic import writable_target
 from .batch import SampleBuffer, send_batch, send_events
-from .layout import APPLICATION_ID, COMPARE, PARAMS_DOC, blueprint, params_document, static_styling
+from .layout import (
+    APPLICATION_ID,
+    COMPARE,
+    PARAMS_DOC,
+    SUMMARY,
+    blueprint,
+    legends,
+    params_document,
+    static_styling,
+)
 from .learning import LearningLog
+from .review import RunReview, compared_lane_static, lane_static, summary_document
+from .scene import compared_static, scene_static
 from .streams import close_stream, open_stream
 
 #: Address the live stream binds; never anything else (docs/contracts.md).
@@ -210,6 +222,8 @@ class Recorder:
         self._compared_styled: set[str] = set()
         self._learning = LearningLog(params)                # /learning/stack, /learning/rate
         self._compared_learning: dict[str, LearningLog] = {}
+        self._review = RunReview(params)                    # /state lanes, /scene, /summary
+        self._compared_review: dict[str, RunReview] = {}
         self._last: StepRecord | None = None   # the last sample logged
         self._last_flush = self._last_check = time.perf_counter()
         #: Why the file recording failed (see :meth:`_check_file_locked`), or None.
@@ -255,6 +269,27 @@ class Recorder:
         for path, archetype in static_styling():
             stream.log(path, archetype, static=True)
         stream.log(PARAMS_DOC, params_document(self._params), static=True)
+        p = self._params
+        for path, archetype in (*scene_static(), *lane_static(),
+                                *legends(p["mpc.horizon"] * p["mpc.dt"], p["limits.p_max"])):
+            stream.log(path, archetype, static=True)
+        stream.log(SUMMARY, summary_document(self._params, None, self._run, final=False),
+                   static=True)
+
+    def _log_summary(self, interrupted: bool) -> None:
+        """The run's summary document, over the placeholder, on every open sink."""
+        review = self._review
+        doc = summary_document(self._params, review.metrics(interrupted), self._run,
+                               comparison=review.comparison)
+        for sink in self._sinks():
+            sink.active.log(SUMMARY, doc, static=True)
+
+    def set_metrics(self, metrics: Mapping[str, Any]) -> None:
+        """The metrics of the current run as written to ``--metrics``: the summary logged
+        when the recording closes shows these (by default it shows the metrics streamed from
+        the recorded samples, the same computation)."""
+        with self._lock:
+            self._review.set_metrics(metrics)
 
     def _start_server(self, port: int) -> None:
         port = _free_port() if port == 0 else int(port)
@@ -382,13 +417,20 @@ class Recorder:
             for sink in self._sinks():
                 for path, archetype in static_styling():
                     sink.active.log(prefix + path, archetype, static=True)
+                color = COMPARE_COLORS.get(controller, "#808080")
+                for path, archetype in (*compared_static(controller),
+                                        *compared_lane_static(controller, color)):
+                    sink.active.log(path, archetype, static=True)
+        review = self._compared_review.get(controller)
+        if review is None:
+            review = self._compared_review[controller] = RunReview(self._params, controller)
         learning = self._compared_learning.get(controller)
         if learning is None:
             learning = self._compared_learning[controller] = LearningLog(self._params,
                                                                          controller)
         events = [e for r in records for e in r.events]
         send_batch([s.active for s in self._sinks()], SampleBuffer(records, events),
-                   self._thresholds, learning, prefix)
+                   self._thresholds, learning, prefix, review)
 
     def log_comparison_table(self, lines: Iterable[str], t: float, step: int) -> None:
         """The comparison table's rows as ``/events`` at the end of the run (``t`` s,
@@ -398,6 +440,8 @@ class Recorder:
                 return
             for controller in list(self._compared):
                 self._flush_compared(controller)
+            lines = list(lines)
+            self._review.comparison = lines
             rows = [Event(t, step, "info", f"comparison: {line}") for line in lines]
             for sink in self._sinks():
                 send_events(sink.active, rows)
@@ -450,11 +494,15 @@ class Recorder:
             self._flush_locked()
             self._params = params
             self._thresholds = _thresholds(params)
+            if self._last is not None:
+                self._log_summary(interrupted=True)   # the run ended by a Reset
             self._run += 1
             self._run_id = uuid.uuid4().hex
             self._last = None
             self._learning = LearningLog(params)
             self._compared_learning.clear()
+            self._review = RunReview(params)
+            self._compared_review.clear()
             self._external.clear()
             if self._live is not None:
                 self._next_live_run()
@@ -493,8 +541,9 @@ class Recorder:
             if sink.announced:
                 continue
             sink.announced = True
-            if step != 0:   # a file started mid-run: the stack as it is now
+            if step != 0:   # a file started mid-run: the stack and lanes as they are now
                 self._learning.send_snapshot(sink.active, step, t)
+                self._review.send_snapshot(sink.active, step, t)
             if not self._announce or (step == 0 and loaded):
                 continue
             if step == 0:
@@ -515,7 +564,8 @@ class Recorder:
         buf = self._buf.take()
         if buf.records:
             self._opening_events(buf)
-        send_batch([s.active for s in self._sinks()], buf, self._thresholds, self._learning)
+        send_batch([s.active for s in self._sinks()], buf, self._thresholds, self._learning,
+                   review=self._review)
         if self._file is not None and self._last_flush - self._last_check >= WRITE_CHECK_S:
             self._check_file_locked()
 
@@ -574,6 +624,8 @@ class Recorder:
             try:
                 if not discard:
                     self._flush_locked()
+                    if last is not None:
+                        self._log_summary(interrupted=reason is not None)
             finally:
                 self._closed = True
                 sinks: list[_Sink] = []
