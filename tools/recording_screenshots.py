@@ -24,11 +24,14 @@ from clmpc_app.outputs.recording.layout import TABS
 from clmpc_app.outputs.recording.viewer import free_port, viewer_url, wait_listening
 
 ROOT = Path(__file__).resolve().parents[1]
+Y_TABS = 428
 VIEWPORT = {"width": 1600, "height": 1000}
 #: Chromium with software WebGL (SwiftShader): no GPU needed.
 ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
         "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
         "--disable-background-networking", "--no-first-run", "--disable-sync"]
+#: Where the tabs' titles are at 1600 × 1000 (the tab bar below the top row).
+TAB_TITLES = ((54, Y_TABS), (138, Y_TABS), (248, Y_TABS), (365, Y_TABS))
 FILES = ("recording-tracking.png", "recording-learning.png", "recording-mpc.png",
          "recording-parameters.png")
 
@@ -74,8 +77,7 @@ def main() -> int:
                     last = now
                 print(f"loaded: {same >= 2}", flush=True)
                 for i, name in enumerate(FILES):
-                    # the tab bar: the tabs' titles at y = 390 (1600 x 1000), 130 px apart
-                    page.mouse.click(55 + 135 * i, 391)
+                    page.mouse.click(*TAB_TITLES[i])
                     time.sleep(8)
                     page.screenshot(path=str(args.out / name), timeout=120_000)
                     print(f"{TABS[i]}: {args.out / name}", flush=True)

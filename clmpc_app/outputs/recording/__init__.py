@@ -75,6 +75,7 @@ from .reader import (
     LoadedRecording,
     LoggedEvent,
     LoggedStack,
+    LoggedState,
     ScalarSeries,
     load_blueprint_views,
     load_recording,
@@ -83,6 +84,6 @@ from .recorder import LOOPBACK, Recorder, RecorderError
 
 __all__ = [
     "APPLICATION_ID", "LOOPBACK", "SERIES", "TIMELINE_STEP", "TIMELINE_TIME", "BlueprintView",
-    "LoadedRecording", "LoggedEvent", "LoggedStack", "Recorder", "RecorderError", "ScalarSeries",
-    "blueprint", "load_blueprint_views", "load_recording",
+    "LoadedRecording", "LoggedEvent", "LoggedStack", "LoggedState", "Recorder", "RecorderError",
+    "ScalarSeries", "blueprint", "load_blueprint_views", "load_recording",
 ]

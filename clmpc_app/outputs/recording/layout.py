@@ -251,13 +251,16 @@ def static_styling() -> tuple[tuple[str, Any], ...]:
 
 
 def _plan_bounds(horizon_s: float) -> tuple[list[float], list[float]]:
+    """x and y range of the plan view; the left 30 % (before the solve) holds the legend."""
     x_end = horizon_s * PLAN_X_PER_S
-    return [-0.05 * x_end, 1.05 * x_end], [-100.0, 100.0]
+    return [-0.45 * x_end, 1.05 * x_end], [-100.0, 100.0]
 
 
 def _stack_bounds(p_max: float) -> tuple[list[float], list[float]]:
+    """x and y range of the stack view; φ < -90° (outside the stored states) holds the
+    legend."""
     y_end = 1.25 * abs(p_max)
-    return [-90.0, 90.0], [-y_end, y_end]
+    return [-170.0, 95.0], [-y_end, y_end]
 
 
 def legends(horizon_s: float = 1.5, p_max: float = 80.0) -> tuple[tuple[str, Any], ...]:
@@ -267,15 +270,15 @@ def legends(horizon_s: float = 1.5, p_max: float = 80.0) -> tuple[tuple[str, Any
     dx, dy = (x1 - x0), (y1 - y0)
     plan_entries = [*zip(PLAN_LABELS, PLAN_COLORS, strict=True), ("r (deg)", DARK),
                     ("±p_max (deg/s)", RED)]
-    strips = [[[x0 + 0.03 * dx, y0 + (0.05 + 0.06 * k) * dy],
-               [x0 + 0.09 * dx, y0 + (0.05 + 0.06 * k) * dy]] for k in range(len(plan_entries))]
+    strips = [[[x0 + 0.02 * dx, y0 + (0.06 + 0.07 * k) * dy],
+               [x0 + 0.07 * dx, y0 + (0.06 + 0.07 * k) * dy]] for k in range(len(plan_entries))]
     plan = rr.LineStrips2D(strips, colors=[c for _, c in plan_entries],
                            labels=[label for label, _ in plan_entries],
                            radii=rr.Radius.ui_points(2.0), show_labels=True)
     (sx0, sx1), (sy0, sy1) = _stack_bounds(p_max)
     stack_entries = [(label, color, radius) for _, label, color, radius in STACK_CLASSES]
     stack_entries.append((REPLACED_LABEL, REPLACED_COLOR, REPLACED_RADIUS))
-    pts = [[sx0 + 0.04 * (sx1 - sx0), sy0 + (0.05 + 0.06 * k) * (sy1 - sy0)]
+    pts = [[sx0 + 0.03 * (sx1 - sx0), sy0 + (0.06 + 0.07 * k) * (sy1 - sy0)]
            for k in range(len(stack_entries))]
     stack = rr.Points2D(pts, colors=[c for _, c, _ in stack_entries],
                         radii=[-r for _, _, r in stack_entries],
@@ -341,8 +344,8 @@ def blueprint(horizon_s: float = 1.5, p_max: float = 80.0,
         _plot("Roll angle (deg): φ blue, φ_rm orange, command r black", "/roll/angle"),
         _plot("Roll rate (deg/s): p blue, p_rm orange, ±p_max red", "/roll/rate",
               "/roll/rate_limits"),
-        _plot("Input (deg/s²): δ applied blue, δ_cmd light blue, limits red", "/control/delta",
-              "/control/delta_cmd", "/control/delta_limits"),
+        _plot("Input (deg/s²): δ applied blue, δ_cmd light blue, adaptive ν_ad green, limits red",
+              "/control/delta", "/control/delta_cmd", "/control/nu_ad", "/control/delta_limits"),
         name=TABS[0])
     learning = rrb.Horizontal(
         rrb.Vertical(
@@ -364,14 +367,14 @@ def blueprint(horizon_s: float = 1.5, p_max: float = 80.0,
             _plot("Switch residual (blue) against ε_tol green, ε_back red (rad/s²)",
                   "/switch/residual", "/switch/thresholds"),
             _plot("QP solve time (µs; 0: no QP)", "/mpc/qp_us"),
-            _plot("Applied δ (deg/s²) and its limits", "/control/delta",
-                  "/control/delta_limits"),
+            _plot("Roll rate p (blue) against the MPC's bound ±p_max (red), deg/s",
+                  "/roll/rate", "/roll/rate_limits"),
         ),
         column_shares=[1.3, 1.0], name=TABS[2])
     params = rrb.TextDocumentView(name=TABS[3], origin=PARAMS_DOC)
     return rrb.Blueprint(
         rrb.Vertical(top, rrb.Tabs(tracking, learning, mpc, params, active_tab=active_tab),
-                     row_shares=[1.0, 1.75]),
+                     row_shares=[1.2, 1.8]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(timeline=TIMELINE_TIME, state="collapsed"),

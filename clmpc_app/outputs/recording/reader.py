@@ -55,6 +55,15 @@ class LoggedEvent:
 
 
 @dataclass(frozen=True, slots=True)
+class LoggedState:
+    """A row of a state lane (``/state/...``): the state entered at ``t`` / ``step``."""
+
+    t: float
+    step: int
+    state: str | None
+
+
+@dataclass(frozen=True, slots=True)
 class LoggedPlan:
     """One MPC plan: ``t_ahead`` (s, from the solve) and the strips' values in user units."""
 
@@ -97,6 +106,9 @@ class LoadedRecording:
     static: dict[str, dict[str, Any]] = field(default_factory=lambda: defaultdict(dict))
     timelines: dict[str, set[str]] = field(default_factory=lambda: defaultdict(set))
     blueprints: int = 0
+    #: Static rows logged per entity and component (a mesh logged once: 1).
+    static_rows: dict[str, dict[str, int]] = field(
+        default_factory=lambda: defaultdict(lambda: defaultdict(int)))
 
     @property
     def entities(self) -> set[str]:
@@ -136,6 +148,18 @@ class LoadedRecording:
                                   strips[0][:, 0] / PLAN_X_PER_S, values))
         return out
 
+    def transforms(self, entity: str) -> tuple[np.ndarray, np.ndarray]:
+        """The ``Transform3D`` quaternion rows of ``entity`` sorted by step: steps and an
+        ``(n, 4)`` array in (x, y, z, w) order."""
+        rows = [r for r in self._sorted(entity) if r.get("Transform3D:quaternion")]
+        quats = np.array([r["Transform3D:quaternion"][0] for r in rows], dtype=np.float64)
+        return _steps(rows), quats.reshape(-1, 4)
+
+    def states(self, entity: str) -> list[LoggedState]:
+        """The ``rr.StateChange`` rows of a state lane sorted by step."""
+        return [LoggedState(_seconds(r[TIMELINE_TIME]), int(r[TIMELINE_STEP]),
+                            (r.get("StateChange:state") or [None])[0])
+                for r in self._sorted(entity)]
 
     def stack_frames(self, entity: str = STACK) -> list[LoggedStack]:
         """The ``rr.Points2D`` rows of a stack entity sorted by step, y sign undone (none for a
@@ -230,7 +254,10 @@ def load_recording(path: str | Path) -> LoadedRecording:
         entity = chunk.entity_path
         if chunk.is_static:
             for r in rows:
-                out.static[entity].update({k: v for k, v in r.items() if v is not None})
+                present = {k: v for k, v in r.items() if v is not None}
+                out.static[entity].update(present)
+                for k in present:
+                    out.static_rows[entity][k] += 1
             continue
         out.timelines[entity].update(chunk.timeline_names)
         out.rows[entity].extend(rows)

@@ -221,14 +221,13 @@ def _times(ts: Sequence[float]) -> str:
 #: Metrics rows of the summary: (label, key, format, unit).
 _METRICS: tuple[tuple[str, str, str, str], ...] = (
     ("full rank at", "t_full_rank", ".2f", " s"),
-    ("RMS(φ − r), whole run", "rms_cmd", ".3f", " deg"),
-    ("RMS(φ − r) before the first switch", "rms_cmd_pre", ".3f", " deg"),
-    ("RMS(φ − r) after it", "rms_cmd_post", ".3f", " deg"),
-    ("within 2° after the switch", "frac_within_2deg_post", ".1%", ""),
+    ("RMS(φ − r)", "rms_cmd", ".3f", " deg"),
+    ("RMS before the switch", "rms_cmd_pre", ".3f", " deg"),
+    ("RMS after it", "rms_cmd_post", ".3f", " deg"),
+    ("within 2° after it", "frac_within_2deg_post", ".1%", ""),
     ("‖W − W*‖ at the switch", "w_err_at_switch", ".3f", ""),
     ("‖W − W*‖ at the end", "w_err_final", ".3f", ""),
     ("max |p|", "max_abs_p", ".1f", " deg/s"),
-    ("p excess over p_max", "p_excess_max", ".2f", " deg/s"),
     ("p excess in MPC", "p_excess_max_mpc", ".2f", " deg/s"),
     ("δ excess in MPC", "delta_excess_max_mpc", ".2f", " deg/s²"),
     ("time in MPC", "mpc_fraction", ".1%", ""),
@@ -280,8 +279,6 @@ def summary_document(params: Mapping[str, Any], metrics: Mapping[str, Any] | Non
     desc = params.get("description")
     if desc:
         lines += [f"*{desc}*", ""]
-    lines += [f"**Parameters:** {_params_line(params)}. The whole preset (TOML) is the "
-              "`/params` document (tab *Parameters*).", ""]
     if metrics is None or not final:
         lines += ["**Metrics:** the run is being recorded; its metrics are written here when "
                   "the recording closes.", ""]
@@ -293,14 +290,20 @@ def summary_document(params: Mapping[str, Any], metrics: Mapping[str, Any] | Non
             f"**{state}**: {m['duration_s']:.2f} s simulated, {m['steps']} samples; switches "
             f"to MPC at {_times(m['switch_times'])}, back to adaptive at "
             f"{_times(m['switch_back_times'])}; QP {m['qp_solves']} solves, "
-            f"{m['qp_failures']} failures.", "",
-            "| metric | value |", "| --- | --- |"]
+            f"{m['qp_failures']} failures.", ""]
+        cells = []
         for label, key, spec, unit in _METRICS:
             value = _f(m.get(key), spec, unit)
             if key == "qp_us_p50":
                 value += f" / {_f(m.get('qp_us_p99'), spec, unit)}"
-            lines.append(f"| {label} | {value} |")
+            cells.append(f"{label} | {value}")
+        half = (len(cells) + 1) // 2      # two metrics a row: the table fits the view
+        left, right = cells[:half], cells[half:] + [" | "]
+        lines += ["| metric | value | metric | value |", "| --- | --- | --- | --- |"]
+        lines += [f"| {a} | {b} |" for a, b in zip(left, right, strict=False)]
         lines.append("")
+    lines += [f"**Parameters:** {_params_line(params)}. The whole preset (TOML) is the "
+              "`/params` document (tab *Parameters*).", ""]
     if comparison:
         lines += ["**Compared on the same plant, command and noise:**", "", "```",
                   *comparison, "```", ""]
