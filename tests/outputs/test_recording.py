@@ -97,7 +97,10 @@ def test_constraint_lines_and_blueprint(paper_rec) -> None:
 def test_default_blueprint_lays_out_every_contract_entity(paper_run) -> None:
     views = load_blueprint_views(paper_run[0])
     plotted = {path for v in views if v.kind == "TimeSeries" for path in v.contents}
-    assert set(CONTRACT) <= plotted
+    # the mode is a state lane (/state/mode, tests/outputs/test_recording_review.py); /mode
+    # stays in the recording for scripts
+    assert set(CONTRACT) - {"/mode"} <= plotted
+    assert any(v.kind == "StateTimeline" and v.origin == "/state" for v in views)
     assert {"/roll/rate_limits", "/control/delta_limits", "/switch/thresholds"} <= plotted
     weights = next(v for v in views if "/weights/W" in v.contents)
     assert "/weights/W_true" in weights.contents, "W* shown with W"
@@ -261,12 +264,21 @@ def test_record_toggle_mid_run(tmp_path: Path) -> None:
     assert loaded.events()[0].text.startswith("recording starts at t = 0.30 s")
 
 
+def _opening_bytes(folder: Path) -> int:
+    """The size of a paper recording with no sample: blueprint, styling, meshes, documents."""
+    with Recorder.to_file(folder / "empty.rrd", presets.load("paper")):
+        pass
+    return (folder / "empty.rrd").stat().st_size
+
+
 def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 30.0) -> None:
-    """Wait until the recording to ``path`` (written as its partial file) holds data."""
+    """Wait until the recording to ``path`` (written as its partial file) holds data: 200 kB
+    more than its opening (a batch of samples)."""
     partial = partial_path(path)
+    enough = _opening_bytes(path.parent) + 200_000
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if partial.exists() and partial.stat().st_size > 200_000:
+        if partial.exists() and partial.stat().st_size > enough:
             return
         if proc.poll() is not None:
             pytest.fail(f"clmpc run ended early: {proc.communicate()}")

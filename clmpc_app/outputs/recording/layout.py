@@ -257,10 +257,10 @@ def _plan_bounds(horizon_s: float) -> tuple[list[float], list[float]]:
 
 
 def _stack_bounds(p_max: float) -> tuple[list[float], list[float]]:
-    """x and y range of the stack view; φ < -90° (outside the stored states) holds the
+    """x and y range of the stack view; φ < -100° (beyond the stored states) holds the
     legend."""
     y_end = 1.25 * abs(p_max)
-    return [-170.0, 95.0], [-y_end, y_end]
+    return [-230.0, 95.0], [-y_end, y_end]
 
 
 def legends(horizon_s: float = 1.5, p_max: float = 80.0) -> tuple[tuple[str, Any], ...]:
@@ -270,15 +270,15 @@ def legends(horizon_s: float = 1.5, p_max: float = 80.0) -> tuple[tuple[str, Any
     dx, dy = (x1 - x0), (y1 - y0)
     plan_entries = [*zip(PLAN_LABELS, PLAN_COLORS, strict=True), ("r (deg)", DARK),
                     ("±p_max (deg/s)", RED)]
-    strips = [[[x0 + 0.02 * dx, y0 + (0.06 + 0.07 * k) * dy],
-               [x0 + 0.07 * dx, y0 + (0.06 + 0.07 * k) * dy]] for k in range(len(plan_entries))]
+    strips = [[[x0 + 0.10 * dx, y0 + (0.06 + 0.07 * k) * dy],
+               [x0 + 0.16 * dx, y0 + (0.06 + 0.07 * k) * dy]] for k in range(len(plan_entries))]
     plan = rr.LineStrips2D(strips, colors=[c for _, c in plan_entries],
                            labels=[label for label, _ in plan_entries],
                            radii=rr.Radius.ui_points(2.0), show_labels=True)
     (sx0, sx1), (sy0, sy1) = _stack_bounds(p_max)
     stack_entries = [(label, color, radius) for _, label, color, radius in STACK_CLASSES]
     stack_entries.append((REPLACED_LABEL, REPLACED_COLOR, REPLACED_RADIUS))
-    pts = [[sx0 + 0.03 * (sx1 - sx0), sy0 + (0.06 + 0.07 * k) * (sy1 - sy0)]
+    pts = [[sx0 + 0.2 * (sx1 - sx0), sy0 + (0.06 + 0.07 * k) * (sy1 - sy0)]
            for k in range(len(stack_entries))]
     stack = rr.Points2D(pts, colors=[c for _, c, _ in stack_entries],
                         radii=[-r for _, _, r in stack_entries],

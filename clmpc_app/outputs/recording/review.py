@@ -227,7 +227,7 @@ _METRICS: tuple[tuple[str, str, str, str], ...] = (
     ("within 2° after it", "frac_within_2deg_post", ".1%", ""),
     ("‖W − W*‖ at the switch", "w_err_at_switch", ".3f", ""),
     ("‖W − W*‖ at the end", "w_err_final", ".3f", ""),
-    ("max |p|", "max_abs_p", ".1f", " deg/s"),
+    ("max \\|p\\|", "max_abs_p", ".1f", " deg/s"),
     ("p excess in MPC", "p_excess_max_mpc", ".2f", " deg/s"),
     ("δ excess in MPC", "delta_excess_max_mpc", ".2f", " deg/s²"),
     ("time in MPC", "mpc_fraction", ".1%", ""),
@@ -288,7 +288,7 @@ def summary_document(params: Mapping[str, Any], metrics: Mapping[str, Any] | Non
             "interrupted" if m.get("interrupted") else "complete"
         lines += [
             f"**{state}**: {m['duration_s']:.2f} s simulated, {m['steps']} samples; switches "
-            f"to MPC at {_times(m['switch_times'])}, back to adaptive at "
+            f"to MPC at {_times(m['switch_times'])}; back to adaptive: "
             f"{_times(m['switch_back_times'])}; QP {m['qp_solves']} solves, "
             f"{m['qp_failures']} failures.", ""]
         cells = []
