@@ -7,7 +7,9 @@ and ``close``, measured directly; "fix" is opening + closing), the overhead rati
 simulation, µs per sample of the ``log`` calls and the file size. Then the share of the
 history-stack inspector (``/learning/rate`` and ``/learning/stack``, a
 :class:`~clmpc_app.outputs.recording.learning.LearningLog`): the batches' source matrices built with
-and without it, best of ``4 × repeats`` (CPU time, so that a busy machine blurs it less).
+and without it, best of ``4 × repeats`` (CPU time, so that a busy machine blurs it less), and
+likewise the share of the review entities (:class:`~clmpc_app.outputs.recording.review.RunReview`:
+the 3D rolls, the state lanes and the streamed metrics), with the 3D roll columns alone.
 
 Usage::
 
@@ -29,8 +31,10 @@ from clmpc_app.core.closed_loop import Simulation, run
 from clmpc_app.core.params import Params
 from clmpc_app.core.records import StepRecord
 from clmpc_app.outputs.recording import Recorder
-from clmpc_app.outputs.recording.batch import source_matrix
+from clmpc_app.outputs.recording.batch import SOURCE, scalar_chunks, source_matrix
 from clmpc_app.outputs.recording.learning import LearningLog
+from clmpc_app.outputs.recording.review import RunReview
+from clmpc_app.outputs.recording.scene import ROLLS, transform_fields
 
 TARGET = 0.15
 
@@ -115,6 +119,42 @@ def learning_share(params: Params, repeats: int, batch: int = 2000) -> tuple[flo
     return best(False), best(True)
 
 
+def review_share(params: Params, repeats: int,
+                 batch: int = 2000) -> tuple[float, float, float]:
+    """Best CPU time (s) of turning a run's batches into chunks (not sent): without the
+    review entities, with them (3D rolls, state lanes, streamed metrics), and of the 3D roll
+    columns alone."""
+    sim, records = Simulation(params), []
+    while not sim.done:
+        records.append(sim.step())
+    batches = [records[i:i + batch] for i in range(0, len(records), batch)]
+    thresholds = {"eps_tol": params["switch.eps_tol"], "eps_back": params["switch.eps_back"]}
+    srcs = [source_matrix(b, thresholds) for b in batches]
+    cols = [SOURCE.index(name) for _, name in ROLLS]
+
+    def best(fn: Callable[[], None]) -> float:
+        times = []
+        for _ in range(repeats):
+            t0 = time.process_time()
+            fn()
+            times.append(time.process_time() - t0)
+        return min(times)
+
+    def chunks(review: bool) -> Callable[[], None]:
+        def go() -> None:
+            rv = RunReview(params) if review else None
+            for b in batches:
+                scalar_chunks(b, thresholds, review=rv)
+        return go
+
+    def rolls() -> None:
+        for src in srcs:
+            for (path, _), col in zip(ROLLS, cols, strict=True):
+                transform_fields(path, src[:, col])
+
+    return best(chunks(False)), best(chunks(True)), best(rolls)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="paper")
@@ -156,6 +196,11 @@ def main() -> None:
           f"{(with_ - without) * 1e3:.1f} ms, "
           f"{(with_ - without) / n * 1e6:.2f} µs per sample, {(with_ - without) / sim_cpu:.1%} "
           f"of the fastest simulation alone ({sim_cpu:.3f} s wall)")
+    base, reviewed, roll = review_share(params, 4 * args.repeats)
+    print(f"review entities (3D rolls, state lanes, streamed metrics; chunks built, not sent): "
+          f"{(reviewed - base) * 1e3:.1f} ms, {(reviewed - base) / sim_cpu:.1%} of the fastest "
+          f"simulation alone; of which the 3D roll columns {roll * 1e3:.1f} ms, "
+          f"{roll / n * 1e6:.2f} µs per sample, {roll / sim_cpu:.1%} (issue 23: <= 5 %)")
 
 
 if __name__ == "__main__":

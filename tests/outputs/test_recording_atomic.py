@@ -43,7 +43,19 @@ def record(path: Path, samples: int, **kw) -> Recorder:
     return rec
 
 
-def wait_for_partial(partial: Path, proc: subprocess.Popen, size: int = 100_000) -> None:
+def opening_bytes(folder: Path) -> int:
+    """The size of a paper recording with no sample (blueprint, styling, meshes, documents)."""
+    with Recorder.to_file(folder / "empty-opening.rrd", presets.load("paper")):
+        pass
+    return (folder / "empty-opening.rrd").stat().st_size
+
+
+def wait_for_partial(partial: Path, proc: subprocess.Popen, size: int = 100_000,
+                     beyond_opening: bool = True) -> None:
+    """Wait until ``partial`` holds ``size`` bytes (of samples, beyond a recording's opening,
+    if ``beyond_opening``)."""
+    if beyond_opening:
+        size += opening_bytes(partial.parent)
     deadline = time.monotonic() + 60.0
     while time.monotonic() < deadline:
         if partial.exists() and partial.stat().st_size > size:
@@ -136,7 +148,7 @@ def test_clmpc_serve_record_is_atomic(tmp_path: Path, sig: signal.Signals) -> No
     proc = _serve(tmp_path, path)
     try:
         # the session plays at 1× from the start: its first batches reach the partial file
-        wait_for_partial(partial_path(path), proc, size=1_000)
+        wait_for_partial(partial_path(path), proc, size=1_000, beyond_opening=False)
         time.sleep(0.6)  # a batch is due every 0.5 s
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=30)

@@ -304,6 +304,7 @@ class Recorder:
         self._init_stream(sink.active)
         self._port = port
         self._server = self._live = sink
+        self._last_flush = time.perf_counter()
         self.connect_hint = f"rerun --connect {self.url}"
 
     def _open_file(self, path: Path) -> _Sink:
@@ -364,6 +365,9 @@ class Recorder:
             self._flush_locked()
             self._file = self._open_file(path)
             self._file_base = path
+            # the latency clock starts when the file is ready: opening it (blueprint, meshes,
+            # documents) must not make the first batch a single sample
+            self._last_flush = time.perf_counter()
         return path
 
     def stop_file(self) -> Path | None:
