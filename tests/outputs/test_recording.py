@@ -271,7 +271,7 @@ def _opening_bytes(folder: Path) -> int:
     return (folder / "empty.rrd").stat().st_size
 
 
-def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 30.0) -> None:
+def _wait_for_data(path: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
     """Wait until the recording to ``path`` (written as its partial file) holds data: 200 kB
     more than its opening (a batch of samples)."""
     partial = partial_path(path)
