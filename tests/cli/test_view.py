@@ -78,6 +78,17 @@ def test_unreadable_file(rrd: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
     assert _error(capsys).endswith("locked.rrd: cannot read: Permission denied")
 
 
+def _listening(procs: list[psutil.Process]) -> list:
+    """The listening TCP sockets of ``procs`` (a process that ended meanwhile has none)."""
+    out = []
+    for p in procs:
+        try:
+            out += [c for c in p.net_connections("tcp") if c.status == psutil.CONN_LISTEN]
+        except (psutil.NoSuchProcess, FileNotFoundError):
+            continue
+    return out
+
+
 def test_headless_opens_the_web_viewer_on_loopback(rrd: Path) -> None:
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
@@ -93,8 +104,7 @@ def test_headless_opens_the_web_viewer_on_loopback(rrd: Path) -> None:
             assert b"<html" in resp.read(4096).lower()
         viewer = psutil.Process(proc.pid).children(recursive=True)
         assert viewer, "the rerun viewer runs as a child"
-        ports = {c.laddr for p in viewer for c in p.net_connections("tcp")
-                 if c.status == psutil.CONN_LISTEN}
+        ports = {c.laddr for c in _listening(viewer)}
         assert {int(m.group(2)), int(m.group(3))} <= {a.port for a in ports}
         assert {a.ip for a in ports} == {"127.0.0.1"}, "nothing listens beyond loopback"
         proc.send_signal(signal.SIGTERM)
