@@ -216,7 +216,7 @@ def test_preset_files_that_are_not_small_regular_files_are_refused(tmp_path, cap
     fifo = tmp_path / "fifo.toml"
     os.mkfifo(fifo)                  # reading it would block forever
     assert main(["run", str(fifo)]) == 2
-    assert "is not a regular file" in one_error_line(capsys.readouterr().err)
+    assert "is a FIFO (named pipe), not a regular file" in one_error_line(capsys.readouterr().err)
 
 
 # ---------------------------------------------------------------------------- plant changes
