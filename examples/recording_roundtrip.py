@@ -40,10 +40,7 @@ def main() -> None:
 
     rec = load_recording(path)
     print(f"entities with per-sample data: {len(rec.entities)}")
-    for entity in sorted(rec.entities):
-        if entity.startswith(("/events", "/mpc/prediction", "/learning/stack/")) or \
-                entity == "/learning/stack":      # not scalars: text, line strips, points
-            continue
+    for entity in sorted(rec.scalar_entities):    # the others: text, points, 3D, states
         series = rec.scalars(entity)
         print(f"  {entity:24} {len(series.step):5} rows  series {', '.join(series.names)}")
     print(f"timelines: {sorted(set().union(*rec.timelines.values()))}")

@@ -39,7 +39,7 @@ from .lesson_panel import LessonPanel, LessonPlayer, open_lesson_if_named
 from .panel import Panel
 from .plan_view import PlanTracker
 from .plots import Charts
-from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
+from .recorder_link import RecorderFactory, RunRecorder, flush_recorder, rerun_file_recorder
 from .scene import Scene
 from .session import Session
 from .sweep_browser import SweepCatalog
@@ -283,7 +283,7 @@ class Dashboard:
                     snap = self.runner.snapshot()
                     if was_playing and not snap.playing:
                         for recorder in tuple(self._recorders):
-                            recorder.flush()
+                            flush_recorder(recorder)
                     was_playing = snap.playing
                     self.panel.update(snap)
                     self.panel.recording.follow_recording()

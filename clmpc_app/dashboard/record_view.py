@@ -171,6 +171,7 @@ class RecordView:
             if self._detach is not None:
                 self._detach()
                 self._detach = None
+            failure = None
             if rec is not None:
                 try:
                     rec.close()
@@ -178,7 +179,6 @@ class RecordView:
                 except (OSError, RuntimeError) as exc:     # its file could not be written
                     failure = rec.failure or str(exc)
                 if failure:
-                    self.failure = failure
                     self.messages.show("error", f"recording failed: {failure}", None)
                     self.messages.notify_all("Recording failed", failure, "red")
                 else:
@@ -190,3 +190,5 @@ class RecordView:
                 self.record_file.value = str(self._record_request)
             if uncheck:
                 self.record.value = False
+            if failure:
+                self.failure = failure      # last: the view is in its final state by now

@@ -74,6 +74,16 @@ def rerun_file_recorder(path: Path, params: Params) -> RunRecorder:
     return Recorder.to_file(path, params)
 
 
+def flush_recorder(recorder: RunRecorder) -> None:
+    """``recorder.flush()``; a file that can no longer be written is left to the Record view
+    (``recorder.failure`` is set), anything else is raised."""
+    try:
+        recorder.flush()
+    except RecorderFailed:
+        if not recorder.failure:
+            raise
+
+
 def attach(runner: Runner, recorder: RunRecorder) -> Unsubscribe:
     """Subscribe ``recorder`` to ``runner``; return the function that detaches it.
 

@@ -327,4 +327,4 @@ def attach(dashboard: Any, tune: TuneCatalog | Path | str) -> TuneView:
     catalog = tune if isinstance(tune, TuneCatalog) else TuneCatalog(tune)
     return TuneView(dashboard.server.gui, catalog,
                     lambda p, why: dashboard.runner.load(p, reason=why, source="tune"),
-                    dashboard.panel.show_message)
+                    dashboard.panel.messages.show)

@@ -390,12 +390,12 @@ def _lock(path: Path) -> Any:
     try:
         fd = os.open(lock, flags, 0o644)
     except IsADirectoryError:
-        raise SweepError(f"--out {path}: {lock} is a folder, not a lock file; delete it "
+        raise SweepError(f"--out {path}: {LOCK} is a folder, not a lock file; delete it "
                          f"(rmdir {lock}) and run again") from None
     except OSError as exc:
         if lock.is_symlink():
-            raise SweepError(f"--out {path}: {lock} is a symbolic link, not a lock file; "
-                             "delete it and run again") from None
+            raise SweepError(f"--out {path}: {LOCK} is a symbolic link, not a lock file; "
+                             f"delete it (rm {lock}) and run again") from None
         raise SweepError(f"--out {path}: cannot open the lock file {lock} ({_reason(exc)})"
                          ) from None
     fh = os.fdopen(fd, "r+")  # held until SweepFolder.close

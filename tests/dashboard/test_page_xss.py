@@ -153,6 +153,7 @@ seed = 1
 "sim.duration" = 6.0
 [grid]
 "switch.eps_tol" = [0.03, 0.4]
+"description" = ["a", "b"]
 """
 
 
@@ -171,12 +172,10 @@ def sweep_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     assert proc.returncode == 0, proc.stderr
     out = root / "out"
     table = pq.read_table(out / "results.parquet")
-    status = [PAYLOADS[3], PAYLOADS[1]][:table.num_rows]
-    table = table.set_column(table.column_names.index("status"), "status", pa.array(status))
+    texts = [PAYLOADS[3], PAYLOADS[1]] * (table.num_rows // 2)  # a swept text key's cells
+    table = table.set_column(table.column_names.index("description"), "description",
+                             pa.array(texts))
     pq.write_table(table, out / "results.parquet")
-    manifest = json.loads((out / "manifest.json").read_text())
-    manifest["swept"] = [*manifest["swept"], PAYLOADS[4], "a|b"]
-    (out / "manifest.json").write_text(json.dumps(manifest))
     return out
 
 
@@ -186,9 +185,27 @@ def test_the_sweep_table_shows_file_values_and_keys_as_text(sweep_folder: Path) 
     with dashboard_on("paper", playing=False) as (_runner, dash), chromium() as browser:
         attach(dash, sweep_folder)
         page = open_page(browser, dash.url, problems)
-        assert_inert(page, problems, [PAYLOADS[1], PAYLOADS[3], PAYLOADS[4]])
-        cells = page.evaluate("() => [...document.querySelectorAll('th')].map(t => t.innerText)")
-        assert "a|b" in cells and PAYLOADS[4] in cells   # one column each, pipe and all
+        assert_inert(page, problems, [PAYLOADS[1], PAYLOADS[3]])
+
+
+def test_swept_names_that_are_no_parameter_keys_never_reach_the_page(sweep_folder: Path,
+                                                                      tmp_path: Path) -> None:
+    """A manifest whose swept names were edited into payloads is refused by the sweep
+    reader with one line naming the file (the table's keys are parameter keys, and
+    :func:`plain` escapes them all the same)."""
+    import shutil
+
+    from clmpc_app.dashboard.sweep_browser import SweepCatalog
+    from clmpc_app.sweep.spec import SweepError
+
+    out = tmp_path / "out"
+    shutil.copytree(sweep_folder, out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["swept"] = [*manifest["swept"], PAYLOADS[4], "a|b"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(SweepError, match=r"manifest\.json: damaged manifest: 'swept'"):
+        SweepCatalog(out)
+    assert plain("a|b <i>") == "a\\|b \\<i\\>"
 
 
 # ------------------------------------------------------------------ the sanitiser alone

@@ -24,7 +24,8 @@ TOGGLE = textwrap.dedent("""
     from clmpc_app.dashboard import Dashboard
     from clmpc_app.runner import SPEED_FASTEST, Runner
     folder = Path(sys.argv[1])
-    runner = Runner(presets.load("paper")).start()
+    # a long run at full speed: the failure is found while samples come, within a second
+    runner = Runner(presets.load("paper").replace({"sim.duration": 3600.0})).start()
     dash = Dashboard(runner, port=int(sys.argv[2]))
     view = dash.panel.recording
     view.record_dir = folder
@@ -53,7 +54,7 @@ def test_the_record_toggle_reports_a_full_disk_and_leaves_no_partial_file(tmp_pa
     out = in_small_tmpfs(tmp_path / "mnt", (
         f'RUST_LOG=off {PYTHON} {shlex.quote(str(tmp_path / "toggle.py"))} "$D" {free_port()}; '
         'echo "rc=$?"; '
-        'ls -A "$D"'), size="256k")
+        'ls -A "$D"'), size="1m")
     lines = out.stdout.splitlines()
     assert "rc=0" in lines, out
     failure = next(line for line in lines if line.startswith("failure:"))
@@ -74,7 +75,7 @@ def test_clmpc_serve_stopped_by_sigterm_on_a_full_disk_is_one_error_line(tmp_pat
         'sleep 0.1; done; ' + FULL + 'kill -TERM $pid; wait $pid; echo "rc=$?"; ls -A "$D"; '
         'echo "--- err"; cat "$HOME_OUT/err"')
     out = in_small_tmpfs(tmp_path / "mnt", f'PORT={free_port()}; '
-                         f'HOME_OUT={shlex.quote(str(tmp_path))}; {script}', size="64k")
+                         f'HOME_OUT={shlex.quote(str(tmp_path))}; {script}', size="1m")
     lines = out.stdout.splitlines()
     err = lines[lines.index("--- err") + 1:]
     assert "rc=2" in lines, out

@@ -167,7 +167,7 @@ def test_a_lock_that_is_a_folder_says_what_to_delete(done, tmp_path, capsys):
     assert main(["sweep", str(done[0]), "--out", str(folder), "--workers", "1"]) == 2
     lock = folder / ".lock"
     assert one_error_line(capsys.readouterr().err) == (
-        f"error: --out {folder}: {lock} is a folder, not a lock file; delete it "
+        f"error: --out {folder}: .lock is a folder, not a lock file; delete it "
         f"(rmdir {lock}) and run again\n")
     assert lock.is_dir() and len(parts(folder)) == 7          # nothing touched
     (folder / ".lock").rmdir()

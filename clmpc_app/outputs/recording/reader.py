@@ -115,6 +115,11 @@ class LoadedRecording:
         """Entity paths with temporal data."""
         return set(self.rows)
 
+    @property
+    def scalar_entities(self) -> set[str]:
+        """The entities whose temporal rows are ``rr.Scalars`` (what :meth:`scalars` reads)."""
+        return {e for e, rows in self.rows.items() if rows and "Scalars:scalars" in rows[0]}
+
     def _sorted(self, entity: str) -> list[dict[str, Any]]:
         if entity not in self.rows:
             raise KeyError(f"no temporal data on {entity} in {self.path}")

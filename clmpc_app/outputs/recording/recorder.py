@@ -578,7 +578,8 @@ class Recorder:
         ends the file recording: its partial file is removed and :attr:`failure` says why.
 
         rerun's file writer fails silently until a blocking flush or the disconnect, so this
-        runs every :data:`WRITE_CHECK_S` seconds, not per batch.
+        runs every :data:`WRITE_CHECK_S` seconds while samples come, not per batch, and on
+        every explicit :meth:`flush`.
 
         Raises
         ------
@@ -601,10 +602,19 @@ class Recorder:
             raise RecorderError(why) from None
 
     def flush(self) -> None:
-        """Send everything buffered now (e.g. when the dashboard pauses)."""
+        """Send everything buffered now and check that the file takes it (e.g. when the
+        dashboard pauses or a run ends: a failure is then known before the next sample).
+
+        Raises
+        ------
+        RecorderError
+            If the file can no longer be written (see :meth:`_check_file_locked`).
+        """
         with self._lock:
             if not self._closed:
                 self._flush_locked()
+                if self._file is not None:
+                    self._check_file_locked()
 
     def close(self, reason: str | None = None, discard: bool = False) -> None:
         """Flush and close every sink (a file gets its footer); idempotent.
