@@ -73,7 +73,6 @@ UNUSED = {
     "ShareUrlRequest": {},
     "ShareUrlDisconnect": {},
     "GuiButtonHoldMessage": dict(uuid="{uuid}", frequency=10),
-    "GuiFormSubmitMessage": dict(uuid="{uuid}"),
     "ScenePointerMessage": dict(event_type="click", ray_origin=(0, 0, 0),
                                 ray_direction=(0, 0, 1), screen_pos=((0.5, 0.5),)),
     "CommandTriggerMessage": dict(uuid="{uuid}"),
@@ -82,8 +81,11 @@ UNUSED = {
 
 
 def test_the_allow_list_is_what_the_page_sends() -> None:
-    # measured by bench/bench_page_messages.py with a real page: these two types only
-    assert {"GuiUpdateMessage", "ViewerCameraMessage"} == ALLOWED
+    # measured by bench/bench_page_messages.py with a real page (values, buttons, the camera),
+    # plus the forms' two messages: Enter in a typed box commits it at once
+    # (test_dashboard_trust.py::test_enter_applies_at_once, which fails without them)
+    assert {"GuiUpdateMessage", "ViewerCameraMessage", "GuiFormSubmitMessage",
+            "GuiFormDirtyMessage"} == ALLOWED
     assert known_types() > ALLOWED and set(UNUSED) <= known_types()
 
 
