@@ -179,14 +179,14 @@ def from_document(doc: Mapping[str, Any], source: str, folder: Path | None = Non
         if key not in TOP_KEYS:
             raise SweepError(f"{source}: unknown key '{key}'{suggest(key, TOP_KEYS)}; "
                              f"allowed: {', '.join(TOP_KEYS)}")
-    name = _text(doc, "name", Path(source).stem, source)
+    name = text_field(doc, "name", Path(source).stem, source)
     if not NAME_RE.match(name):
         raise SweepError(f"{source}: name = {name!r}: use 1-64 letters, digits, '-' or '_'")
-    label = _text(doc, "base", "paper", source)
+    label = text_field(doc, "base", "paper", source)
     if base is None:
-        base = _load_base(label, source, folder)
-    seed = _integer(doc, "seed", 0, source, 0, 2**63 - 1)
-    samples = _integer(doc, "samples", 0, source, 0, MAX_RUNS)
+        base = load_base(label, source, folder)
+    seed = integer_field(doc, "seed", 0, source, 0, 2**63 - 1)
+    samples = integer_field(doc, "samples", 0, source, 0, MAX_RUNS)
     paired = doc.get("paired", True)
     if not isinstance(paired, bool):
         raise SweepError(f"{source}: paired must be true or false, got {paired!r}")
@@ -206,7 +206,7 @@ def from_document(doc: Mapping[str, Any], source: str, folder: Path | None = Non
                          "would repeat the same run; add [random] keys or set samples = 0")
     if not grid and not random:
         raise SweepError(f"{source}: nothing to sweep: give [grid] values or [random] draws")
-    sweep = Sweep(name, _text(doc, "description", "", source), label, base, start, seed,
+    sweep = Sweep(name, text_field(doc, "description", "", source), label, base, start, seed,
                   samples, paired, fixed, grid, random, source)
     if sweep.n_runs > MAX_RUNS:
         raise SweepError(f"{source}: {sweep.n_runs} runs ({sweep.n_points} grid points x "
@@ -227,7 +227,10 @@ def from_normalized(normalized: Mapping[str, Any], name: str, source: str) -> Sw
     return from_document(doc, source, base=base)
 
 
-def _load_base(label: str, source: str, folder: Path | None) -> Params:
+def load_base(label: str, source: str, folder: Path | None,
+              error: type[SweepError] = SweepError) -> Params:
+    """The base preset ``label`` of a sweep or tune file (a ``.toml`` path is looked up
+    beside the file first); a bad one is ``error`` naming ``source``."""
     candidate = label
     if folder is not None and label.endswith(".toml") and not Path(label).is_absolute():
         beside = folder / label
@@ -236,21 +239,24 @@ def _load_base(label: str, source: str, folder: Path | None) -> Params:
     try:
         return presets.load(candidate)
     except ParamError as exc:
-        raise SweepError(f"{source}: base: {exc}") from None
+        raise error(f"{source}: base: {exc}") from None
 
 
-def _text(doc: Mapping[str, Any], key: str, default: str, source: str) -> str:
+def text_field(doc: Mapping[str, Any], key: str, default: str, source: str,
+               error: type[SweepError] = SweepError) -> str:
+    """The string ``doc[key]`` (``default`` if absent)."""
     value = doc.get(key, default)
     if not isinstance(value, str):
-        raise SweepError(f"{source}: {key} must be a string, got {value!r}")
+        raise error(f"{source}: {key} must be a string, got {value!r}")
     return value
 
 
-def _integer(doc: Mapping[str, Any], key: str, default: int, source: str, lo: int,
-             hi: int) -> int:
+def integer_field(doc: Mapping[str, Any], key: str, default: int, source: str, lo: int,
+                  hi: int, error: type[SweepError] = SweepError) -> int:
+    """The integer ``doc[key]`` in ``lo`` … ``hi`` (``default`` if absent; not a bool)."""
     value = doc.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise SweepError(f"{source}: {key} = {value!r}: expected an integer in {lo} … {hi}")
+        raise error(f"{source}: {key} = {value!r}: expected an integer in {lo} … {hi}")
     return value
 
 

@@ -21,13 +21,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..config import presets
 from ..config.locate import NAME_RE, locate
 from ..core.params import ParamError, Params, check_consistency, coerce, get_spec, suggest
 from ..core.text import show
 from ..sweep import spec as sweep_spec
 from ..sweep.expand import expand
-from ..sweep.spec import SweepError, digest, jsonable
+from ..sweep.spec import (
+    SweepError,
+    digest,
+    integer_field,
+    jsonable,
+    load_base,
+    text_field,
+)
 from .metrics import ExpressionError, parse_metric
 from .objectives import (
     AGGREGATES,
@@ -162,15 +168,15 @@ def parse(text: str, source: str = "tune", folder: Path | None = None) -> Tune:
 def from_document(doc: Mapping[str, Any], source: str, folder: Path | None = None) -> Tune:
     """Validate a parsed tune document."""
     _known(doc, TOP_KEYS, source, "")
-    name = _text(doc, "name", Path(source).stem, source)
+    name = text_field(doc, "name", Path(source).stem, source, error=TuneError)
     if not NAME_RE.match(name):
         raise TuneError(f"{source}: name = {name!r}: use 1-64 letters, digits, '-' or '_'")
-    label = _text(doc, "base", "paper", source)
-    base = _load_base(label, source, folder)
-    seed = _integer(doc, "seed", 0, source, 0, 2**32 - 1)
-    trials = _integer(doc, "trials", 50, source, 1, MAX_TRIALS)
-    batch = _integer(doc, "batch", 4, source, 1, 1000)
-    sampler = _text(doc, "sampler", "tpe", source)
+    label = text_field(doc, "base", "paper", source, error=TuneError)
+    base = load_base(label, source, folder, error=TuneError)
+    seed = integer_field(doc, "seed", 0, source, 0, 2**32 - 1, error=TuneError)
+    trials = integer_field(doc, "trials", 50, source, 1, MAX_TRIALS, error=TuneError)
+    batch = integer_field(doc, "batch", 4, source, 1, 1000, error=TuneError)
+    sampler = text_field(doc, "sampler", "tpe", source, error=TuneError)
     if sampler not in SAMPLERS:
         raise TuneError(f"{source}: sampler = {sampler!r}{suggest(sampler, SAMPLERS)}; "
                         f"allowed: {', '.join(SAMPLERS)}")
@@ -199,9 +205,9 @@ def from_document(doc: Mapping[str, Any], source: str, folder: Path | None = Non
     holdout_doc = _holdout_doc(doc.get("holdout", {}), robust_doc, source)
     points = holdout_doc.pop("points")
     holdout, _ = _run_set(holdout_doc, "holdout", ROBUST_KEYS, start, params, source)
-    return Tune(name, _text(doc, "description", "", source), label, base, start, seed, trials,
-                batch, sampler, fixed, params, objectives, constraints, robust, holdout, points,
-                source)
+    description = text_field(doc, "description", "", source, error=TuneError)
+    return Tune(name, description, label, base, start, seed, trials, batch, sampler, fixed,
+                params, objectives, constraints, robust, holdout, points, source)
 
 
 # ------------------------------------------------------------------------ small validators
@@ -210,33 +216,6 @@ def _known(table: Mapping[str, Any], allowed: Sequence[str], source: str, where:
         if key not in allowed:
             raise TuneError(f"{source}: {where}unknown key '{key}'{suggest(key, allowed)}; "
                             f"allowed: {', '.join(allowed)}")
-
-
-def _load_base(label: str, source: str, folder: Path | None) -> Params:
-    candidate = label
-    if folder is not None and label.endswith(".toml") and not Path(label).is_absolute():
-        beside = folder / label
-        if beside.is_file():
-            candidate = str(beside)
-    try:
-        return presets.load(candidate)
-    except ParamError as exc:
-        raise TuneError(f"{source}: base: {exc}") from None
-
-
-def _text(doc: Mapping[str, Any], key: str, default: str, source: str) -> str:
-    value = doc.get(key, default)
-    if not isinstance(value, str):
-        raise TuneError(f"{source}: {key} must be a string, got {value!r}")
-    return value
-
-
-def _integer(doc: Mapping[str, Any], key: str, default: int, source: str, lo: int,
-             hi: int) -> int:
-    value = doc.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise TuneError(f"{source}: {key} = {value!r}: expected an integer in {lo} … {hi}")
-    return value
 
 
 def _table(doc: Mapping[str, Any], name: str, source: str, spec_keys: bool = True
@@ -456,13 +435,13 @@ def _run_set(table: Any, name: str, allowed: Sequence[str], start: Params,
     seeds = _seeds(table["seeds"], where) if "seeds" in table else []
     random = table.get("random", {})
     _check_uncertain(random, seeds, params, name, where)
-    draws = _integer(table, "draws", 1 if random else 0, f"{where}", 0, MAX_SET)
+    draws = integer_field(table, "draws", 1 if random else 0, where, 0, MAX_SET, error=TuneError)
     if random and draws == 0:
         raise TuneError(f"{where}: draws = 0 but [{name}.random] has keys: draws >= 1")
     if draws and not random:
         raise TuneError(f"{where}: draws = {draws} but [{name}.random] is empty: give the "
                         "uncertain keys to draw")
-    rng_seed = _integer(table, "seed", 0, where, 0, 2**63 - 1)
+    rng_seed = integer_field(table, "seed", 0, where, 0, 2**63 - 1, error=TuneError)
     paired = table.get("paired", False)
     if not isinstance(paired, bool):
         raise TuneError(f"{where}.paired: expected true or false, got {paired!r}")
@@ -489,7 +468,7 @@ def _holdout_doc(table: Any, robust: Mapping[str, Any], source: str) -> dict[str
     if not isinstance(table, Mapping):
         raise TuneError(f"{where} must be a table, got {table!r}")
     _known(table, HOLDOUT_KEYS, source, "[holdout] ")
-    points = _integer(table, "points", 10, where, 0, 1000)
+    points = integer_field(table, "points", 10, where, 0, 1000, error=TuneError)
     r_seeds = robust["seeds"]
     if "seeds" in table:
         seeds = _seeds(table["seeds"], where)
