@@ -67,6 +67,10 @@ def open_stream(application_id: str, recording_id: str, sinks: Sequence[Any],
     return stream
 
 
+#: Longest wait for a stream's last data to be written when it is closed, s.
+FLUSH_TIMEOUT_S = 5.0
+
+
 def close_stream(holder: list[rr.RecordingStream]) -> None:
     """Flush and disconnect the stream in ``holder`` (a file gets its footer) and free it.
 
@@ -75,11 +79,22 @@ def close_stream(holder: list[rr.RecordingStream]) -> None:
     """
     stream = holder.pop()
     try:
-        stream.flush()
+        # bounded: a file writer stuck on a full disk must not hold a shutdown for ever (the
+        # timeout is a RuntimeError, reported like any failed write)
+        stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
     finally:
-        stream.disconnect()
+        # rerun's disconnect can block for ever when its file writer failed (seen with a
+        # full tmpfs): it runs on a helper thread that is given up after the timeout
+        done = threading.Thread(target=stream.disconnect, name="clmpc-rerun-disconnect",
+                                daemon=True)
+        done.start()
+        done.join(FLUSH_TIMEOUT_S)
         del stream
-        release_streams()
+        if not done.is_alive():
+            release_streams()
+    if done.is_alive():   # its cleanup would wait on it too: that one stream is given up
+        raise RuntimeError(f"the recording's file writer did not finish within "
+                           f"{FLUSH_TIMEOUT_S:g} s")
 
 
 def release_streams() -> None:
