@@ -566,6 +566,8 @@ class LoadResult:
     rss_timeline_mb: list[float]
     py_objects_before: int
     py_objects_after: int
+    connection_objects_before: int
+    connection_objects_after: int
     trace_rows_max: int
     broadcast_before: int
     broadcast_max: int
@@ -619,9 +621,24 @@ def _spawn_clients(url: str, clients: int, seconds: float, seed: int,
         preexec_fn=(lambda: os.nice(nice)) if nice else None)
 
 
-def _py_objects() -> int:
+CONNECTION_MODULES = ("viser", "websockets")
+
+
+def _py_objects() -> tuple[int, int]:
+    """gc-tracked objects: all of them, and those of viser's and websockets' own classes.
+
+    A connection the server forgot leaves its client handle, its websocket protocol and their
+    buffers behind (about eight objects of these modules each); the total also moves with
+    caches and the chart's rolling history, so a leak is judged on the second figure. Wire
+    messages are left out of it: the replay buffer holds a bounded, varying number of them.
+    """
     gc.collect()
-    return len(gc.get_objects())
+    objects = gc.get_objects()
+    per_connection = sum(
+        1 for o in objects
+        if str(getattr(type(o), "__module__", "")).split(".", 1)[0] in CONNECTION_MODULES
+        and not type(o).__name__.endswith("Message"))
+    return len(objects), per_connection
 
 
 def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: int = 0,
@@ -667,7 +684,7 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
                     timeout=warmup + 60)
                 _wait(lambda: not dash.server.get_clients(), 10.0)
             time.sleep(0.5)
-            objects_before = _py_objects()
+            objects_before, conn_objects_before = _py_objects()
             rss_before = _rss_mb()
             broadcast_before = _broadcast_size(dash.server)
             snap0, w0 = runner.snapshot(), time.monotonic()
@@ -710,7 +727,7 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
                 stats.errors.append(f"worker exit {worker.returncode}: {err[-2000:]}")
             clients_gone = _wait(lambda: not dash.server.get_clients(), 10.0)
             time.sleep(0.5)
-            objects_after = _py_objects()
+            objects_after, conn_objects_after = _py_objects()
             rss_after = _rss_mb()
             broadcast_after = _broadcast_size(dash.server)
             # The server still serves: a new client gets the whole state and a live status.
@@ -759,6 +776,8 @@ def run_load(seconds: float = 60.0, clients: int = 10, browsers: int = 0, seed: 
         rss_peak_mb=max([rss_before, rss_after, *(s[0] for s in samples)]),
         rss_after_mb=rss_after, rss_timeline_mb=[round(s[0], 1) for s in samples[::10]],
         py_objects_before=objects_before, py_objects_after=objects_after,
+        connection_objects_before=conn_objects_before,
+        connection_objects_after=conn_objects_after,
         trace_rows_max=max((s[3] for s in samples), default=0),
         broadcast_before=broadcast_before,
         broadcast_max=max((s[4] for s in samples), default=-1),
@@ -798,7 +817,9 @@ def table(r: LoadResult) -> str:
                 f"(growth {r.rss_growth_mb:+.1f} MB)"),
         ("RSS during the load", _quarters(r.rss_timeline_mb)),
         ("Python objects", f"{r.py_objects_before} before, {r.py_objects_after} after "
-                           f"({r.py_objects_after - r.py_objects_before:+d}, gc-tracked)"),
+                           f"({r.py_objects_after - r.py_objects_before:+d}, gc-tracked); "
+                           f"of viser/websockets classes {r.connection_objects_before} → "
+                           f"{r.connection_objects_after}"),
         ("bounded buffers", f"run history ≤ {r.trace_rows_max} rows; viser replay buffer "
                             f"{r.broadcast_before} → max {r.broadcast_max} → "
                             f"{r.broadcast_after} messages"),

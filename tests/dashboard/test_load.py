@@ -60,7 +60,10 @@ def test_ten_clients_churning_while_playing_at_real_time() -> None:
     # memory stays flat: no RSS climb, no Python objects left behind per connection,
     # bounded chart trace and replay buffer
     assert r.rss_growth_mb < 30.0, report
-    assert r.py_objects_after - r.py_objects_before < r.connections, report
+    # a forgotten connection leaves ~8 viser/websockets objects (its handle, protocol, state);
+    # the total moves with caches and the rolling chart history: it gets a per-connection bound
+    assert r.connection_objects_after <= r.connection_objects_before, report
+    assert r.py_objects_after - r.py_objects_before < 5 * r.connections, report
     assert r.trace_rows_max <= RunHistory().capacity, report
     assert 0 < r.broadcast_after <= r.broadcast_before + 20, report
     # and the server still serves
