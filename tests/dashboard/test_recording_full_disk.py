@@ -1,7 +1,6 @@
 """A dashboard recording on a full disk: the failure is found within a second, said in the
-panel, the Record box unticks and no partial file keeps the disk full. (``clmpc serve
---record`` stopped by SIGTERM on a full disk prints its one error line and returns 2, but
-its process can then hang at exit in rerun's own cleanup: not tested, see the issue.)
+panel, the Record box unticks, no partial file keeps the disk full, and ``clmpc serve``
+ends with one error line and exit status 2 (no traceback), also when stopped by SIGTERM.
 
 The full disk is a small tmpfs in a private mount namespace (:func:`helpers.in_small_tmpfs`),
 filled after the recording has started. (A disk full before it starts is refused at the
@@ -13,10 +12,15 @@ from __future__ import annotations
 import shlex
 import sys
 import textwrap
+from pathlib import Path
 
-from helpers import free_port, in_small_tmpfs
+import pytest
+from helpers import FULL, free_port, in_small_tmpfs
 
 PYTHON = shlex.quote(sys.executable)
+ROOT = Path(__file__).resolve().parents[2]
+
+pytestmark = pytest.mark.slow
 
 TOGGLE = textwrap.dedent("""
     import sys, time
@@ -66,3 +70,72 @@ def test_the_record_toggle_reports_a_full_disk_and_leaves_no_partial_file(tmp_pa
     assert "running: True" in lines, "the simulation must go on without its recording"
     assert lines[lines.index("rc=0") + 1:] == ["fill"], "the unfinished recording stays"
     assert "Traceback" not in out.stderr, out.stderr
+
+
+#: A client connects (which starts the run at 1×) and waits until every browser is told that the
+#: recording failed: the run writes after the disk filled up, so the failure is certain.
+WAIT_FOR_FAILURE = textwrap.dedent("""
+    import sys
+    from bench_load import WireClient
+    with WireClient(sys.argv[1]) as client:
+        told = client.pump(lambda c: any(n.get("title") == "Recording failed"
+                                         for n in c.notifications), 30.0)
+    print("told" if told else "not told")
+""")
+
+
+def test_clmpc_serve_stopped_by_sigterm_on_a_full_disk_is_one_error_line(tmp_path):
+    (tmp_path / "wait.py").write_text(WAIT_FOR_FAILURE)
+    port = free_port()
+    bench = shlex.quote(str(ROOT / "bench"))
+    script = (
+        f'{PYTHON} -m clmpc_app serve --port {port} --record "$D/r.rrd" '
+        '> "$HOME_OUT/out" 2> "$HOME_OUT/err" & pid=$!; '
+        'for i in $(seq 600); do grep -q "clmpc dashboard:" "$HOME_OUT/out" && break; '
+        'sleep 0.1; done; ' + FULL +
+        f'PYTHONPATH={bench}:${{PYTHONPATH:-}} {PYTHON} "$HOME_OUT/wait.py" '
+        f'ws://127.0.0.1:{port}; '
+        'kill -TERM $pid; '
+        # bounded: a process that does not end within 30 s is shown and killed, not waited on
+        'for i in $(seq 300); do kill -0 $pid 2>/dev/null || break; sleep 0.1; done; '
+        'if kill -0 $pid 2>/dev/null; then echo hung; py-spy dump --native --pid $pid; '
+        'kill -KILL $pid; fi; '
+        'wait $pid; echo "rc=$?"; ls -A "$D"; echo "--- err"; cat "$HOME_OUT/err"')
+    out = in_small_tmpfs(tmp_path / "mnt", f'HOME_OUT={shlex.quote(str(tmp_path))}; {script}',
+                         size="1m")
+    lines = out.stdout.splitlines()
+    assert lines[0] == "told", out
+    assert "hung" not in lines, "the process did not end after SIGTERM:\n" + out.stdout
+    err = lines[lines.index("--- err") + 1:]
+    assert "rc=2" in lines, out
+    assert lines[lines.index("rc=2") + 1:lines.index("--- err")] == ["fill"], \
+        "the partial recording stays on the full disk"
+    assert len(err) == 1 and err[0].startswith("error: --record: "), err
+    assert "No space left on device (ENOSPC)" in err[0]
+
+
+def test_clmpc_serve_paused_on_a_full_disk_ends_after_sigterm(tmp_path):
+    """Paused, nothing is written after the fill but the recording's last bytes at SIGTERM.
+    Whether they fit the tmpfs's last page or not, the process ends (rerun's exit hook could
+    wait for ever on a file writer that failed): with the recording whole, or with its error
+    line and no file."""
+    script = (
+        f'{PYTHON} -m clmpc_app serve --paused --port {free_port()} --record "$D/r.rrd" '
+        '> "$HOME_OUT/out" 2> "$HOME_OUT/err" & pid=$!; '
+        'for i in $(seq 600); do grep -q "clmpc dashboard:" "$HOME_OUT/out" && break; '
+        'sleep 0.1; done; ' + FULL + 'kill -TERM $pid; '
+        'for i in $(seq 300); do kill -0 $pid 2>/dev/null || break; sleep 0.1; done; '
+        'if kill -0 $pid 2>/dev/null; then echo hung; py-spy dump --native --pid $pid; '
+        'kill -KILL $pid; fi; '
+        'wait $pid; echo "rc=$?"; ls -A "$D"; echo "--- err"; cat "$HOME_OUT/err"')
+    out = in_small_tmpfs(tmp_path / "mnt", f'HOME_OUT={shlex.quote(str(tmp_path))}; {script}',
+                         size="1m")
+    lines = out.stdout.splitlines()
+    assert "hung" not in lines, "the process did not end after SIGTERM:\n" + out.stdout
+    files = lines[1:lines.index("--- err")]
+    err = lines[lines.index("--- err") + 1:]
+    if lines[0] == "rc=0":
+        assert files == ["fill", "r.rrd"] and err == [], out
+    else:
+        assert lines[0] == "rc=2" and files == ["fill"], out
+        assert len(err) == 1 and err[0].startswith("error: --record: "), err

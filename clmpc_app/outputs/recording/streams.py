@@ -90,9 +90,13 @@ def close_stream(holder: list[rr.RecordingStream]) -> None:
         done.start()
         done.join(FLUSH_TIMEOUT_S)
         del stream
-        if not done.is_alive():
+        if done.is_alive():
+            # rerun's exit hook (``rerun_shutdown``) would wait on the same stuck writer for
+            # ever: the stream is given up, and so is that hook
+            rr.unregister_shutdown()
+        else:
             release_streams()
-    if done.is_alive():   # its cleanup would wait on it too: that one stream is given up
+    if done.is_alive():
         raise RuntimeError(f"the recording's file writer did not finish within "
                            f"{FLUSH_TIMEOUT_S:g} s")
 
