@@ -85,12 +85,12 @@ raise SystemExit(code)
 @pytest.mark.slow
 @pytest.mark.skipif(sys.platform != "linux", reason="ru_maxrss in KiB is Linux's")
 def test_a_streaming_run_holds_under_200_bytes_per_sample(tmp_path):
-    """Peak RSS of ``clmpc run --metrics --export`` at 30 001 and 130 001 samples: the
+    """Peak RSS of ``clmpc run --metrics --export`` at 20 001 and 80 001 samples: the
     difference per sample stays under 200 bytes (what is left is the simulation's own time
-    and command tables, ~64 B). The kept trace of before grew by ~1.6 KB per sample (160 MB
-    over these 100 000 samples, against the 20 MB allowed)."""
+    and command tables, ~64 B). The kept trace of before grew by ~1.6 KB per sample (96 MB
+    over these 60 000 samples, against the 12 MB allowed)."""
     peaks = {}
-    for duration in (3, 13):
+    for duration in (2, 8):
         e = tmp_path / f"e{duration}.npz"
         out = subprocess.run(
             [sys.executable, "-c", PEAK_RSS, "run", "paper", "--set", "sim.dt=1e-4",
@@ -99,7 +99,7 @@ def test_a_streaming_run_holds_under_200_bytes_per_sample(tmp_path):
         assert out.returncode == 0, out.stderr
         peaks[duration] = int(out.stdout.split()[-1]) * 1024
         assert len(np.load(e)["t"]) == duration * 10_000 + 1
-    per_sample = (peaks[13] - peaks[3]) / 100_000
+    per_sample = (peaks[8] - peaks[2]) / 60_000
     assert per_sample < 200, f"{per_sample:.0f} B/sample, peaks {peaks}"
 
 

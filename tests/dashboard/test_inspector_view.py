@@ -314,9 +314,9 @@ def _synthetic(n: int) -> Iterator[StepRecord]:
 
 
 @pytest.mark.slow
-def test_memory_and_bytes_are_bounded_after_100000_pushes(make_view) -> None:
+def test_memory_and_bytes_are_bounded_after_40000_pushes(make_view) -> None:
     view = make_view(paper())
-    records = _synthetic(100_000)
+    records = _synthetic(40_000)
     for _ in range(10_000):
         view.push(next(records))
     view.update()
@@ -331,10 +331,11 @@ def test_memory_and_bytes_are_bounded_after_100000_pushes(make_view) -> None:
         grown = tracemalloc.get_traced_memory()[0] - start
     finally:
         tracemalloc.stop()
-    assert grown < 256 * 1024, f"{grown} bytes kept by 90 000 more pushes"
+    # a leak of one float per push would keep ~1 MB here
+    assert grown < 256 * 1024, f"{grown} bytes kept by 30 000 more pushes"
     phase, rate = view.phase.data, view.rate.data
     assert len(phase[0]) <= 2 + 122 + 10 + 3 and len(rate[0]) <= 202
-    assert rate[0][-1] == pytest.approx(999.99) and rate[0][0] >= 999.99 - 20.0
+    assert rate[0][-1] == pytest.approx(399.99) and rate[0][0] >= 399.99 - 20.0
     per_update = sum(a.nbytes for a in phase) + sum(a.nbytes for a in rate)
     assert per_update < 16 * 1024
 

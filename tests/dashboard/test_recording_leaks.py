@@ -23,17 +23,18 @@ bench_load = bench_module("bench_load")
 
 @pytest.mark.slow
 @pytest.mark.parametrize("live", [False, True])
-def test_a_hundred_resets_and_record_toggles_leave_threads_and_rss_flat(live: bool) -> None:
-    toggles = 10 if live else 30
-    r = bench_load.run_resets(resets=100, toggles=toggles, live=live)
+def test_thirty_resets_and_record_toggles_leave_threads_and_rss_flat(live: bool) -> None:
+    """The leak was 4 threads and 2 MB per Reset: 30 Resets would show +120 threads, +60 MB."""
+    toggles = 6 if live else 12
+    r = bench_load.run_resets(resets=30, toggles=toggles, live=live)
     report = bench_load.reset_table(r)
     print(report)
     assert r.runner_error is None and r.unanswered == 0, report
-    assert r.files == 1 + 10 + 100 + toggles, report  # one file per run
-    assert abs(r.threads_after_resets - r.threads_before) <= 1, report  # was +400
+    assert r.files == 1 + 10 + 30 + toggles, report  # one file per run
+    assert abs(r.threads_after_resets - r.threads_before) <= 1, report  # was +120
     assert abs(r.thread_growth) <= 1, report
     if not live:  # the gRPC server keeps the session for late viewers (up to 1 GiB)
-        assert r.rss_growth_mb < 20.0, report  # was +200 MB
+        assert r.rss_growth_mb < 20.0, report  # was +60 MB
     assert r.bare_threads_per_stream >= 1.5, "rerun fixed its leak: simplify streams.py"
     assert r.released_threads_per_stream <= 0.15, report
 

@@ -137,6 +137,8 @@ def test_the_sweep_folder_sorts_lists_and_loads_a_run(dash: Dashboard, folder: P
         assert wait_for(lambda: browser.number.value == 3)
         client.click(client.button("Load run #"))
         assert wait_for(lambda: dash.runner.params == cat.params(3))
+        # the click's own message comes last in its callback: wait for it before the next one
+        assert wait_for(lambda: "run 3 loaded" in dash.panel.messages.line.content)
         assert browser.load_run(17) is None
         assert "run 17 is not in sweep" in dash.panel.messages.line.content
         assert dash.runner.params == cat.params(3)
