@@ -7,24 +7,18 @@ module is cheap: pyarrow, matplotlib and Dask load only when a sweep runs.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from ..core.params import Params
-from ..core.text import show
 from ..sweep import spec, summary
-from ..sweep.backends import CONNECT_TIMEOUT, DaskBackend, LocalBackend, connection_args
 from ..sweep.engine import run_sweep
 from ..sweep.expand import params_of, run_spec
 from ..sweep.spec import SweepError
 from ..sweep.store import MANIFEST, RESULTS, read_manifest, sweep_of
 from .args import add_quiet
-
-MAX_WORKERS = 1024
-#: Longest --connect-timeout, s.
-MAX_CONNECT_TIMEOUT = 3600.0
+from .workers import add_workers, backend_factory, check_workers
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -38,24 +32,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="a sweep file (or the name of a built-in one), or 'summary'")
     p.add_argument("dir", nargs="?", metavar="DIR", help="with 'summary': the sweep folder")
     p.add_argument("--out", metavar="DIR", help="sweep folder (default: sweeps/NAME)")
-    p.add_argument("--workers", type=int, metavar="N",
-                   help="local worker processes (default: the number of cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on a Dask cluster, e.g. tcp://127.0.0.1:8786")
-    p.add_argument("--connect-timeout", type=float, metavar="SECONDS", default=CONNECT_TIMEOUT,
-                   help=f"with --scheduler: seconds to reach the scheduler and hear it answer, "
-                        f"and again for a worker to join (default {show(CONNECT_TIMEOUT)})")
+    add_workers(p, "runs")
     p.add_argument("--batch-size", type=int, metavar="N",
                    help="runs per task (default: about eight tasks per worker, at most 20)")
     add_quiet(p, "no progress bar and no summary text")
     return p
-
-
-def default_workers() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
 
 
 def _stderr(message: str) -> None:
@@ -76,31 +57,16 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _check_options(args: argparse.Namespace) -> None:
-    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
-        raise SweepError(f"--workers {args.workers}: allowed 1 … {MAX_WORKERS}")
-    if args.workers is not None and args.scheduler:
-        raise SweepError("--workers and --scheduler exclude each other (on a Dask cluster its "
-                         "workers run the sweep)")
+    check_workers(args, "sweep")
     if args.batch_size is not None and not 1 <= args.batch_size <= 1000:
         raise SweepError(f"--batch-size {args.batch_size}: allowed 1 … 1000")
-    if not 0 < args.connect_timeout <= MAX_CONNECT_TIMEOUT:  # NaN fails too
-        raise SweepError(f"--connect-timeout {show(args.connect_timeout)}: allowed more than 0 … "
-                         f"{show(MAX_CONNECT_TIMEOUT)} s")
-    if args.scheduler is not None:
-        connection_args(args.scheduler)  # the scheme, certificates for tls://
 
 
 def sweep_main(args: argparse.Namespace) -> int:
     _check_options(args)
     sweep = spec.load(args.file)
     out = Path(args.out) if args.out else Path("sweeps") / sweep.name
-    workers = args.workers or default_workers()
-
-    def backend(start: dict[str, Any]) -> Any:
-        if args.scheduler:
-            return DaskBackend(args.scheduler, start, timeout=args.connect_timeout,
-                               warn=lambda m: _stderr(f"warning: {m}"))
-        return LocalBackend(workers, start)
+    backend = backend_factory(args, warn=lambda m: _stderr(f"warning: {m}"))
 
     outcome = run_sweep(sweep, out, backend,
                         progress_stream=None if args.quiet else sys.stderr,

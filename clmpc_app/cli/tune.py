@@ -12,10 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from ..core.text import show
-from ..sweep.backends import DaskBackend, LocalBackend
 from ..sweep.spec import SweepError
 from .args import add_quiet
-from .sweep import MAX_WORKERS, default_workers
+from .workers import add_workers, backend_factory, check_workers
 
 MAX_TRIALS = 100_000
 
@@ -30,10 +29,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                     "same command resumes an interrupted tune).")
     p.add_argument("file", metavar="TUNE.toml", help="a tune file (or a built-in one's name)")
     p.add_argument("--out", metavar="DIR", help="tune folder (default: tunes/NAME)")
-    p.add_argument("--workers", type=int, metavar="N",
-                   help="local worker processes (default: the number of cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on a Dask cluster, e.g. tcp://127.0.0.1:8786")
+    add_workers(p, "trials")
     p.add_argument("--trials", type=int, metavar="N",
                    help="trials to complete in all (default: the file's trials)")
     add_quiet(p, "no progress bar and no summary text")
@@ -45,16 +41,9 @@ def _stderr(message: str) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
-        raise SweepError(f"--workers {args.workers}: allowed 1 … {MAX_WORKERS}")
-    if args.workers is not None and args.scheduler:
-        raise SweepError("--workers and --scheduler exclude each other (on a Dask cluster its "
-                         "workers run the trials)")
+    check_workers(args, "trials")
     if args.trials is not None and not 1 <= args.trials <= MAX_TRIALS:
         raise SweepError(f"--trials {args.trials}: allowed 1 … {MAX_TRIALS}")
-    if args.scheduler is not None and "://" not in args.scheduler:
-        raise SweepError(f"--scheduler {args.scheduler!r}: expected an address like "
-                         "tcp://HOST:8786")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -66,14 +55,9 @@ def main(args: argparse.Namespace) -> int:
 
     tune = spec.load(args.file)
     out = Path(args.out) if args.out else Path("tunes") / tune.name
-    workers = args.workers or default_workers()
     warn = lambda m: _stderr(f"warning: {m}")  # noqa: E731
     note = None if args.quiet else _stderr
-
-    def backend(start: dict[str, Any]) -> Any:
-        if args.scheduler:
-            return DaskBackend(args.scheduler, start, warn=warn)
-        return LocalBackend(workers, start)
+    backend = backend_factory(args, warn)
 
     outcome = run_tune(tune, out, backend, trials=args.trials,
                        progress_stream=None if args.quiet else sys.stderr, warn=warn,
