@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import os
 import re
+import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 #: A preset name: 1-64 letters, digits, '-' or '_', starting with a letter or digit. Anchored
 #: with ``\A`` and ``\Z`` (not ``$``, which also matches before a trailing newline), so
@@ -105,3 +106,43 @@ def user_names() -> list[str]:
     """Names of the saved user presets, sorted."""
     d = user_dir()
     return sorted(p.stem for p in d.glob("*.toml")) if d.is_dir() else []
+
+
+def read_toml(path: str | Path, folder: str, kind: str, error: type[Exception]
+              ) -> tuple[dict[str, Any], Path]:
+    """Read the TOML file ``path``, or the built-in one of that name in ``folder``.
+
+    Parameters
+    ----------
+    path
+        A file name ending in ``.toml``, or a built-in's name (``presets/FOLDER/NAME.toml``).
+    folder
+        The built-ins' folder below ``presets/`` (``"sweeps"``, ``"tunes"``).
+    kind
+        What the file is, for messages ("sweep", "tune").
+    error
+        The exception raised, with one line naming the file and what is wrong.
+
+    Returns
+    -------
+    The parsed document and the file it came from.
+    """
+    found = locate(str(path), folder=folder, user=False)
+    p = Path(path) if found is None else found.path
+    if p.suffix != ".toml":
+        raise error(f"{kind} file '{path}' must end in .toml")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise error(f"{kind} file '{path}' does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{kind} file '{path}' cannot be read: {exc}") from None
+    return parse_toml(text, str(path), error), p
+
+
+def parse_toml(text: str, source: str, error: type[Exception]) -> dict[str, Any]:
+    """``tomllib.loads(text)``; a syntax error raises ``error`` naming ``source``."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{source}: TOML syntax error: {exc}") from None

@@ -12,14 +12,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..config import presets
-from ..config.locate import NAME_RE, SWEEPS, locate
+from ..config.locate import NAME_RE, SWEEPS, parse_toml, read_toml
 from ..core.params import SPEC_BY_KEY, ParamError, Params, ParamSpec, coerce, get_spec, suggest
 
 #: Top-level keys of a sweep file.
@@ -150,26 +149,13 @@ def jsonable(value: Any) -> Any:
 
 def load(path: str | Path) -> Sweep:
     """Read and validate a sweep file, or a built-in sweep by name (``presets/sweeps``)."""
-    found = locate(str(path), folder=SWEEPS, user=False)
-    p = Path(path) if found is None else found.path
-    if p.suffix != ".toml":
-        raise SweepError(f"sweep file '{path}' must end in .toml")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SweepError(f"sweep file '{path}' does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SweepError(f"sweep file '{path}' cannot be read: {exc}") from None
-    return parse(text, source=str(path), folder=p.parent)
+    doc, p = read_toml(path, SWEEPS, "sweep", SweepError)
+    return from_document(doc, str(path), p.parent)
 
 
 def parse(text: str, source: str = "sweep", folder: Path | None = None) -> Sweep:
     """Validate a sweep document; ``folder`` resolves a relative ``base`` path."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{source}: TOML syntax error: {exc}") from None
-    return from_document(doc, source, folder)
+    return from_document(parse_toml(text, source, SweepError), source, folder)
 
 
 def from_document(doc: Mapping[str, Any], source: str, folder: Path | None = None,

@@ -326,7 +326,11 @@ def _tracking(table: Any, runs: Runs, manifest: Mapping[str, Any], out: Path) ->
     ax.set_xlabel("RMS(φ − r) [deg]")
     ax.set_ylabel("runs")
     ax.set_title(f"{manifest['name']}: tracking-error distribution")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    else:                   # no run has a tracking error (every one failed)
+        ax.text(0.5, 0.5, "no run has a tracking error", ha="center", va="center",
+                transform=ax.transAxes)
     ax.grid(alpha=0.3)
     _save(fig, out / "tracking_error.png")
     return "tracking_error.png"

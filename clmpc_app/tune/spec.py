@@ -15,13 +15,12 @@ import importlib.util
 import itertools
 import json
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..config.locate import NAME_RE, locate
+from ..config.locate import NAME_RE, parse_toml, read_toml
 from ..core.params import ParamError, Params, check_consistency, coerce, get_spec, suggest
 from ..core.text import show
 from ..sweep import spec as sweep_spec
@@ -143,26 +142,13 @@ class Tune:
 
 def load(path: str | Path) -> Tune:
     """Read and validate a tune file, or a built-in one by name (``presets/tunes``)."""
-    found = locate(str(path), folder=TUNES, user=False)
-    p = Path(path) if found is None else found.path
-    if p.suffix != ".toml":
-        raise TuneError(f"tune file '{path}' must end in .toml")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise TuneError(f"tune file '{path}' does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TuneError(f"tune file '{path}' cannot be read: {exc}") from None
-    return parse(text, source=str(path), folder=p.parent)
+    doc, p = read_toml(path, TUNES, "tune", TuneError)
+    return from_document(doc, str(path), p.parent)
 
 
 def parse(text: str, source: str = "tune", folder: Path | None = None) -> Tune:
     """Validate a tune document; ``folder`` resolves a relative ``base`` path."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise TuneError(f"{source}: TOML syntax error: {exc}") from None
-    return from_document(doc, source, folder)
+    return from_document(parse_toml(text, source, TuneError), source, folder)
 
 
 def from_document(doc: Mapping[str, Any], source: str, folder: Path | None = None) -> Tune:

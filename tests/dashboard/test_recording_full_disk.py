@@ -72,6 +72,23 @@ def test_the_record_toggle_reports_a_full_disk_and_leaves_no_partial_file(tmp_pa
     assert "Traceback" not in out.stderr, out.stderr
 
 
+def _serve(flags: str) -> str:
+    """Start ``clmpc serve FLAGS --record $D/r.rrd`` in the background and wait for it."""
+    return (f'{PYTHON} -m clmpc_app serve {flags} --record "$D/r.rrd" '
+            '> "$HOME_OUT/out" 2> "$HOME_OUT/err" & pid=$!; '
+            'for i in $(seq 600); do grep -q "clmpc dashboard:" "$HOME_OUT/out" && break; '
+            'sleep 0.1; done; ')
+
+
+#: SIGTERM, then the exit status, the files left and stderr. Bounded: a process that does not
+#: end within 30 s is shown ("hung" and its stacks) and killed, not waited on.
+STOP = ('kill -TERM $pid; '
+        'for i in $(seq 300); do kill -0 $pid 2>/dev/null || break; sleep 0.1; done; '
+        'if kill -0 $pid 2>/dev/null; then echo hung; py-spy dump --native --pid $pid; '
+        'kill -KILL $pid; fi; '
+        'wait $pid; echo "rc=$?"; ls -A "$D"; echo "--- err"; cat "$HOME_OUT/err"')
+
+
 #: A client connects (which starts the run at 1×) and waits until every browser is told that the
 #: recording failed: the run writes after the disk filled up, so the failure is certain.
 WAIT_FOR_FAILURE = textwrap.dedent("""
@@ -88,19 +105,9 @@ def test_clmpc_serve_stopped_by_sigterm_on_a_full_disk_is_one_error_line(tmp_pat
     (tmp_path / "wait.py").write_text(WAIT_FOR_FAILURE)
     port = free_port()
     bench = shlex.quote(str(ROOT / "bench"))
-    script = (
-        f'{PYTHON} -m clmpc_app serve --port {port} --record "$D/r.rrd" '
-        '> "$HOME_OUT/out" 2> "$HOME_OUT/err" & pid=$!; '
-        'for i in $(seq 600); do grep -q "clmpc dashboard:" "$HOME_OUT/out" && break; '
-        'sleep 0.1; done; ' + FULL +
-        f'PYTHONPATH={bench}:${{PYTHONPATH:-}} {PYTHON} "$HOME_OUT/wait.py" '
-        f'ws://127.0.0.1:{port}; '
-        'kill -TERM $pid; '
-        # bounded: a process that does not end within 30 s is shown and killed, not waited on
-        'for i in $(seq 300); do kill -0 $pid 2>/dev/null || break; sleep 0.1; done; '
-        'if kill -0 $pid 2>/dev/null; then echo hung; py-spy dump --native --pid $pid; '
-        'kill -KILL $pid; fi; '
-        'wait $pid; echo "rc=$?"; ls -A "$D"; echo "--- err"; cat "$HOME_OUT/err"')
+    script = (_serve(f"--port {port}") + FULL +
+              f'PYTHONPATH={bench}:${{PYTHONPATH:-}} {PYTHON} "$HOME_OUT/wait.py" '
+              f'ws://127.0.0.1:{port}; ' + STOP)
     out = in_small_tmpfs(tmp_path / "mnt", f'HOME_OUT={shlex.quote(str(tmp_path))}; {script}',
                          size="1m")
     lines = out.stdout.splitlines()
@@ -119,15 +126,7 @@ def test_clmpc_serve_paused_on_a_full_disk_ends_after_sigterm(tmp_path):
     Whether they fit the tmpfs's last page or not, the process ends (rerun's exit hook could
     wait for ever on a file writer that failed): with the recording whole, or with its error
     line and no file."""
-    script = (
-        f'{PYTHON} -m clmpc_app serve --paused --port {free_port()} --record "$D/r.rrd" '
-        '> "$HOME_OUT/out" 2> "$HOME_OUT/err" & pid=$!; '
-        'for i in $(seq 600); do grep -q "clmpc dashboard:" "$HOME_OUT/out" && break; '
-        'sleep 0.1; done; ' + FULL + 'kill -TERM $pid; '
-        'for i in $(seq 300); do kill -0 $pid 2>/dev/null || break; sleep 0.1; done; '
-        'if kill -0 $pid 2>/dev/null; then echo hung; py-spy dump --native --pid $pid; '
-        'kill -KILL $pid; fi; '
-        'wait $pid; echo "rc=$?"; ls -A "$D"; echo "--- err"; cat "$HOME_OUT/err"')
+    script = _serve(f"--paused --port {free_port()}") + FULL + STOP
     out = in_small_tmpfs(tmp_path / "mnt", f'HOME_OUT={shlex.quote(str(tmp_path))}; {script}',
                          size="1m")
     lines = out.stdout.splitlines()
