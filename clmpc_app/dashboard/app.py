@@ -96,6 +96,12 @@ class Dashboard:
         The clock of the typed-value :class:`~clmpc_app.dashboard.commit.Settler`
         (:mod:`clmpc_app.support.clock`; a test passes a
         :class:`~clmpc_app.support.clock.FakeClock`).
+    guards
+        The connection guards to install (default: new ones; the classroom passes its
+        token check in them, :mod:`.classroom`).
+    lesson
+        Show this lesson player instead of a new one (the students' page shows the
+        teacher's; it is neither opened nor stopped here).
     """
 
     def __init__(self, runner: Runner, *, host: str = "127.0.0.1", port: int = 8080,
@@ -105,13 +111,16 @@ class Dashboard:
                  allow_origins: Iterable[str] = (),
                  plot_hz: float = 10.0, scene_hz: float = 30.0, slow_every: int = 4,
                  window_s: float = 20.0, points: int = 250,
-                 wait_for_browser: bool = False, commit_clock: Clock = MONOTONIC) -> None:
+                 wait_for_browser: bool = False, commit_clock: Clock = MONOTONIC,
+                 guards: ServerGuards | None = None,
+                 lesson: LessonPlayer | None = None) -> None:
         self.runner = runner
+        self._shared_lesson = lesson
         self._commit_clock = commit_clock
         self.session = Session(runner)
         self.plot_hz, self.scene_hz, self.slow_every = plot_hz, scene_hz, slow_every
         self.origins = OriginPolicy(host, allow_origins)
-        self.guards = ServerGuards()
+        self.guards = guards if guards is not None else ServerGuards()
         self.frames: MalformedFrames = self.guards.frames
         self.server = server = start_server(self.origins, host=host, port=port, label=TITLE,
                                             guards=self.guards)
@@ -141,7 +150,7 @@ class Dashboard:
         self._recorders: list[RunRecorder] = []
         self.panel = Panel(server, runner, self.session, self.attach_recorder, record_path,
                            record_dir, recorder_factory)
-        self.lesson = LessonPlayer(runner)
+        self.lesson = self._shared_lesson or LessonPlayer(runner)
         self.lesson_panel = LessonPanel(gui, self.lesson)   # at the top of the side panel
         self.figures = FiguresButton(gui, runner, self.panel.messages.show)
         self.compare = ComparePanel(gui, runner, self.panel.messages.show)
@@ -175,7 +184,8 @@ class Dashboard:
         )
         self._main = runner.params["controller"]
         self.waiting = False
-        open_lesson_if_named(self.lesson, runner.params)
+        if self._shared_lesson is None:
+            open_lesson_if_named(self.lesson, runner.params)
         self._new_run: Params | None = None
         self._initial: Params | None = None
         self._stop = threading.Event()
@@ -218,7 +228,8 @@ class Dashboard:
         for unsubscribe in self._unsubscribe:
             unsubscribe()
         self.controls.close()
-        self.lesson.stop()
+        if self._shared_lesson is None:
+            self.lesson.stop()
         self.figures.close()
         self.panel.recording.stop_recording()
         self.panel.close()     # the learning summary stops following the run

@@ -245,13 +245,14 @@ def _normal_host(host: str) -> str | None:
 _SINGLE = ("Host", "Origin", "Upgrade", "Accept-Encoding")
 
 
-def _guarded_process_request(policy: OriginPolicy,
-                             inner: Callable[..., Any] | None) -> Callable[..., Any]:
+def _guarded_process_request(policy: OriginPolicy, inner: Callable[..., Any] | None,
+                             access: AccessHook | None = None) -> Callable[..., Any]:
     def process_request(connection: Any, request: Any) -> Any:
         headers = request.headers
         upgrade = headers.get_all("Upgrade")
         websocket = bool(upgrade) and upgrade[0].strip().lower() == "websocket"
-        what = "websocket connection" if websocket else f"HTTP request for {request.path[:80]}"
+        path = request.path.split("?", 1)[0]  # a query may hold a classroom token: not logged
+        what = "websocket connection" if websocket else f"HTTP request for {path[:80]}"
         repeated = [name for name in _SINGLE if len(headers.get_all(name)) > 1]
         if repeated:  # viser and this check read these with headers.get(), which raises
             policy.note_repeated(repeated[0], what)
@@ -262,12 +263,19 @@ def _guarded_process_request(policy: OriginPolicy,
         if not policy.check(headers.get("Origin"), headers.get("Host"), what):
             return connection.respond(HTTPStatus.FORBIDDEN,
                                       "403 Forbidden: this origin may not use the dashboard\n")
+        if access is not None:  # classroom tokens (.tokens), after the origin check
+            response = access(connection, request, websocket)
+            if response is not None:
+                return response
         return inner(connection, request) if inner is not None else None
 
     return process_request
 
 
 _SERVE_LOCK = threading.Lock()
+#: A further check of each request (``access(connection, request, websocket)``): None lets
+#: it through, a response refuses it (the classroom's tokens, :mod:`.tokens`).
+AccessHook = Callable[[Any, Any, bool], Any]
 
 
 @dataclass
@@ -282,11 +290,18 @@ class ServerGuards:
         Messages of a type the dashboard does not take (:mod:`.inbound`).
     requests
         Connections that sent no complete HTTP request (:mod:`.wslog`).
+    access
+        A further check of every request after the origin check (:data:`AccessHook`; the
+        classroom's tokens), or None.
+    allowed
+        The message types clients may send (default :data:`~.inbound.ALLOWED`).
     """
 
     frames: MalformedFrames = field(default_factory=MalformedFrames)
     messages: RefusedMessages = field(default_factory=RefusedMessages)
     requests: FailedRequests = field(default_factory=FailedRequests)
+    access: AccessHook | None = None
+    allowed: frozenset[str] | None = None
 
 
 @contextlib.contextmanager
@@ -310,13 +325,14 @@ def _origin_checked_serve(policy: OriginPolicy, guards: ServerGuards) -> Iterato
 
     def checked(handler: Any) -> Any:
         async def with_checked_connection(connection: Any) -> None:
-            await handler(CheckedConnection(connection, guards.messages, known))
+            await handler(CheckedConnection(connection, guards.messages, known,
+                                            guards.allowed))
 
         return with_checked_connection
 
     def serve(handler: Any, *args: Any, **kwargs: Any) -> Any:
         kwargs["process_request"] = _guarded_process_request(
-            policy, kwargs.get("process_request"))
+            policy, kwargs.get("process_request"), guards.access)
         kwargs["process_response"] = add_security_headers
         kwargs["max_size"] = MAX_FRAME
         kwargs["max_queue"] = MAX_QUEUE
@@ -410,6 +426,9 @@ class UpdateGuard:
         self._on_refused = on_refused
         self._checks: dict[str, ValueCheck] = {}
         self.refused = 0
+        #: Checked before everything else: ``gate(client_id, handle)`` gives the reason a
+        #: client may not change this widget at all, or None (the classroom's roles).
+        self.gate: Callable[[int, Any], str | None] | None = None
         ws = server._websock_server
         original = server.gui._handle_gui_updates
         handlers = ws._incoming_handlers.get(_messages.GuiUpdateMessage, [])
@@ -432,7 +451,11 @@ class UpdateGuard:
         if handle is None:
             return True  # viser ignores it
         updates = message.updates
-        if not isinstance(updates, dict) or set(updates) != {"value"}:
+        gate = self.gate
+        gated = gate(client_id, handle) if gate is not None else None
+        if gated is not None:
+            reason: str | None = gated
+        elif not isinstance(updates, dict) or set(updates) != {"value"}:
             reason = "only the value of a widget may be set"
         elif isinstance(handle, viser.GuiButtonGroupHandle):
             reason = None if updates["value"] in handle.options else \

@@ -76,8 +76,10 @@ def known_types() -> frozenset[str]:
     return frozenset(_messages.Message._subclass_from_type_string())
 
 
-def verdict(raw: Any, known: frozenset[str]) -> tuple[str, str] | None:
-    """``(type, why)`` if the frame ``raw`` is refused, None if viser may decode it.
+def verdict(raw: Any, known: frozenset[str],
+            allowed: frozenset[str] | None = None) -> tuple[str, str] | None:
+    """``(type, why)`` if the frame ``raw`` is refused, None if viser may decode it
+    (``allowed``: the types taken, default :data:`ALLOWED`).
 
     Raises
     ------
@@ -92,7 +94,7 @@ def verdict(raw: Any, known: frozenset[str]) -> tuple[str, str] | None:
         raise NotAMessage(f"not a viser message: {exc}") from None
     if kind not in known:
         raise NotAMessage(f"unknown message type {kind[:60]!r}")
-    if kind not in ALLOWED:
+    if kind not in (ALLOWED if allowed is None else allowed):
         return kind, "the dashboard takes no such message"
     try:
         _SHAPE.decode(raw)
@@ -137,17 +139,18 @@ class CheckedConnection:
     """
 
     def __init__(self, connection: Any, refused: RefusedMessages,
-                 known: frozenset[str]) -> None:
+                 known: frozenset[str], allowed: frozenset[str] | None = None) -> None:
         self._connection = connection
         self._refused = refused
         self._known = known
+        self._allowed = allowed
 
     async def recv(self, *args: Any, **kwargs: Any) -> Any:
         """The next frame of an allowed message (refused ones are dropped and counted)."""
         while True:
             await asyncio.sleep(0)  # one frame per turn of the loop: HTTP and others go on
             raw = await self._connection.recv(*args, **kwargs)
-            refusal = verdict(raw, self._known)
+            refusal = verdict(raw, self._known, self._allowed)
             if refusal is None:
                 return raw
             self._refused.report(getattr(self._connection, "remote_address", None), *refusal)

@@ -55,6 +55,7 @@ from ..core.params import ParamError, Params, get_spec
 from ..core.records import Event, EventKind, StepRecord
 from ..support.clock import MONOTONIC, Clock
 from .compared import ComparedRuns, ComparedStatus
+from .fork import fork_simulation
 from .pacing import Pacer, check_speed
 from .staging import Staging, UpdateResult
 from .topics import ComparedRecord, ParamsChanged, Rebuilt, Topic
@@ -482,6 +483,12 @@ class Runner:
                 compared=self._others.controllers, compared_runs=self._others.statuses(),
                 seeking=pacer.seeking, controller=str(sim.params["controller"]),
             )
+
+    def fork(self) -> Simulation:
+        """A copy of the main simulation between two samples that goes on alone
+        (:func:`~clmpc_app.runner.fork.fork_simulation`; the classroom's "My own run")."""
+        with self._lock:
+            return fork_simulation(self._sim)
 
     def wait_applied(self, timeout: float = 5.0) -> bool:
         """Wait until every command issued so far is applied and requested steps (and a
