@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import os
+from pathlib import Path
 from typing import Any
 
 from .args import add_set, apply_overrides, check_output, check_port, load_preset
+from .errors import UserError
 from .run import lesson_runner
 
 
@@ -31,7 +33,38 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     serve.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
                        help="also accept browsers on this web origin, e.g. "
                             "https://proxy.example (repeatable; default: same origin only)")
+    add_classroom(serve)
     return serve
+
+
+def add_classroom(serve: argparse.ArgumentParser) -> None:
+    """The classroom options of ``serve`` (clmpc_app/dashboard/classroom.py)."""
+    group = serve.add_argument_group("classroom (docs/dashboard-security.md, 'Classroom')")
+    group.add_argument("--classroom", action="store_true",
+                       help="a teacher link that drives and a student link that follows "
+                            "(two secrets; --host may then be any address)")
+    group.add_argument("--max-private", type=int, metavar="N",
+                       help="most private runs students may fork (default: 4 per core "
+                            "beyond the first)")
+    group.add_argument("--token-file", metavar="FILE",
+                       help="keep the two secrets in FILE (created 0600) so that a restart "
+                            "keeps the links")
+
+
+def check_classroom(args: argparse.Namespace) -> None:
+    """Bad classroom options: one error line, status 2 (UserError)."""
+    if not args.classroom:
+        for flag, value in (("--max-private", args.max_private),
+                            ("--token-file", args.token_file)):
+            if value is not None:
+                raise UserError(f"{flag} needs --classroom")
+        return
+    if args.max_private is not None and not 0 <= args.max_private <= 64:
+        raise UserError(f"--max-private must be from 0 to 64, got {args.max_private}")
+    for flag, value in (("--record", args.record), ("--rerun-port", args.rerun_port),
+                        ("--sweep", args.sweep), ("--tune", args.tune)):
+        if value is not None:
+            raise UserError(f"{flag} cannot be used with --classroom")
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -39,6 +72,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     takes about half a second), so the other subcommands start without it."""
     check_port(args.port, "--port")
     check_port(args.rerun_port, "--rerun-port")
+    check_classroom(args)
     params = apply_overrides(load_preset(args.preset), args.set, None)
     record = check_output(args.record, "--record", (".rrd",))
     os.environ.setdefault("RUST_LOG", "off")   # rerun's failures are reported in our words
@@ -49,6 +83,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     sweep = SweepCatalog(args.sweep) if args.sweep else None   # a bad DIR: an error line
     tune = TuneCatalog(args.tune) if args.tune else None
     lesson = getattr(lesson_runner(args.preset, params), "lesson", None)   # serve LESSON
+    if args.classroom:
+        from ..dashboard.classroom import serve_classroom
+
+        return serve_classroom(params, host=args.host, port=args.port,
+                               max_private=args.max_private,
+                               token_file=Path(args.token_file) if args.token_file else None,
+                               paused=args.paused, allow_origins=args.allow_origin,
+                               lesson=lesson)
     return serve(params, host=args.host, port=args.port, record=record,
                  rerun_port=args.rerun_port, paused=args.paused,
                  allow_origins=args.allow_origin, sweep=sweep, lesson=lesson,
