@@ -150,15 +150,19 @@ class WireClient:
     register
         Send a camera pose after the replay, as a browser does, so that the server lists
         this client and sends it notifications.
+    headers
+        More handshake headers (a classroom page's ``Cookie``).
     """
 
-    def __init__(self, url: str, timeout: float = 20.0, register: bool = True) -> None:
+    def __init__(self, url: str, timeout: float = 20.0, register: bool = True,
+                 headers: dict[str, str] | None = None) -> None:
         from websockets.sync.client import connect
 
         if url.startswith("http"):
             url = "ws" + url[4:]
         self.ws = connect(url.rstrip("/"), subprotocols=[subprotocol()],  # type: ignore[list-item]
-                          max_size=None, open_timeout=timeout, close_timeout=2)
+                          max_size=None, open_timeout=timeout, close_timeout=2,
+                          additional_headers=headers)
         self.props: dict[str, dict[str, Any]] = {}
         self.types: dict[str, str] = {}
         self.containers: dict[str, str | None] = {}

@@ -45,6 +45,7 @@ from ..runner import ParamsChanged, Runner
 from ..support.signals import SignalCatcher
 from .app import Dashboard
 from .guard import ServerGuards
+from .lesson_panel import LessonPlayer
 from .tokens import AccessCheck, ClassTokens, TokenFileError, link, load_or_create, new_token
 
 #: The only message types a student's or a private page may send (no form submits).
@@ -53,8 +54,8 @@ STUDENT_MESSAGES = frozenset({"GuiUpdateMessage", "ViewerCameraMessage"})
 PRIVATE_TIMEOUT_S = 300.0
 #: How often the class line is refreshed and idle private runs are looked at (seconds).
 TICK_S = 0.5
-#: Refusals logged one by one; after that every 100th.
-_MAX_LOGGED = 20
+#: Kinds of refusal (where, which widget) logged on their first occurrence.
+_MAX_KINDS = 500
 #: What one private run costs (measured by bench/bench_classroom.py on the 2-core machine).
 PRIVATE_COST = ("one private run at 1× costs about 3 % of a core while it plays, about 25 MB "
                 "and 8 threads")
@@ -72,7 +73,7 @@ class PrivateRun:
     number: int
     runner: Runner
     dashboard: Dashboard
-    token: str
+    access: AccessCheck
     forked_at: float
     owner: int
     idle_since: float | None = None
@@ -80,22 +81,27 @@ class PrivateRun:
 
     @property
     def url(self) -> str:
-        return link(self.dashboard.url, self.token)
+        return link(self.dashboard.url, self.access.token)
 
 
 @dataclass
 class _Counter:
-    """A thread-safe count with rate-limited log lines."""
+    """A thread-safe count of refusals with one log line for the first of each kind (then
+    every 100th), so a flood cannot fill the log."""
 
     log: Callable[[str], None]
     count: int = 0
+    _kinds: set[str] = field(default_factory=set)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def note(self, line: str) -> None:
+    def note(self, kind: str, line: str) -> None:
         with self._lock:
             self.count += 1
             count = self.count
-        if count <= _MAX_LOGGED or count % 100 == 0:
+            first = kind not in self._kinds and len(self._kinds) < _MAX_KINDS
+            if first:
+                self._kinds.add(kind)
+        if first or count % 100 == 0:
             self.log(f"{line}; {count} refused so far")
 
 
@@ -142,18 +148,18 @@ class Classroom:
         self.locked = False
         self.refused = _Counter(self.log)
         base = f"clmpc_{port}"
+        self.teacher_access = AccessCheck(tokens.teacher, f"{base}_teacher", "teacher", self.log)
+        self.student_access = AccessCheck(tokens.student, f"{base}_student", "student", self.log)
         self.teacher = Dashboard(
             runner, host=host, port=port, allow_origins=self._origins,
             record_path=record_path, wait_for_browser=wait_for_browser,
-            guards=ServerGuards(access=AccessCheck(tokens.teacher, f"{base}_teacher",
-                                                   "teacher", self.log)), **dash_kw)
+            guards=ServerGuards(access=self.teacher_access), **dash_kw)
         try:
             self.students = Dashboard(
                 runner, host=host, port=self.teacher.port + 1, allow_origins=self._origins,
                 lesson=self.teacher.lesson,
-                guards=ServerGuards(access=AccessCheck(tokens.student, f"{base}_student",
-                                                       "student", self.log),
-                                    allowed=STUDENT_MESSAGES), **dash_kw)
+                guards=ServerGuards(access=self.student_access, allowed=STUDENT_MESSAGES),
+                **dash_kw)
         except BaseException:
             self.teacher.stop()
             raise
@@ -242,7 +248,8 @@ class Classroom:
         if handle._impl.uuid in self._student_allowed:
             return None
         label = str(getattr(handle, "label", "") or "a widget")
-        self.refused.note(f"clmpc classroom: refused {label!r} from student client "
+        self.refused.note(f"student|{handle._impl.uuid}|{client_id}",
+                          f"clmpc classroom: refused {label!r} from student client "
                           f"{client_id}: students cannot change the teacher's run")
         return "students cannot change the teacher's run (press My own run to steer a copy)"
 
@@ -293,15 +300,17 @@ class Classroom:
                 return Simulation(params)
 
             private = Runner(sim.params, playing=False, simulation=simulation)
-            token = new_token()
+            access = AccessCheck(new_token(), f"{self._cookie_base}_run{number}",
+                                 f"private run {number}", self.log)
+            lesson = LessonPlayer(private)   # not opened: a lesson would restart at t = 0
             try:
                 dash = Dashboard(
                     private, host=self.host, port=self._next_port, wait_for_browser=True,
-                    allow_origins=self._origins,
-                    guards=ServerGuards(access=AccessCheck(
-                        token, f"{self._cookie_base}_run{number}", f"private run {number}",
-                        self.log), allowed=STUDENT_MESSAGES), **self._dash_kw)
+                    allow_origins=self._origins, lesson=lesson,
+                    guards=ServerGuards(access=access, allowed=STUDENT_MESSAGES),
+                    **self._dash_kw)
             except BaseException:
+                lesson.stop()
                 private.stop()
                 raise
             dash.guard.gate = self._private_gate(dash)
@@ -311,7 +320,7 @@ class Classroom:
                                  f"t = {sim.t:.2f} s: only you steer it. "
                                  f"[Follow the teacher]({self.students.url})")
             private.start()
-            run = PrivateRun(number, private, dash, token, float(sim.t), owner,
+            run = PrivateRun(number, private, dash, access, float(sim.t), owner,
                              idle_since=time.monotonic())
             self.private[owner] = run
             self._next_port = max(self._next_port, dash.port + 1)
@@ -333,7 +342,8 @@ class Classroom:
             if handle._impl.uuid not in blocked:
                 return None
             label = str(getattr(handle, "label", "") or "a widget")
-            self.refused.note(f"clmpc classroom: refused {label!r} in a private run: "
+            self.refused.note(f"private|{handle._impl.uuid}|{client_id}",
+                              f"clmpc classroom: refused {label!r} in a private run: "
                               "students write no files")
             return "a private run writes no files (no recording, no saved preset)"
 
@@ -351,6 +361,7 @@ class Classroom:
             return False
         run.runner.stop()
         run.dashboard.stop()
+        run.dashboard.lesson.stop()
         self.log(f"clmpc classroom: private run {run.number} freed")
         return True
 
