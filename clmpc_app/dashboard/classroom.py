@@ -354,8 +354,8 @@ class Classroom:
         with self._lock:
             run = self.private.pop(owner, None)
             link_md = self._links.pop(owner, None)
-        if link_md is not None:
-            with contextlib.suppress(Exception):  # the student's page is gone
+        if link_md is not None and owner in self.students.server.get_clients():
+            with contextlib.suppress(Exception):  # the student's page is just leaving
                 link_md.remove()
         if run is None:
             return False
