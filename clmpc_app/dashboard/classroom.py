@@ -169,6 +169,7 @@ class Classroom:
         self._build_student_folder()
         self.students.guard.gate = self.student_gate
         self._unfollow = runner.param_changes.subscribe(self._follow_params)
+        self._mirror_controls()
         self.disable_student_controls()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="clmpc-classroom", daemon=True)
@@ -258,6 +259,23 @@ class Classroom:
         changes made on a dashboard, which would be its own elsewhere)."""
         if change.source == "dashboard":
             self.students.controls.sync(change.params)
+
+    def _mirror_controls(self) -> None:
+        """A parameter widget the teacher moves moves on the students' page at once (before
+        it settles and applies: the students watch the slider move). The students' widgets
+        ignore values set by the server, so nothing is applied twice."""
+        mine = self.students.controls.controls
+        for key, control in self.teacher.controls.controls.items():
+            twin = mine.get(key)
+            if twin is None or len(twin.handles) != len(control.handles):
+                continue
+            for handle, copy in zip(control.handles, twin.handles, strict=True):
+                handle.on_update(lambda event, copy=copy: self._copy_value(event, copy))
+
+    @staticmethod
+    def _copy_value(event: viser.GuiEvent, copy: Any) -> None:
+        with contextlib.suppress(Exception):   # a value the copy cannot take: sync fixes it
+            copy.value = event.target.value
 
     # ------------------------------------------------------------------ private runs
     def _on_fork(self, client: viser.ClientHandle | None) -> None:

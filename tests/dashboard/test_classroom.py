@@ -224,7 +224,9 @@ def test_a_teacher_change_reaches_the_students(room: tuple[Classroom, list[str]]
             t.send("GuiUpdateMessage", uuid=ut, updates={"value": new})
             t.send("GuiFormSubmitMessage", uuid=t.containers[ut])   # Enter
             assert s.pump(lambda c, new=new: c.values.get(us) == new, 10.0)
-            assert room_.runner.params["limits.p_max"] == new
+            assert wait_for(lambda new=new: room_.runner.params["limits.p_max"] == new)
+            s.pump(lambda _c: False, 0.3)
+            assert s.values[us] == new
 
 
 def test_the_teacher_sees_the_class_and_can_lock_it(room: tuple[Classroom, list[str]]) -> None:
