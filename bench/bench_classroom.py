@@ -68,27 +68,46 @@ def _threads() -> int:
 
 
 # ---------------------------------------------------------------------- worker process
-def worker(url: str, cookie: str, clients: int, browsers: int, seconds: float,
-           churn: int) -> None:
-    """Hold ``clients`` students (and ``browsers`` pages) for ``seconds``; or, with ``churn``,
-    connect and drop all of them ``churn`` times. Prints one JSON line."""
-    headers = {"Cookie": cookie}
+def churn_worker(url: str, cookie: str, clients: int, rounds: int) -> None:
+    """Connect ``clients`` students (each reads the whole replay) and drop them, ``rounds``
+    times; print one JSON line."""
     out: dict[str, Any] = {"connected": 0, "errors": []}
-    if churn:
-        for _ in range(churn):
-            held = []
-            for _ in range(clients):
-                try:
-                    held.append(bench_load.WireClient(url, headers=headers))
-                except Exception as exc:  # counted, reported
-                    out["errors"].append(f"{type(exc).__name__}: {exc}"[:200])
-            out["connected"] += len(held)
-            for c in held:
-                c.close()
-        print(json.dumps(out), flush=True)
-        return
+    for _ in range(rounds):
+        held = []
+        for _ in range(clients):
+            try:
+                held.append(bench_load.WireClient(url, headers={"Cookie": cookie}))
+            except Exception as exc:  # counted, reported
+                out["errors"].append(f"{type(exc).__name__}: {exc}"[:200])
+        out["connected"] += len(held)
+        for c in held:
+            c.close()
+    print(json.dumps(out), flush=True)
+
+
+def _open_pages(url: str, cookie: str, browsers: int) -> tuple[Any, Any]:
+    """``browsers`` Chromium pages on the student link, each showing the status line."""
+    from playwright.sync_api import sync_playwright
+
+    pw = sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=bench_load.CHROMIUM,
+                                 args=bench_load.CHROMIUM_ARGS)
+    link = url.rstrip("/") + "/?token=" + cookie.split("=", 1)[1]
+    for _ in range(browsers):
+        page = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
+        page.goto(link)
+        page.get_by_text(bench_load.STATUS_RE).first.wait_for(timeout=60_000)
+    return pw, browser
+
+
+def hold_worker(url: str, cookie: str, clients: int, browsers: int,
+                private: list[tuple[str, str]]) -> None:
+    """Hold ``clients`` students, ``browsers`` pages and one client on each ``private`` run
+    (its URL and cookie) until stdin gives a line; print a JSON line when ready and one at
+    the end."""
     stop = threading.Event()
     held: list[Any] = []
+    out: dict[str, Any] = {"connected": 0, "errors": []}
 
     def drain(c: Any) -> None:
         while not stop.is_set():
@@ -97,29 +116,17 @@ def worker(url: str, cookie: str, clients: int, browsers: int, seconds: float,
             except Exception:
                 return
 
-    for _ in range(clients):
+    targets = [(url, cookie)] * clients + list(private)
+    for where, head in targets:
         try:
-            held.append(bench_load.WireClient(url, headers=headers))
+            client = bench_load.WireClient(where, headers={"Cookie": head})
         except Exception as exc:
             out["errors"].append(f"{type(exc).__name__}: {exc}"[:200])
-    threads = [threading.Thread(target=drain, args=(c,), daemon=True) for c in held]
-    for t in threads:
-        t.start()
-    pages: list[Any] = []
-    pw = browser = None
-    if browsers:
-        from playwright.sync_api import sync_playwright
-
-        pw = sync_playwright().start()
-        browser = pw.chromium.launch(executable_path=bench_load.CHROMIUM,
-                                     args=bench_load.CHROMIUM_ARGS)
-        link = url.rstrip("/") + "/?token=" + cookie.split("=", 1)[1]
-        for _ in range(browsers):
-            page = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
-            page.goto(link)
-            page.get_by_text(bench_load.STATUS_RE).first.wait_for(timeout=60_000)
-            pages.append(page)
-    out["connected"] = len(held) + len(pages)
+            continue
+        held.append(client)   # read from at once: an unread client stops answering pings
+        threading.Thread(target=drain, args=(client,), daemon=True).start()
+    pw, browser = _open_pages(url, cookie, browsers) if browsers else (None, None)
+    out["connected"] = len(held) + browsers
     print(json.dumps({"ready": True, **out}), flush=True)
     sys.stdin.readline()                 # the parent says when to leave
     stop.set()
@@ -127,7 +134,6 @@ def worker(url: str, cookie: str, clients: int, browsers: int, seconds: float,
         c.close()
     if browser is not None:
         browser.close()
-    if pw is not None:
         pw.stop()
     print(json.dumps(out), flush=True)
 
@@ -173,9 +179,13 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
         result["private_rss_mb_each"] = (rss1 - rss0) / max(1, private)
         result["private_threads_each"] = (threads1 - threads0) / max(1, private)
         cookie = f"{room.student_access.cookie}={room.student_access.token}"
-        holder = _spawn([room.students.url, cookie, str(students - 1), str(browsers)])
+        own = [(r.dashboard.url, f"{r.access.cookie}={r.access.token}") for r in runs]
+        holder = _spawn(["hold", room.students.url, cookie, str(students - 1), str(browsers),
+                         json.dumps(own)])
         assert holder.stdout is not None and holder.stdin is not None
         ready = json.loads(holder.stdout.readline())
+        for run in runs:
+            run.runner.play()   # paused while nobody watched; now each has its student
         result["held"] = ready["connected"] + 1
         result["worker_errors"] = ready["errors"]
         teacher = bench_load.WireClient(room.teacher.url, headers={
@@ -184,8 +194,12 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
         time.sleep(1.0)
         result["students_connected"] = room.students_connected()
         rss2, threads2 = _rss_mb(), _threads()
-        result["student_rss_mb_each"] = (rss2 - rss1) / students
-        result["student_threads_each"] = (threads2 - threads1) / students
+        result["student_rss_mb_each"] = (rss2 - rss1) / (students + private)
+        result["student_threads_each"] = (threads2 - threads1) / (students + private)
+        import psutil
+
+        proc = psutil.Process()
+        cpu0, w0 = proc.cpu_times(), time.monotonic()
         label = slider_label(SPEC_BY_KEY["limits.p_max"])
         ut = teacher.find("GuiSliderMessage", label)
         us = follower.find("GuiSliderMessage", label)
@@ -206,6 +220,9 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
         pacer.join()
         for run, (t0, w0) in zip(runs, t_priv, strict=True):
             private_paces.append((run.runner.snapshot().t - t0) / (time.monotonic() - w0))
+        cpu1 = proc.cpu_times()
+        result["server_cpu_cores"] = (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / (
+            time.monotonic() - w0)
         result["teacher_pace"] = pace_box[0]
         result["private_pace_min"] = min(private_paces) if private_paces else None
         result["latency_ms_p50"] = statistics.median(latencies) if latencies else None
@@ -221,7 +238,7 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
         holder.communicate(timeout=60)
         time.sleep(2.0)
         rss3, threads3 = _rss_mb(), _threads()
-        churner = _spawn([room.students.url, cookie, str(students), "0", "0", str(churn)])
+        churner = _spawn(["churn", room.students.url, cookie, str(students), str(churn)])
         churned = json.loads(churner.communicate(timeout=900)[0].splitlines()[-1])
         time.sleep(3.0)
         rss4, threads4 = _rss_mb(), _threads()
@@ -240,11 +257,12 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
 def main(argv: list[str] | None = None) -> int:
     if argv is None:
         argv = sys.argv[1:]
-    if argv and argv[0] == "--worker":
-        url, cookie, clients, browsers = argv[1], argv[2], int(argv[3]), int(argv[4])
-        seconds = float(argv[5]) if len(argv) > 5 else 0.0
-        churn = int(argv[6]) if len(argv) > 6 else 0
-        worker(url, cookie, clients, browsers, seconds, churn)
+    if argv[:2] == ["--worker", "hold"]:
+        hold_worker(argv[2], argv[3], int(argv[4]), int(argv[5]),
+                    [(u, c) for u, c in json.loads(argv[6])])
+        return 0
+    if argv[:2] == ["--worker", "churn"]:
+        churn_worker(argv[2], argv[3], int(argv[4]), int(argv[5]))
         return 0
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--students", type=int, default=30)
