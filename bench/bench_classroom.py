@@ -13,8 +13,9 @@ teacher client over its websocket) takes to reach a following student's page.
 Measured: the teacher's pace (simulated seconds per wall second while the class is
 connected), each private run's pace, the slider-change-to-student latency (p50, p90, max),
 the server's RSS and threads before and with the students (per student) and per private run,
-and then ``--churn`` rounds of all the students connecting (full replay) and leaving: the
-threads and RSS must stay flat.
+and then ``--churn`` rounds of all the students connecting (full replay) and leaving, twice: the
+threads and RSS must stay flat (the first set may raise the allocator's high-water mark, the
+second must not grow it further).
 
 Usage::
 
@@ -110,9 +111,13 @@ def hold_worker(url: str, cookie: str, clients: int, browsers: int,
     out: dict[str, Any] = {"connected": 0, "errors": []}
 
     def drain(c: Any) -> None:
+        """Receive every frame (not decoded: 39 decoding clients in one process fall
+        behind the server, and a client that falls 20 s behind misses its pongs)."""
         while not stop.is_set():
             try:
-                c.pump(lambda _c: stop.is_set(), 0.5)
+                c.ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
             except Exception:
                 return
 
@@ -142,6 +147,18 @@ def _spawn(args: list[str]) -> subprocess.Popen[str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.Popen([sys.executable, str(HERE), "--worker", *args], env=env,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+
+def _json_line(proc: subprocess.Popen[str]) -> dict[str, Any]:
+    """The next JSON line a worker prints (other lines are shown and skipped)."""
+    assert proc.stdout is not None
+    while True:
+        line = proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"the worker ended (status {proc.wait()}) before it was ready")
+        if line.startswith("{"):
+            return dict(json.loads(line))
+        print(f"worker: {line.rstrip()}", file=sys.stderr)
 
 
 def _pace(runner: Any, seconds: float) -> float:
@@ -183,7 +200,7 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
         holder = _spawn(["hold", room.students.url, cookie, str(students - 1), str(browsers),
                          json.dumps(own)])
         assert holder.stdout is not None and holder.stdin is not None
-        ready = json.loads(holder.stdout.readline())
+        ready = _json_line(holder)
         for run in runs:
             run.runner.play()   # paused while nobody watched; now each has its student
         result["held"] = ready["connected"] + 1
@@ -238,14 +255,19 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
         holder.communicate(timeout=60)
         time.sleep(2.0)
         rss3, threads3 = _rss_mb(), _threads()
-        churner = _spawn(["churn", room.students.url, cookie, str(students), str(churn)])
-        churned = json.loads(churner.communicate(timeout=900)[0].splitlines()[-1])
-        time.sleep(3.0)
-        rss4, threads4 = _rss_mb(), _threads()
-        result["churn_connections"] = churned["connected"]
-        result["churn_errors"] = churned["errors"][:5]
-        result["churn_threads_before_after"] = (threads3, threads4)
-        result["churn_rss_mb_before_after"] = (round(rss3, 1), round(rss4, 1))
+        marks = [(threads3, round(rss3, 1))]
+        connections, errors = 0, []
+        for _ in range(2):   # twice: the first may raise the allocator's high-water mark
+            churner = _spawn(["churn", room.students.url, cookie, str(students), str(churn)])
+            churned = json.loads(churner.communicate(timeout=900)[0].splitlines()[-1])
+            connections += churned["connected"]
+            errors += churned["errors"][:5]
+            time.sleep(3.0)
+            marks.append((_threads(), round(_rss_mb(), 1)))
+        result["churn_connections"] = connections
+        result["churn_errors"] = errors
+        result["churn_threads"] = tuple(m[0] for m in marks)
+        result["churn_rss_mb"] = tuple(m[1] for m in marks)
         result["rss_mb_base"] = round(rss0, 1)
         result["threads_base"] = threads0
     finally:

@@ -164,7 +164,6 @@ class Classroom:
             self.teacher.stop()
             raise
         self._cookie_base = base
-        self._next_port = self.students.port + 1
         self._build_teacher_folder()
         self._build_student_folder()
         self.students.guard.gate = self.student_gate
@@ -321,9 +320,13 @@ class Classroom:
             access = AccessCheck(new_token(), f"{self._cookie_base}_run{number}",
                                  f"private run {number}", self.log)
             lesson = LessonPlayer(private)   # not opened: a lesson would restart at t = 0
+            used = {r.dashboard.port for r in self.private.values()}
+            port = self.students.port + 1    # the lowest port no private run holds
+            while port in used:
+                port += 1
             try:
                 dash = Dashboard(
-                    private, host=self.host, port=self._next_port, wait_for_browser=True,
+                    private, host=self.host, port=port, wait_for_browser=True,
                     allow_origins=self._origins, lesson=lesson,
                     guards=ServerGuards(access=access, allowed=STUDENT_MESSAGES),
                     **self._dash_kw)
@@ -341,7 +344,6 @@ class Classroom:
             run = PrivateRun(number, private, dash, access, float(sim.t), owner,
                              idle_since=time.monotonic())
             self.private[owner] = run
-            self._next_port = max(self._next_port, dash.port + 1)
         self.log(f"clmpc classroom: private run {number} for student client {owner} "
                  f"from t = {sim.t:.2f} s ({len(self.private)} of {self.max_private})")
         return run

@@ -363,12 +363,15 @@ def test_connect_leave_and_fork_churn_leave_threads_flat(
     room_.free(3000)
     time.sleep(1.0)
     base = threading.active_count()
+    ports = set()
     for _ in range(3):
         clients = [student(room_) for _ in range(5)]
         for c in clients:
             c.close()
-        assert not isinstance(room_.fork(3000), str)
+        again = room_.fork(3000)
+        assert not isinstance(again, str)
+        ports.add(again.dashboard.port)
         room_.free(3000)
-    assert run is not None
+    assert not isinstance(run, str) and ports == {run.dashboard.port}   # a freed port is reused
     assert wait_for(lambda: threading.active_count() <= base + 2, 15.0), \
         f"{threading.active_count()} threads, {base} before"
