@@ -57,8 +57,8 @@ TICK_S = 0.5
 #: Kinds of refusal (where, which widget) logged on their first occurrence.
 _MAX_KINDS = 500
 #: What one private run costs (measured by bench/bench_classroom.py on the 2-core machine).
-PRIVATE_COST = ("one private run at 1× costs about 3 % of a core while it plays, about 25 MB "
-                "and 8 threads")
+PRIVATE_COST = ("one costs about 11 MB and 4 threads; a class of 30 with 10 private runs "
+                "took 0.8 of a core")
 
 
 def default_max_private() -> int:
@@ -123,6 +123,11 @@ class Classroom:
         A private run without a browser for this long is freed.
     wait_for_browser
         The teacher's run plays when the teacher's first browser connects.
+    allow_origins
+        Web origins every server of the class accepts besides its own (``--allow-origin``;
+        a wildcard ``--host`` adds the machine's address on the network).
+    record_path
+        The teacher's Record toggle's default file (students never record).
     log
         Where refusals and notices are written (stderr by default; never a token).
     dash_kw
