@@ -50,6 +50,9 @@ from .tokens import AccessCheck, ClassTokens, TokenFileError, link, load_or_crea
 
 #: The only message types a student's or a private page may send (no form submits).
 STUDENT_MESSAGES = frozenset({"GuiUpdateMessage", "ViewerCameraMessage"})
+#: The students' Class line while they may fork.
+FOLLOWING = ("You are following the teacher's run. **My own run** starts a copy of it at this "
+             "moment that only you steer.")
 #: Seconds a private run without a browser is kept (paused) before it is freed.
 PRIVATE_TIMEOUT_S = 300.0
 #: How often the class line is refreshed and idle private runs are looked at (seconds).
@@ -219,9 +222,7 @@ class Classroom:
         gui = self.students.server.gui
         self.student_folder = gui.add_folder("Class", order=-100.0)
         with self.student_folder:
-            self.student_line = gui.add_markdown(
-                "You are following the teacher's run. **My own run** starts a copy of it "
-                "at this moment that only you steer.")
+            self.student_line = gui.add_markdown(FOLLOWING)
             self.fork_button = gui.add_button("My own run", icon=viser.Icon.GIT_FORK)
         self.fork_button.on_click(lambda event: self._on_fork(event.client))
         self._student_allowed = {self.fork_button._impl.uuid}
@@ -407,6 +408,18 @@ class Classroom:
                 self.free(run.owner)
 
     # ------------------------------------------------------------------ the loop
+    def _student_text(self) -> tuple[str, bool]:
+        """The students' Class line, and whether "My own run" can start one now."""
+        with self._lock:
+            full = len(self.private) >= self.max_private
+        if self.locked:
+            return ("You are following the teacher's run. The teacher has **locked** the "
+                    "class to it for now.", False)
+        if full:
+            return (f"You are following the teacher's run. All {self.max_private} private "
+                    "runs are in use for now.", False)
+        return (FOLLOWING, True)
+
     def _loop(self) -> None:
         shown = ""
         while not self._stop.wait(TICK_S):
@@ -417,6 +430,11 @@ class Classroom:
                 if text != shown:
                     shown = text
                     self.class_line.content = text
+                line, can_fork = self._student_text()
+                if self.student_line.content != line:
+                    self.student_line.content = line
+                if self.fork_button.disabled == can_fork:   # a page holding a run keeps
+                    self.fork_button.disabled = not can_fork  # its link in the folder
             except Exception as exc:  # keep the class going, but say so
                 self.log(f"clmpc classroom: fault: {type(exc).__name__}: {exc}")
 

@@ -231,17 +231,22 @@ def test_a_teacher_change_reaches_the_students(room: tuple[Classroom, list[str]]
 
 def test_the_teacher_sees_the_class_and_can_lock_it(room: tuple[Classroom, list[str]]) -> None:
     room_, _ = room
-    with teacher(room_) as t, student(room_), student(room_):
+    with teacher(room_) as t, student(room_) as s, student(room_):
         line = next(u for u, p in t.props.items()
                     if str(p.get("_markdown", "")).startswith("**Class**"))
         assert t.pump(lambda c: "2 students connected" in c.props[line]["_markdown"], 10.0)
+        fork = s.button("My own run")
+        assert not s.props[fork].get("disabled")
         lock = t.find("GuiCheckboxMessage", "Lock students to my run")
         t.send("GuiUpdateMessage", uuid=lock, updates={"value": True})
         assert wait_for(lambda: room_.locked)
         assert isinstance(room_.fork(99), str) and not room_.private
         assert t.pump(lambda c: "locked" in c.props[line]["_markdown"], 10.0)
+        assert s.pump(lambda c: c.props[fork].get("disabled") is True, 10.0)   # and told
+        assert any("**locked**" in str(p.get("_markdown", "")) for p in s.props.values())
         t.send("GuiUpdateMessage", uuid=lock, updates={"value": False})
         assert wait_for(lambda: not room_.locked)
+        assert s.pump(lambda c: c.props[fork].get("disabled") is False, 10.0)
 
 
 def test_lesson_next_by_the_teacher_reaches_every_student(
