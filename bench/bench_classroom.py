@@ -168,7 +168,7 @@ def _pace(runner: Any, seconds: float) -> float:
 
 
 def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds: float = 20.0,
-              changes: int = 30, churn: int = 10) -> dict[str, Any]:
+              changes: int = 30, churn: int = 10, port: int = 18700) -> dict[str, Any]:
     """The measurements of the module docstring, as a dict."""
     from clmpc_app.config import presets
     from clmpc_app.core.params import SPEC_BY_KEY
@@ -179,7 +179,7 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
 
     params = presets.load("paper").replace({"sim.duration": 3600.0})
     runner = Runner(params, playing=True).start()
-    room = Classroom(runner, ClassTokens(new_token(), new_token()), port=18700,
+    room = Classroom(runner, ClassTokens(new_token(), new_token()), port=port,
                      max_private=private + 1, private_timeout_s=3600.0, log=lambda line: None)
     result: dict[str, Any] = {"students": students, "browsers": browsers, "private": private}
     try:
