@@ -87,6 +87,10 @@ def test_a_divergence_is_an_error_event_one_sample_later():
     assert event.level == "ERROR" and event.text.startswith("divergence: ")
     last_t = result.columns["t"][-1]
     assert event.t == pytest.approx(last_t + params["sim.dt"])
+    calls = []
+    run(params, progress=lambda k, n: calls.append((k, n)))
+    n_kept = result.columns["t"].size
+    assert calls[-1] == (n_kept, round(30.0 / params["sim.dt"]) + 1)   # where it stopped
 
 
 def test_live_retunes_reach_the_history_stack_and_the_controller():

@@ -51,6 +51,7 @@ def test_a_step_covers_t0_up_to_but_not_t1_and_a_later_segment_wins():
 def test_integer_times_give_float_commands_and_the_chirp_lies_under_the_steps():
     r = command_signal([0, 1, 2, 3], [(1.0, 2.0, 0.25)])
     assert r.dtype == np.float64 and r.tolist() == [0.0, 0.25, 0.0, 0.0]
+    assert command_signal([0, 1], []).dtype == np.float64
     c = Chirp(amplitude=0.1, f0=0.2, f1=0.2, t_start=0.0, t_end=10.0)
     t = np.array([0.5, 1.5, 2.5])
     r = command_signal(t, [(1.0, 2.0, 0.3)], chirp=c)

@@ -30,6 +30,7 @@ from clmpc_app.core.estimator import (
     KalmanSettings,
     SmootherEstimator,
     fixed_lag_gains,
+    kalman_model,
     make_estimator,
 )
 from clmpc_app.core.params import Params
@@ -225,6 +226,22 @@ def rts(z, u, f, g, h, qd, r, p0):
         xs.insert(0, xf[k] + c @ (xs[0] - xps[k + 1]))
         ps.insert(0, pf[k] + c @ (ps[0] - pps[k + 1]) @ c.T)
     return np.array(xs), ps
+
+
+@pytest.mark.parametrize("beta", [0.0, 1.7])
+def test_the_kalman_model_is_the_exact_discretization(beta):
+    """F, G and Q_d of :func:`kalman_model` equal Van Loan's matrix exponentials of the
+    continuous model φ̇ = p, ṗ = δ + Δ, Δ̇ = s + β δ, ṡ = w (w of density q)."""
+    s = KalmanSettings(q=40.0)
+    f, g, h, qd, r = kalman_model(s, beta)
+    f_ref, g_ref, qd_ref = van_loan(np.diag([1.0, 1.0, 1.0], k=1),
+                                    np.array([0.0, 1.0, beta, 0.0]),
+                                    np.array([0.0, 0.0, 0.0, 1.0]), s.q, s.dt)
+    np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(qd, qd_ref, rtol=1e-9, atol=1e-18)
+    assert h.tolist() == np.eye(2, 4).tolist()
+    assert r.tolist() == np.diag([s.sigma_phi ** 2, s.sigma_p ** 2]).tolist()
 
 
 @pytest.mark.parametrize("beta", [0.0, 1.7])

@@ -35,8 +35,8 @@ def test_bounds_are_inclusive_and_named_with_their_range():
     assert coerce("mpc.horizon", spec.lo) == spec.lo and coerce("mpc.horizon", spec.hi) == spec.hi
     with pytest.raises(ParamError) as info:
         coerce("mpc.horizon", spec.hi + 1)
-    assert str(info.value) == (f"mpc.horizon = {spec.hi + 1} is out of range; allowed: an "
-                               f"integer in {spec.allowed().split(' in ', 1)[1]}")
+    assert (spec.lo, spec.hi) == (2, 200)
+    assert str(info.value) == "mpc.horizon = 201 is out of range; allowed: an integer in 2 … 200"
     with pytest.raises(ParamError, match=r"^mpc.horizon: expected an integer, got 2\.5$"):
         coerce("mpc.horizon", 2.5)
     low = get_spec("switch.eps_tol").lo
