@@ -48,7 +48,7 @@ from .guard import ServerGuards
 from .lesson_panel import LessonPlayer
 from .tokens import AccessCheck, ClassTokens, TokenFileError, link, load_or_create, new_token
 
-#: The only message types a student's or a private page may send (no form submits).
+#: The only message types the students' page may send (no form submits: nothing to type).
 STUDENT_MESSAGES = frozenset({"GuiUpdateMessage", "ViewerCameraMessage"})
 #: The students' Class line while they may fork.
 FOLLOWING = ("You are following the teacher's run. **My own run** starts a copy of it at this "
@@ -334,8 +334,7 @@ class Classroom:
                 dash = Dashboard(
                     private, host=self.host, port=port, wait_for_browser=True,
                     allow_origins=self._origins, lesson=lesson,
-                    guards=ServerGuards(access=access, allowed=STUDENT_MESSAGES),
-                    **self._dash_kw)
+                    guards=ServerGuards(access=access), **self._dash_kw)
             except BaseException:
                 lesson.stop()
                 private.stop()
@@ -409,7 +408,9 @@ class Classroom:
 
     # ------------------------------------------------------------------ the loop
     def _student_text(self) -> tuple[str, bool]:
-        """The students' Class line, and whether "My own run" can start one now."""
+        """The students' Class line, and whether "My own run" is enabled (not while locked;
+        when every private run is in use it stays enabled: the one page holding a run gets
+        its link back, the others are told)."""
         with self._lock:
             full = len(self.private) >= self.max_private
         if self.locked:
@@ -417,7 +418,7 @@ class Classroom:
                     "class to it for now.", False)
         if full:
             return (f"You are following the teacher's run. All {self.max_private} private "
-                    "runs are in use for now.", False)
+                    "runs are in use for now.", True)
         return (FOLLOWING, True)
 
     def _loop(self) -> None:

@@ -110,6 +110,7 @@ def test_a_student_follows_with_controls_disabled_forks_and_returns(
         page.get_by_role("link", name="Follow the teacher").click()
         page.wait_for_url(room.students.url)
         page.get_by_text(STATUS).first.wait_for(timeout=30_000)
+        page.get_by_text("All 1 private runs are in use").wait_for(timeout=10_000)
         assert button(page, "My own run").is_enabled()
         assert wait_for(lambda: not run.runner.snapshot().playing)   # its page left
     finally:
