@@ -106,3 +106,14 @@ def test_a_token_file_others_can_read_is_refused(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert done.stderr.startswith("error: --token-file:") and "chmod 600" in done.stderr
     assert done.stderr.count("\n") == 1
+
+
+def test_a_class_may_listen_on_every_interface_without_the_warning() -> None:
+    proc, links = start("--host", "0.0.0.0", "--port", str(free_port()))
+    try:
+        assert code(links["student"]) == 303          # the printed address answers
+        assert code(links["student"].split("?")[0]) == 403
+    finally:
+        rc, err = stop(proc)
+    assert rc == 0
+    assert "warning: listening" not in err
