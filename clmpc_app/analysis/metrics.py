@@ -17,7 +17,6 @@ import numpy as np
 
 from ..core.closed_loop import RunResult
 from ..core.params import Params
-from ..core.plant import N_BASIS
 from ..core.records import Event
 
 
@@ -61,12 +60,13 @@ class Online:
         The run's parameters (limits for the excesses, ``sim.dt``).
 
     Call :meth:`add` with each chunk of columns (``{name: array}``, names of
-    :data:`~clmpc_app.core.records.COLUMNS`) and the events of its samples, in order, then
+    :func:`~clmpc_app.core.records.columns` of the plant's m) and the events of its samples, in order, then
     :meth:`finish` with the run's result.
     """
 
     def __init__(self, params: Params) -> None:
         self.params = params
+        self._m = params.plant.m
         self._p_max = params["limits.p_max"]
         self._d_lo, self._d_hi = params["limits.delta_min"], params["limits.delta_max"]
         self.n = 0
@@ -99,11 +99,11 @@ class Online:
         if m == 0:
             return
         start = self.n
-        w = np.stack([c[f"W{i}"] for i in range(6)], axis=1)
-        w_true = np.stack([c[f"Wtrue{i}"] for i in range(6)], axis=1)
+        w = np.stack([c[f"W{i}"] for i in range(self._m)], axis=1)
+        w_true = np.stack([c[f"Wtrue{i}"] for i in range(self._m)], axis=1)
         w_err = np.linalg.norm(w - w_true, axis=1)
         if self._t_full is None:
-            full = np.flatnonzero(c["rank"] >= N_BASIS)
+            full = np.flatnonzero(c["rank"] >= self._m)
             if full.size:
                 self._t_full = float(t[full[0]])
         err = c["phi"] - c["r"]

@@ -16,7 +16,6 @@ from types import MappingProxyType
 from typing import Any
 
 from ..core.params import SECTIONS, SPEC_BY_KEY, ParamError, Params, coerce, suggest
-from ..core.plant import N_BASIS
 from ..core.records import StepRecord
 
 #: Checkpoints that wait for something the closed loop does (``until = "..."``).
@@ -52,7 +51,7 @@ class Until:
     def reached(self, rec: StepRecord) -> bool:
         """True if ``rec`` (a sample of the step) is the checkpoint.
 
-        ``full_rank`` is the first sample whose history stack has rank 6 (rank(Z) = m of
+        ``full_rank`` is the first sample whose history stack has rank m (rank(Z) = m of
         Theorem 1); the events are the supervisor's switches (eq. 11 and the switch back)
         and true-plant changes.
         """
@@ -60,7 +59,7 @@ class Until:
             assert self.t is not None
             return rec.t >= self.t - 1e-9
         if self.kind == "full_rank":
-            return rec.rank >= N_BASIS
+            return rec.rank >= len(rec.W)   # rank m, the basis length
         return any(e.kind == self.kind for e in rec.events)
 
 

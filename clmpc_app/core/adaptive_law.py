@@ -27,7 +27,7 @@ import numpy as np
 from .history_stack import HistoryStack
 from .linalg import solve_lyapunov
 from .params import Params
-from .plant import N_BASIS
+from .plant import UNROLLED_M
 
 #: Controllers that learn on stored data (and so keep a history stack).
 STACK_CONTROLLERS = ("clmpc", "clmrac")
@@ -100,9 +100,9 @@ def weight_rate(gains: AdaptiveGains, w: np.ndarray, phi_x: np.ndarray, e: np.nd
     gains
         The law's gains.
     w
-        Current weights W, shape (6,).
+        Current weights W, shape (m,).
     phi_x
-        Regressor φ(x) at the current measurement, shape (6,).
+        Regressor φ(x) at the current measurement, shape (m,).
     e
         Tracking error x_rm − x, (rad, rad/s).
     stack
@@ -113,11 +113,11 @@ def weight_rate(gains: AdaptiveGains, w: np.ndarray, phi_x: np.ndarray, e: np.nd
     Returns
     -------
     numpy.ndarray
-        dW/dt, shape (6,).
+        dW/dt, shape (m,).
     """
     p = stack.count
     z, dhat = stack.z[:, :p], stack.dhat[:p]
-    rate = np.zeros(N_BASIS)
+    rate = np.zeros(stack.m)
     if gains.stored_data and p:
         eps = z.T @ w - dhat
         rate -= gains.stored_scale(mpc_mode, p) * (z @ eps)
@@ -132,7 +132,7 @@ class AdaptiveLaw:
     """Explicit-Euler steps of the adaptive law, one per sample.
 
     W(k+1) = M W(k) + c − g φ(x), g = Δt Γ_W eᵀPB in adaptive mode (0 in MPC mode); the
-    6 × 7 map [M | c] depends only on the stack's data, the mode and the gains, so it is
+    m × (m + 1) map [M | c] depends only on the stack's data, the mode and the gains, so it is
     rebuilt only when one of them changes:
 
     - adaptive mode: M = I − Δt Γ_Wb/p Σ z_j z_jᵀ − Δt Γ_W κ I (the last term until full
@@ -160,10 +160,12 @@ class AdaptiveLaw:
 
     def step(self, w: tuple[float, ...], phi_x: tuple[float, ...], e_phi: float, e_p: float,
              stack: HistoryStack, mpc_mode: bool) -> tuple[float, ...]:
-        """W(k+1) from W(k) = ``w`` (6 floats); arguments as :func:`weight_rate`, with the
+        """W(k+1) from W(k) = ``w`` (m floats); arguments as :func:`weight_rate`, with the
         tracking error as ``e_phi`` (rad) and ``e_p`` (rad/s)."""
         key = (stack.version, mpc_mode, self._version)
         m = self._rows if key == self._key else self._map(key, stack)
+        if stack.m != UNROLLED_M:
+            return self._step_any(m, w, phi_x, e_phi, e_p, mpc_mode)
         w0, w1, w2, w3, w4, w5 = w
         b0, b1, b2, b3, b4, b5 = phi_x
         g = 0.0
@@ -186,18 +188,37 @@ class AdaptiveLaw:
             - g * b5,
         )
 
+    def _step_any(self, rows: tuple[float, ...], w: tuple[float, ...],
+                  phi_x: tuple[float, ...], e_phi: float, e_p: float, mpc_mode: bool
+                  ) -> tuple[float, ...]:
+        """:meth:`step` for any basis length m: the same sums, as loops."""
+        g = 0.0
+        if not mpc_mode:
+            gn = self.gains
+            g = gn.dt * gn.gamma_w * (e_phi * gn.pb[0] + e_p * gn.pb[1])
+        n = len(w)
+        out = []
+        for i in range(n):
+            base = i * (n + 1)
+            acc = rows[base] * w[0]
+            for j in range(1, n):
+                acc += rows[base + j] * w[j]
+            out.append(acc + rows[base + n] - g * phi_x[i])
+        return tuple(out)
+
     def _map(self, key: tuple[int, bool, int], stack: HistoryStack) -> tuple[float, ...]:
-        """[M | c] row by row (42 floats) for the stack's data, the mode and the gains."""
+        """[M | c] row by row (m (m + 1) floats) for the stack's data, the mode and the
+        gains."""
         gn, mpc_mode = self.gains, key[1]
-        dt, p = gn.dt, stack.count
-        mat = np.zeros((N_BASIS, N_BASIS + 1))
-        mat[:, :N_BASIS] = np.eye(N_BASIS)
+        dt, p, n = gn.dt, stack.count, stack.m
+        mat = np.zeros((n, n + 1))
+        mat[:, :n] = np.eye(n)
         if gn.stored_data and p:
             scale = dt * gn.stored_scale(mpc_mode, p)
-            mat[:, :N_BASIS] -= scale * stack.gram
-            mat[:, N_BASIS] = scale * stack.zd
+            mat[:, :n] -= scale * stack.gram
+            mat[:, n] = scale * stack.zd
         if not mpc_mode and not stack.full_rank:
-            mat[:, :N_BASIS] -= (dt * gn.gamma_w * gn.kappa) * np.eye(N_BASIS)
+            mat[:, :n] -= (dt * gn.gamma_w * gn.kappa) * np.eye(n)
         self._rows = rows = tuple(mat.ravel().tolist())
         self._key = key
         return rows

@@ -34,7 +34,8 @@ from .estimator import make_estimator
 from .history_stack import HistoryStack, StackSettings
 from .mpc import IncrementalMPC
 from .params import SPEC_BY_KEY, ParamError, Params
-from .plant import N_BASIS, PlantSettings, WingRockPlant, basis_tuple, dot6, uncertainty
+from .plant import Plant, PlantSettings, dot_kernel
+from .plant_model import PlantError
 from .records import Event, EventKind, StackView, StepRecord, Trace
 from .supervisor import Supervisor
 from .text import show
@@ -65,7 +66,7 @@ def command_samples(params: Params, n_samples: int) -> list[float]:
 
 
 class Simulation:
-    """One closed-loop run of the wing-rock problem.
+    """One closed-loop run of the architecture of Fig. 1 on the plant ``params.plant``.
 
     Parameters
     ----------
@@ -97,13 +98,17 @@ class Simulation:
         self._pending: list[Event] = []
         x0 = params["sim.x0"]
         x0_rad = (x0[0] * RAD, x0[1] * RAD)
-        self.plant = WingRockPlant(PlantSettings.from_params(params), x0_rad,
-                                   params["sim.seed"], params["plant.changes"])
+        self.model = model = params.plant
+        self._basis = model.basis
+        self._uncertainty = model.uncertainty
+        self._dot = dot_kernel(model.m)
+        self.plant = Plant(PlantSettings.from_params(params), x0_rad, params["sim.seed"],
+                           params["plant.changes"], model)
         self._phi_limit = params["sim.phi_limit"] * RAD
         self._p_limit = params["sim.p_limit"] * RAD
         self._r = command_samples(params, self.n_samples)
         self._times = [round(k * dt, 9) for k in range(self.n_samples)]
-        self.stack = HistoryStack.from_settings(StackSettings.from_params(params), N_BASIS)
+        self.stack = HistoryStack.from_settings(StackSettings.from_params(params), model.m)
         self.estimator = make_estimator(params)
         self._records = params["controller"] in STACK_CONTROLLERS
         self.control = Controller(params, self.stack, x0_rad)
@@ -208,6 +213,18 @@ class Simulation:
         """Emit the sample at t = k·dt and advance the closed loop to t + dt."""
         if self.done:
             raise SimulationError("the simulation has finished; reset it to run again")
+        try:
+            return self._step()
+        except (PlantError, SimulationError):
+            raise
+        except Exception as exc:
+            if self.model.__module__.startswith("clmpc_app."):
+                raise                        # our own fault: keep the traceback
+            self.done = True
+            raise PlantError(f"plant {self.model.name} failed at t = {self.t:.2f} s: "
+                             f"{type(exc).__name__}: {exc}") from None
+
+    def _step(self) -> StepRecord:
         t0 = time.perf_counter()
         k, dt, plant, control = self.k, self.dt, self.plant, self.control
         t = self._times[k]
@@ -250,8 +267,8 @@ class Simulation:
         stack = self.stack
         self._stack_version = stack.version
         n = stack.count
-        return StackView(tuple((stack.z[1, :n] * DEG).tolist()),
-                         tuple((stack.z[2, :n] * DEG).tolist()),
+        return StackView(tuple((stack.states[0, :n] * DEG).tolist()),
+                         tuple((stack.states[1, :n] * DEG).tolist()),
                          stack.newest if n else -1, stack.replaced and n > 0,
                          stack.gram_lambda_min())
 
@@ -267,24 +284,29 @@ class Simulation:
         """Derivative estimate Δ̂_j and smoothed state x̂_j of the lagged sample j; the switch
         residual Wᵀφ(x̂_j) − Δ̂_j and the stack offer (φ(x̂_j), Δ̂_j)."""
         est = self.estimator
-        truth = ((phi, p, uncertainty(phi, p, self.plant.settings.w_true)) if est.needs_truth
-                 else _NO_TRUTH)
+        truth = ((phi, p, self._uncertainty(phi, p, self.plant.settings.w_true))
+                 if est.needs_truth else _NO_TRUTH)
         sample = est.push(phi_m, p_m, p_m - self._integral, self.control.w, truth)
         if sample is None:
             return
         dhat, phj, pj = sample
-        bj = basis_tuple(phj, pj)
-        self.control.supervisor.push(dot6(self.control.w, bj) - dhat,
+        bj = self._basis(phj, pj)
+        self.control.supervisor.push(self._dot(self.control.w, bj) - dhat,
                                      DEG * math.hypot(phj, pj))
         if self._records:
-            self.stack.offer(bj, dhat)
+            self.stack.offer(bj, dhat, (phj, pj))
 
     def _check_divergence(self, rec: StepRecord, t: float, k: int) -> None:
         """Stop the run if the state or the weights left their bounds (or are NaN)."""
         phi_ok = abs(self.plant.phi) <= self._phi_limit and abs(self.plant.p) <= self._p_limit
         w = self.control.w
-        if phi_ok and dot6(w, w) <= W_LIMIT * W_LIMIT:  # NaN fails both
+        if phi_ok and self._dot(w, w) <= W_LIMIT * W_LIMIT:  # NaN fails both
             return
+        if not phi_ok and not (math.isfinite(self.plant.phi) and math.isfinite(self.plant.p)) \
+                and not self.model.__module__.startswith("clmpc_app."):
+            self.done = True                # a plugin's NaN is its fault, not a divergence
+            raise PlantError(f"plant {self.model.name} returned a non-finite state after "
+                             f"t = {t:.2f} s (basis or integrator gave NaN or inf)")
         self.diverged = True
         self.done = True
         what = (f"weights left their bounds (|W| <= {W_LIMIT:g})" if phi_ok

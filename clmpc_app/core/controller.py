@@ -27,7 +27,7 @@ from .adaptive_law import AdaptiveGains, AdaptiveLaw
 from .history_stack import HistoryStack
 from .mpc import IncrementalMPC, MPCSettings
 from .params import Params
-from .plant import N_BASIS, basis_tuple, dot6
+from .plant import dot_kernel
 from .records import MODE_ADAPTIVE, MODE_MPC, Event, Prediction
 from .reference_model import ReferenceModel, ReferenceModelSettings
 from .supervisor import Decision, Supervisor, SwitchSettings
@@ -125,7 +125,7 @@ class Controller:
     Attributes
     ----------
     w
-        Weight estimate W (6 floats, native units).
+        Weight estimate W (m floats, native units; m is the plant's basis length).
     mode
         ``MODE_ADAPTIVE`` or ``MODE_MPC``.
     mpc
@@ -146,6 +146,10 @@ class Controller:
         self.law = AdaptiveLaw(AdaptiveGains.from_params(params))
         self.learns = self.kind != "baseline"
         self.stack = stack
+        model = params.plant
+        self.m = m = model.m
+        self._basis = model.basis
+        self._dot = dot_kernel(m)
         self.w: tuple[float, ...] = tuple(map(float, params["adaptive.w0"]))
         self.mode = MODE_ADAPTIVE
         self.mpc_every = int(round(params["mpc.dt"] / dt))
@@ -159,7 +163,7 @@ class Controller:
         self._nu_avail = 0.0
         self._mpc_phase = 0
         self._bump = 0.0          # decaying offset added to δ after a switch, rad/s²
-        self._bx: tuple[float, ...] = (0.0,) * N_BASIS
+        self._bx: tuple[float, ...] = (0.0,) * m
         self._e = (0.0, 0.0)
 
     # ------------------------------------------------------------------ configuration
@@ -198,11 +202,11 @@ class Controller:
         """
         s, ref = self.settings, self.ref
         decision: Decision | Literal["fallback"] = self.supervisor.decide(
-            t, self.stack.rank >= N_BASIS)
+            t, self.stack.rank >= self.m)
         if self.mode == MODE_MPC and 0 < s.qp_fallback <= self._failed_in_row:
             decision = "fallback"  # the QP failed n_QP times in a row: back to the law
-        self._bx = bx = basis_tuple(phi_m, p_m)
-        nu_ad = dot6(self.w, bx)
+        self._bx = bx = self._basis(phi_m, p_m)
+        nu_ad = self._dot(self.w, bx)
         k0, k1 = s.k
         delta_adapt = ref.accel(r) + k0 * (ref.phi - phi_m) + k1 * (ref.p - p_m) - nu_ad
         nu_fb = s.km[0] * phi_m + s.km[1] * p_m

@@ -25,12 +25,14 @@ from __future__ import annotations
 import math
 import operator
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from .linalg import savgol_derivative_coeffs
 from .params import Params
+from .plant import input_gain as paper_gain
 
 RAD = math.pi / 180.0
 
@@ -314,7 +316,8 @@ class KalmanEstimator:
     :func:`kalman_model`.
 
     Per sample: predict with the applied δ of the last step (recovered from ∫δ dt = p̃ − y)
-    and β̂ = W₂ + W₃|φ̂| + 2W₄|p̂| (∂(Wᵀφ)/∂p at the filtered state), update with (φ̃, p̃),
+    and β̂ = ∂(Wᵀφ)/∂p at the filtered state (the plant's ``input_gain``; W₂ + W₃|φ̂| +
+    2W₄|p̂| on the paper's basis), update with (φ̃, p̃),
     keep the innovation; L samples late return Δ̂, φ̂, p̂ of sample j = k − L by the sums of
     :class:`FixedLagGains`. The gains come precomputed, so a sample costs a few dozen products
     on floats and one 3 × 2(L+1) matrix-vector product. The first estimate is of sample L (as
@@ -324,12 +327,17 @@ class KalmanEstimator:
     ----------
     settings
         Model, noise and lag.
+    input_gain
+        β̂(W, φ, p) = Wᵀ∂φ/∂p of the plant's basis (:meth:`PlantModel.input_gain`).
     """
 
     needs_truth = False
 
-    def __init__(self, settings: KalmanSettings) -> None:
+    def __init__(self, settings: KalmanSettings,
+                 input_gain: Callable[[Sequence[float], float, float], float] = paper_gain
+                 ) -> None:
         self.settings = settings
+        self._gain = input_gain
         self.lag = lag = settings.lag
         self.gains = gains = fixed_lag_gains(settings)
         self._filter_gains = gains.filter_gains
@@ -365,7 +373,7 @@ class KalmanEstimator:
             du = integral - self._integral          # δ_{k−1} Δt
             f1, f2, f3 = self._f1, self._f2, self._f3
             if self._input_gain:                    # β̂ = ∂(Wᵀφ)/∂p at x̂_{k−1|k−1}
-                bdu = (w[2] + w[3] * abs(x0) + 2.0 * w[4] * abs(x1)) * du
+                bdu = self._gain(w, x0, x1) * du
                 a0 = x0 + f1 * x1 + f2 * x2 + f3 * x3 + 0.5 * f1 * du + f2 * bdu / 3.0
                 a1 = x1 + f1 * x2 + f2 * x3 + du + 0.5 * f1 * bdu
                 a2 = x2 + f1 * x3 + bdu
@@ -428,6 +436,6 @@ def make_estimator(params: Params) -> Estimator:
     if kind == "exact":
         return ExactEstimator()
     if kind == "kalman":
-        return KalmanEstimator(KalmanSettings.from_params(params))
+        return KalmanEstimator(KalmanSettings.from_params(params), params.plant.input_gain)
     return SmootherEstimator(params["adaptive.smoother_half_width"], params["sim.dt"],
                              params["adaptive.smoother_order"])

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .params import Params
+from .plant import UNROLLED_M
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,7 +59,7 @@ class HistoryStack:
         different scales (1 against φ³) do not decide which points matter.
     """
 
-    def __init__(self, capacity: int, m: int = 6, rank_tol: float = 0.1,
+    def __init__(self, capacity: int, m: int = UNROLLED_M, rank_tol: float = 0.1,
                  novelty_tol: float = 0.08, normalize: bool = True) -> None:
         if capacity < m:
             raise ValueError(f"capacity {capacity} is below the basis size {m}")
@@ -67,10 +68,11 @@ class HistoryStack:
         self.z = np.zeros((m, capacity))        # raw φ(x_j) columns
         self.zn = np.zeros((m, capacity))       # columns as judged (unit norm if normalize)
         self.dhat = np.zeros(capacity)          # Δ̂_j, rad/s²
+        self.states = np.zeros((2, capacity))   # the state x_j of each point (rad, rad/s)
         self.purge()
 
     @classmethod
-    def from_settings(cls, settings: StackSettings, m: int = 6) -> HistoryStack:
+    def from_settings(cls, settings: StackSettings, m: int = UNROLLED_M) -> HistoryStack:
         return cls(settings.capacity, m, settings.rank_tol, settings.novelty_tol,
                    settings.normalize)
 
@@ -107,13 +109,21 @@ class HistoryStack:
     def full_rank(self) -> bool:
         return self.rank >= self.m
 
-    def offer(self, x: Sequence[float], dhat: float) -> bool:
-        """Consider one point φ(x) (6 floats) with its Δ̂; return True if it was stored.
+    def offer(self, x: Sequence[float], dhat: float,
+              state: tuple[float, float] | None = None) -> bool:
+        """Consider one point φ(x) (m floats) with its Δ̂; return True if it was stored.
+
+        ``state`` is the point's x (rad, rad/s), kept for the inspector; None: (x[1], x[2]),
+        which are φ and p on the paper's basis.
 
         Runs every sample, and nearly every point is rejected: the rejection paths (novelty
-        test, replacement screens) work on Python floats and build no arrays.
+        test, replacement screens) work on Python floats and build no arrays; for m = 6 they
+        are written out, for any other m they are loops.
         """
         xs = x if type(x) is tuple else tuple(map(float, x))
+        self._state = state
+        if self.m != UNROLLED_M:
+            return self._offer_any(xs, dhat)
         a0, a1, a2, a3, a4, a5 = xs
         norm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3 + a4 * a4 + a5 * a5)
         if norm == 0.0 or not math.isfinite(norm) or not math.isfinite(dhat):
@@ -156,8 +166,56 @@ class HistoryStack:
         self._update_sigma()
         return True
 
+    def _offer_any(self, xs: tuple[float, ...], dhat: float) -> bool:
+        """:meth:`offer` for any basis length m (the same tests, as loops)."""
+        if len(xs) != self.m:
+            raise ValueError(f"a regressor of {len(xs)} entries offered to a stack of m = "
+                             f"{self.m}")
+        norm = math.sqrt(sum(map(operator.mul, xs, xs)))
+        if norm == 0.0 or not math.isfinite(norm) or not math.isfinite(dhat):
+            return False
+        full = self.rank >= self.m
+        if full and self._last is not None:
+            e = [a - b for a, b in zip(xs, self._last, strict=True)]
+            tol = self.novelty_tol * norm
+            if sum(map(operator.mul, e, e)) < tol * tol:
+                return False
+        scale = 1.0 / norm if self.normalize else 1.0
+        if full and self.count >= self.capacity:
+            slots, certain = self._screen(xs, scale)
+            if not slots:
+                return False
+            xa = np.array(xs)
+            return self._replace(xa, xa * scale, dhat, slots, certain)
+        return self._append(xs, scale, norm, dhat, full)
+
+    def _append(self, xs: tuple[float, ...], scale: float, norm: float, dhat: float,
+                full: bool) -> bool:
+        """Store a point that is not full-rank-and-full: rank growth or an append."""
+        if not full:
+            v = [scale * a for a in xs]
+            resid = v
+            for b in self._basis:
+                c = sum(map(operator.mul, b, v))
+                resid = [ri - c * bi for ri, bi in zip(resid, b, strict=True)]
+            rn = math.sqrt(sum(map(operator.mul, resid, resid)))
+            if rn <= self.rank_tol * (1.0 if self.normalize else norm):
+                return False
+            self._basis.append(tuple(ri / rn for ri in resid))
+            self.rank += 1
+        xa = np.array(xs)
+        self._store(self.count, xa, xa * scale, dhat)
+        self.count += 1
+        self._update_sigma()
+        return True
+
     def _store(self, slot: int, x: np.ndarray, v: np.ndarray, dhat: float) -> None:
         self.newest, self.replaced = slot, slot < self.count
+        st = self._state
+        if st is None:
+            self.states[0, slot], self.states[1, slot] = x[1], x[2]
+        else:
+            self.states[0, slot], self.states[1, slot] = st
         self.z[:, slot] = x
         self.zn[:, slot] = v
         self.dhat[slot] = dhat
@@ -209,6 +267,8 @@ class HistoryStack:
 
         A small margin keeps borderline slots; :meth:`_replace` decides them by eigenvalues.
         """
+        if self.m != UNROLLED_M:
+            return self._screen_any(xs, scale)
         none: tuple[list[int], bool] = ([], True)
         lam, q = self._lam, self._q_rows
         a0, a1, a2, a3, a4, a5 = xs
@@ -248,6 +308,49 @@ class HistoryStack:
             z0, z1, z2, z3, z4, z5 = zt[i]
             s = z0 / v0
             b = z1 * w1 + z2 * w2 + z3 * w3 + z4 * w4 + z5 * w5
+            value = schur_a[i] - 2.0 * s * b + s * s * c_plus_1   # z_iᵀ A⁻¹ z_i
+            if value < 1.0 + 1e-9:
+                slots.append(i)
+                certain = certain and value < 1.0 - 1e-6
+        return slots, certain
+
+    def _screen_any(self, xs: tuple[float, ...], scale: float) -> tuple[list[int], bool]:
+        """:meth:`_screen` for any basis length m: the same two tests, as loops."""
+        none: tuple[list[int], bool] = ([], True)
+        lam, q = self._lam, self._q_rows
+        vh = [scale * sum(map(operator.mul, xs, row)) for row in q]   # v̂ = Qᵀ v
+        v0 = vh[0]
+        v00 = v0 * v0
+        n_alpha = bisect_left(self._z00, v00)
+        if n_alpha == 0:
+            return none
+        v1 = vh[1]
+        lam1 = lam[0]
+        v11 = lam[1] - lam1 + v1 * v1
+        v01 = v0 * v1
+        survivors = []
+        for z00, z11, z01, i in self._screen_rows[:n_alpha]:
+            delta = v11 - z11
+            if delta > 0.0:
+                alpha = v00 - z00
+                beta = v01 - z01
+                if alpha * delta > beta * beta:
+                    survivors.append(i)
+        if not survivors:
+            return none
+        survivors.sort()
+        inv = self._inv_gaps
+        if inv is None:
+            return survivors, False
+        wk = [vk * ig for vk, ig in zip(vh[1:], inv, strict=True)]     # v̂_k/g_k
+        c_plus_1 = 1.0 + sum(map(operator.mul, vh[1:], wk))
+        zt, schur_a = self._zt_cols, self._schur_a
+        slots = []
+        certain = True
+        for i in survivors:
+            z = zt[i]
+            s = z[0] / v0
+            b = sum(map(operator.mul, z[1:], wk))
             value = schur_a[i] - 2.0 * s * b + s * s * c_plus_1   # z_iᵀ A⁻¹ z_i
             if value < 1.0 + 1e-9:
                 slots.append(i)

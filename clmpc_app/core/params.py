@@ -14,10 +14,13 @@ from __future__ import annotations
 import difflib
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
+from .plant_loader import DEFAULT_PLANT, resolve
+from .plant_model import PlantError, PlantModel, subscript
 from .text import shorten, show
+from .wing_rock import PAPER_W, SHIPPED
 
 Kind = Literal["float", "int", "bool", "choice", "text", "vector", "segments", "changes"]
 
@@ -34,7 +37,6 @@ GROUPS = (
     "Simulation",
 )
 
-PAPER_W = (0.8, 6.2314, 2.1918, -0.6245, 0.0095, 0.0214)
 PAPER_SEGMENTS = (
     (5.0, 10.0, 30.0),
     (15.0, 20.0, 30.0),
@@ -144,7 +146,7 @@ class ParamSpec:
         if self.kind == "segments":
             return "a list of [t0 s, t1 s, deg] with 0 <= t0 < t1"
         if self.kind == "changes":
-            return "a list of tables { t = s, W = [6 numbers] }"
+            return f"a list of tables {{ t = s, W = [{self.length} numbers] }}"
         return f"a number in {rng}"
 
 
@@ -179,14 +181,18 @@ SPECS: tuple[ParamSpec, ...] = (
     _p("sim.p_limit", 5000.0, "float", "deg/s", "|p|_div",
        "The run is declared diverged when |p| exceeds this.", _SIM, lo=10.0, hi=1e6, step=10.0),
     # --- plant and command
+    _p("plant.model", DEFAULT_PLANT, "text", "", "plant",
+       "The plant: a shipped model, 'file.py:Class' or an installed 'clmpc.plants' entry "
+       "point (docs/plants.md).", _PC),
     _p("plant.W", PAPER_W, "vector", "", "W*",
        "True wing-rock weights on [1, φ, p, |φ|p, |p|p, φ³] (radian units, eq. 39).", _PC,
-       live=True, retunes=("plant",), lo=-100.0, hi=100.0, step=0.01, length=6),
+       live=True, retunes=("plant",), lo=-100.0, hi=100.0, step=0.01, length=len(PAPER_W)),
     _p("plant.noise", (0.0, 0.0), "vector", "deg, deg/s", "σ_noise",
        "Std of the white measurement noise on the controller's φ and p.", _PC,
        live=True, retunes=("plant",), lo=0.0, hi=20.0, step=0.05, length=2),
     _p("plant.changes", (), "changes", "", "W* changes",
-       "Scheduled true-plant changes: at time t the true weights become W.", _PC),
+       "Scheduled true-plant changes: at time t the true weights become W.", _PC,
+       length=len(PAPER_W)),
     _p("command.kind", "segments", "choice", "", "r(t)",
        "segments: piecewise-constant steps; chirp: swept sine (segments override it).", _PC,
        choices=("segments", "chirp")),
@@ -233,10 +239,11 @@ SPECS: tuple[ParamSpec, ...] = (
        "σ-modification gain, active until the history stack has full rank.", _LE,
        live=True, retunes=("adaptive_law",), lo=0.0, hi=10.0, step=0.001,
        slider=(0.001, 1.0), log=True),
-    _p("adaptive.w0", (0.0,) * 6, "vector", "", "W(0)", "Initial weight estimate.", _LE,
-       lo=-100.0, hi=100.0, step=0.01, length=6),
-    _p("adaptive.stack_size", 10, "int", "", "p̄", "Capacity of the history stack.", _LE,
-       lo=6, hi=200, step=1, slider=(6.0, 50.0)),
+    _p("adaptive.w0", (0.0,) * len(PAPER_W), "vector", "", "W(0)", "Initial weight estimate.",
+       _LE, lo=-100.0, hi=100.0, step=0.01, length=len(PAPER_W)),
+    _p("adaptive.stack_size", 10, "int", "", "p̄",
+       "Capacity of the history stack (at least the basis length m).", _LE,
+       lo=1, hi=200, step=1, slider=(float(len(PAPER_W)), 50.0)),
     _p("adaptive.rank_tol", 0.1, "float", "", "tol_rank",
        "Before full rank, store a point only if this fraction of its norm is new.", _LE,
        live=True, retunes=("history_stack",), lo=1e-4, hi=0.5, step=0.01),
@@ -340,6 +347,68 @@ SPEC_BY_KEY: dict[str, ParamSpec] = {s.key: s for s in SPECS}
 SECTIONS: tuple[str, ...] = tuple(dict.fromkeys(s.section for s in SPECS if s.section))
 TOP_LEVEL: tuple[str, ...] = tuple(s.key for s in SPECS if s.section is None)
 
+#: Keys whose length, labels or defaults come from the plant (:func:`plant_specs`).
+PLANT_KEYS = ("plant.W", "plant.changes", "adaptive.w0", "sim.x0", "plant.noise",
+              "limits.p_max", "limits.delta_min", "limits.delta_max")
+
+_PLANT_SPECS: dict[int, tuple[PlantModel, dict[str, ParamSpec]]] = {}
+
+
+def plant_specs(model: PlantModel) -> dict[str, ParamSpec]:
+    """The spec of every key for ``model``: :data:`SPEC_BY_KEY` with the per-weight keys of
+    the plant's length and term names, and the plant's defaults of x(0) and the limits.
+
+    For the default plant it is :data:`SPEC_BY_KEY` itself.
+    """
+    if model.name == DEFAULT_PLANT and model is SHIPPED[DEFAULT_PLANT]:
+        return SPEC_BY_KEY
+    cached = _PLANT_SPECS.get(id(model))
+    if cached is not None and cached[0] is model:
+        return cached[1]
+    m = model.m
+    terms = ", ".join(model.terms)
+    s1, s2 = model.states
+    tu = model.time_unit
+    accel = f"deg/{tu}²"
+    rate = s2.unit
+    by_key = dict(SPEC_BY_KEY)
+    by_key["plant.W"] = replace(
+        SPEC_BY_KEY["plant.W"], default=tuple(float(w) for w in model.w_true), length=m,
+        help=f"True weights W* of {model.name} on [{terms}] (native units).")
+    by_key["plant.changes"] = replace(SPEC_BY_KEY["plant.changes"], length=m)
+    by_key["adaptive.w0"] = replace(SPEC_BY_KEY["adaptive.w0"], default=(0.0,) * m, length=m)
+    by_key["adaptive.stack_size"] = replace(
+        SPEC_BY_KEY["adaptive.stack_size"], slider=(float(m), 50.0))
+    by_key["sim.x0"] = replace(SPEC_BY_KEY["sim.x0"], default=tuple(map(float, model.x0)),
+                               unit=f"{s1.unit}, {rate}",
+                               help=f"Initial {s1.label} and {s2.label}.")
+    by_key["plant.noise"] = replace(SPEC_BY_KEY["plant.noise"], unit=f"{s1.unit}, {rate}")
+    by_key["limits.p_max"] = replace(SPEC_BY_KEY["limits.p_max"],
+                                     default=float(model.rate_bound), unit=rate,
+                                     help=f"Bound on the {s2.label} enforced by the MPC.")
+    lo, hi = model.delta_limits
+    by_key["limits.delta_min"] = replace(SPEC_BY_KEY["limits.delta_min"], default=float(lo),
+                                         unit=accel)
+    by_key["limits.delta_max"] = replace(SPEC_BY_KEY["limits.delta_max"], default=float(hi),
+                                         unit=accel)
+    _PLANT_SPECS[id(model)] = (model, by_key)
+    return by_key
+
+
+def weight_labels(model: PlantModel) -> tuple[str, ...]:
+    """``W₀ · 1``, ``W₁ · φ``, …: one label per weight of ``model``."""
+    return tuple(f"W{subscript(i)} · {t}" for i, t in enumerate(model.terms))
+
+
+def plant_of(reference: Any) -> PlantModel:
+    """The plant model ``plant.model = reference`` names, or :class:`ParamError`."""
+    if not isinstance(reference, str):
+        raise ParamError(f"plant.model: expected a string, got {_show(reference)}")
+    try:
+        return resolve(reference)
+    except PlantError as exc:
+        raise ParamError(str(exc)) from None
+
 
 def get_spec(key: str) -> ParamSpec:
     """Return the spec of ``key`` or raise :class:`ParamError` with a suggestion."""
@@ -373,8 +442,14 @@ def _show(value: Any) -> str:
     return shorten(show(value, digits=None, quote=True), 60)
 
 
-def coerce(key: str, value: Any) -> Any:
+def coerce(key: str, value: Any, plant: PlantModel | None = None) -> Any:
     """Validate one value against its spec and return it in canonical, immutable form.
+
+    Parameters
+    ----------
+    plant
+        The plant the value is for (the length of ``plant.W``, ``adaptive.w0`` and the W of
+        ``plant.changes``); None: the default plant.
 
     Raises
     ------
@@ -382,7 +457,12 @@ def coerce(key: str, value: Any) -> Any:
         With a one-line message naming the key, the value and what is allowed.
     """
     spec = get_spec(key)
+    if plant is not None:
+        spec = plant_specs(plant).get(key, spec)
     k = spec.kind
+    if key == "plant.model":
+        plant_of(value)
+        return value.strip()
     if k == "float":
         return _number(spec, value, key)
     if k == "int":
@@ -399,6 +479,11 @@ def coerce(key: str, value: Any) -> Any:
                              f"{suggest(value, spec.choices or ())}")
         return value
     if k == "vector":
+        if isinstance(value, list | tuple) and len(value) != spec.length \
+                and key in PLANT_KEYS and spec.length != 2:
+            model = plant or SHIPPED[DEFAULT_PLANT]
+            raise ParamError(f"{key} has {len(value)} entries for {model.name}, which has "
+                             f"{spec.length} weights on [{', '.join(model.terms)}]")
         if not isinstance(value, list | tuple) or len(value) != spec.length:
             raise ParamError(f"{key}: expected {spec.allowed()}, got {_show(value)}")
         return tuple(_number(spec, v, f"{key}[{i}]") for i, v in enumerate(value))
@@ -433,6 +518,7 @@ def _changes(spec: ParamSpec, value: Any) -> tuple[tuple[float, tuple[float, ...
     if not isinstance(value, list | tuple):
         raise ParamError(f"{spec.key}: expected {spec.allowed()}, got {_show(value)}")
     w_spec = SPEC_BY_KEY["plant.W"]
+    m = spec.length
     out = []
     for i, ch in enumerate(value):
         where = f"{spec.key}[{i}]"
@@ -447,8 +533,8 @@ def _changes(spec: ParamSpec, value: Any) -> tuple[tuple[float, tuple[float, ...
             raise ParamError(f"{where}: expected {{ t = s, W = [...] }}, got {_show(ch)}")
         if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t) or t < 0:
             raise ParamError(f"{where}.t: expected a time >= 0 s, got {_show(t)}")
-        if not isinstance(w, list | tuple) or len(w) != 6:
-            raise ParamError(f"{where}.W: expected a list of 6 numbers, got {_show(w)}")
+        if not isinstance(w, list | tuple) or len(w) != m:
+            raise ParamError(f"{where}.W: expected a list of {m} numbers, got {_show(w)}")
         out.append((float(t), tuple(_number(w_spec, v, f"{where}.W[{j}]") for j, v in
                                     enumerate(w))))
     return tuple(sorted(out, key=lambda c: c[0]))
@@ -457,23 +543,42 @@ def _changes(spec: ParamSpec, value: Any) -> tuple[tuple[float, tuple[float, ...
 class Params(Mapping[str, Any]):
     """An immutable, validated set of values for every key of :data:`SPECS`.
 
-    Missing keys take their defaults. Build with :meth:`from_mapping` (flat dotted keys) and
-    derive variants with :meth:`replace`; both validate every value and the cross-field rules
-    of :func:`check_consistency`.
+    Missing keys take their defaults, which for the per-weight keys, x(0) and the limits are
+    the plant's (``plant.model``, :func:`plant_specs`). Build with :meth:`from_mapping`
+    (flat dotted keys) and derive variants with :meth:`replace`; both validate every value
+    and the cross-field rules of :func:`check_consistency`.
     """
 
-    __slots__ = ("_values",)
+    __slots__ = ("_plant", "_values")
 
     def __init__(self, values: Mapping[str, Any] | None = None) -> None:
-        merged = {s.key: s.default for s in SPECS}
-        for key, value in (values or {}).items():
-            merged[key] = coerce(key, value)
-        check_consistency(merged)
+        values = values or {}
+        model = plant_of(coerce("plant.model", values.get("plant.model", DEFAULT_PLANT)))
+        specs = plant_specs(model)
+        merged = {k: s.default for k, s in specs.items()}
+        for key, value in values.items():
+            merged[key] = coerce(key, value, model)
+        check_consistency(merged, model)
         self._values = merged
+        self._plant = model
 
     @classmethod
     def defaults(cls) -> Params:
         return cls()
+
+    @property
+    def plant(self) -> PlantModel:
+        """The plant model ``plant.model`` names."""
+        return self._plant
+
+    @property
+    def specs(self) -> dict[str, ParamSpec]:
+        """The spec of every key for this plant (:func:`plant_specs`)."""
+        return plant_specs(self._plant)
+
+    def spec(self, key: str) -> ParamSpec:
+        """The spec of ``key`` for this plant."""
+        return self.specs.get(key) or get_spec(key)
 
     def __getitem__(self, key: str) -> Any:
         return self._values[key]
@@ -493,27 +598,51 @@ class Params(Mapping[str, Any]):
     def __repr__(self) -> str:
         return f"Params(name={self['name']!r}, controller={self['controller']!r})"
 
+    def __getstate__(self) -> dict[str, Any]:
+        return dict(self._values)            # a plugin's class may not pickle: its name does
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self._values = state
+        self._plant = plant_of(state["plant.model"])
+
     def replace(self, updates: Mapping[str, Any]) -> Params:
-        """Return a copy with ``updates`` (dotted keys) applied and validated."""
-        return Params({**self._values, **updates})
+        """Return a copy with ``updates`` (dotted keys) applied and validated.
+
+        When ``plant.model`` changes, the plant's keys (:data:`PLANT_KEYS`) that still hold
+        the old plant's defaults take the new plant's.
+        """
+        values = {**self._values, **updates}
+        new_ref = updates.get("plant.model")
+        if new_ref is not None and new_ref != self._values["plant.model"]:
+            old = self.specs
+            for key in PLANT_KEYS:
+                if key not in updates and values[key] == old[key].default:
+                    del values[key]
+        return Params(values)
 
     def with_validated(self, updates: Mapping[str, Any]) -> Params:
         """A copy with ``updates`` whose values come from an already validated set (e.g. a
         scheduled plant change): no re-validation, so that applying n of them costs O(n)."""
         new = Params.__new__(Params)
         new._values = {**self._values, **updates}
+        new._plant = self._plant
         return new
 
     def changed(self) -> dict[str, Any]:
-        """Keys whose value differs from the default."""
-        return {k: v for k, v in self._values.items() if v != SPEC_BY_KEY[k].default}
+        """Keys whose value differs from the default (the plant's, for the plant's keys)."""
+        specs = self.specs
+        return {k: v for k, v in self._values.items() if v != specs[k].default}
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self._values)
 
 
-def check_consistency(v: Mapping[str, Any]) -> None:
+def check_consistency(v: Mapping[str, Any], plant: PlantModel | None = None) -> None:
     """Rules that span several keys; raise :class:`ParamError` on the first broken one."""
+    model = plant or SHIPPED[DEFAULT_PLANT]
+    if v["adaptive.stack_size"] < model.m:
+        raise ParamError(f"adaptive.stack_size = {v['adaptive.stack_size']} is below the basis "
+                         f"length m = {model.m} of {model.name}")
     dt, duration = v["sim.dt"], v["sim.duration"]
     if duration < dt:
         raise ParamError(f"sim.duration = {duration:g} s is shorter than sim.dt = {dt:g} s")

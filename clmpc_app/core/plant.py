@@ -1,22 +1,32 @@
-"""Wing-rock roll dynamics (eqs. 38–39), the uncertainty basis and the RK4 integrator.
+"""The plant block of Fig. 1: the simulated plant with its sensors, and the float kernels.
 
-Pure functions on Python floats: the plant has two states, and scalar arithmetic is several
-times faster than numpy for vectors this short.
+:class:`Plant` holds the state x = (x₁, x₂) of any :class:`~.plant_model.PlantModel`
+(ẋ₁ = x₂, ẋ₂ = δ + W*ᵀφ(x), the form of eqs. 38–39), integrates it with RK4 and measures it
+with white noise. :class:`PlantSettings` is the live part (W*, noise).
 
-All quantities are in radians: φ rad, p rad/s, δ rad/s².
+The kernels below are the paper's wing rock (eq. 39, basis [1, φ, p, |φ|p, |p|p, φ³]) and the
+products of its m = 6 weights written out on Python floats: the plant has two states, and
+scalar arithmetic is several times faster than numpy for vectors this short. The shipped
+``wing_rock_chowdhary`` model uses them (:mod:`.wing_rock`), and :func:`dot_kernel` gives the
+other blocks the written-out product when m is six; any other m takes the generic loops, which
+the tests check against these.
+
+All quantities are internal: x₁ rad, x₂ rad per time unit, δ rad per time unit².
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from .params import Params
+from .plant_model import PlantModel, dot
 
-N_BASIS = 6
+#: The basis length whose products are written out (the paper's wing rock).
+UNROLLED_M = 6
 
 
 def basis_tuple(phi: float, p: float) -> tuple[float, float, float, float, float, float]:
@@ -32,6 +42,11 @@ def basis_tuple(phi: float, p: float) -> tuple[float, float, float, float, float
     return 1.0, phi, p, abs(phi) * p, abs(p) * p, phi * phi * phi
 
 
+def basis_dp(phi: float, p: float) -> tuple[float, float, float, float, float, float]:
+    """∂φ(x)/∂p of the basis of eq. (39): [0, 0, 1, |φ|, 2|p|, 0]."""
+    return 0.0, 0.0, 1.0, abs(phi), 2.0 * abs(p), 0.0
+
+
 def dot6(w: Sequence[float], b: Sequence[float]) -> float:
     """wᵀb for two 6-sequences of floats."""
     w0, w1, w2, w3, w4, w5 = w
@@ -39,10 +54,20 @@ def dot6(w: Sequence[float], b: Sequence[float]) -> float:
     return w0 * b0 + w1 * b1 + w2 * b2 + w3 * b3 + w4 * b4 + w5 * b5
 
 
+def dot_kernel(m: int) -> Callable[[Sequence[float], Sequence[float]], float]:
+    """The product wᵀb for basis length ``m``: written out for m = 6, else a loop."""
+    return dot6 if m == UNROLLED_M else dot
+
+
 def uncertainty(phi: float, p: float, w: Sequence[float]) -> float:
     """Modelling error Δ(x) = W*ᵀφ(x) of eq. (39), rad/s²."""
     return (w[0] + w[1] * phi + w[2] * p + w[3] * abs(phi) * p + w[4] * abs(p) * p
             + w[5] * phi * phi * phi)
+
+
+def input_gain(w: Sequence[float], phi: float, p: float) -> float:
+    """β̂ = ∂(Wᵀφ)/∂p = W₂ + W₃|φ| + 2W₄|p| of the basis of eq. (39)."""
+    return w[2] + w[3] * abs(phi) + 2.0 * w[4] * abs(p)
 
 
 def rk4_step(phi: float, p: float, delta: float, w: Sequence[float], dt: float
@@ -80,44 +105,54 @@ class PlantSettings:
     Attributes
     ----------
     w_true
-        True weights W* (6 floats, radian units).
+        True weights W* (m floats, native units).
     noise
-        Standard deviation of the white measurement noise on (φ, p), rad and rad/s.
+        Standard deviation of the white measurement noise on (x₁, x₂), rad and rad per time
+        unit.
     """
 
     w_true: tuple[float, ...]
     noise: tuple[float, float]
 
     @classmethod
-    def from_params(cls, params: Params) -> PlantSettings:
+    def from_params(cls, params: Mapping[str, Any]) -> PlantSettings:
         n = params["plant.noise"]
         # Python floats throughout: one numpy scalar here would slow every later operation
         return cls(w_true=tuple(map(float, params["plant.W"])),
                    noise=(n[0] * RAD, n[1] * RAD))
 
 
-class WingRockPlant:
-    """The wing-rock aircraft (eqs. 38–39) with its roll sensors.
+class Plant:
+    """The simulated plant ẋ₁ = x₂, ẋ₂ = δ + W*ᵀφ(x) of a model, with its sensors.
+
+    The state keeps the wing rock's names: ``phi`` is x₁ (rad), ``p`` is x₂ (rad per time
+    unit).
 
     Parameters
     ----------
     settings
         True weights and measurement noise.
     x0
-        Initial (φ, p), rad and rad/s.
+        Initial (x₁, x₂), rad and rad per time unit.
     seed
         Seed of the measurement-noise generator.
     changes
         Scheduled true-plant changes (t s, W*), sorted by time; already validated.
+    model
+        The plant model (its basis and integrator); None: the paper's wing rock.
     """
 
     def __init__(self, settings: PlantSettings, x0: tuple[float, float], seed: int,
-                 changes: Sequence[tuple[float, tuple[float, ...]]] = ()) -> None:
+                 changes: Sequence[tuple[float, tuple[float, ...]]] = (),
+                 model: PlantModel | None = None) -> None:
         self.settings = settings
         self.phi, self.p = x0
         self._rng = np.random.default_rng(seed)
         self._changes = list(changes)
         self._next = 0
+        self._rk4: Callable[[float, float, float, Sequence[float], float],
+                            tuple[float, float]] = (rk4_step if model is None
+                                                    else model.rk4_step)
 
     def due_changes(self, t: float) -> list[tuple[float, ...]]:
         """The scheduled W* that take effect at or before ``t`` (s) and were not applied yet.
@@ -139,7 +174,7 @@ class WingRockPlant:
         self.settings = PlantSettings(tuple(map(float, w)), self.settings.noise)
 
     def measure(self) -> tuple[float, float]:
-        """(φ̃, p̃) = x + white noise, rad and rad/s."""
+        """(x̃₁, x̃₂) = x + white noise, rad and rad per time unit."""
         nphi, np_ = self.settings.noise
         if nphi > 0.0 or np_ > 0.0:
             n0, n1 = self._rng.standard_normal(2)
@@ -147,5 +182,9 @@ class WingRockPlant:
         return self.phi, self.p
 
     def advance(self, delta: float, dt: float) -> None:
-        """Integrate ``dt`` seconds (RK4) with the applied input ``delta`` (rad/s²) held."""
-        self.phi, self.p = rk4_step(self.phi, self.p, delta, self.settings.w_true, dt)
+        """Integrate ``dt`` seconds (RK4) with the applied input ``delta`` held."""
+        self.phi, self.p = self._rk4(self.phi, self.p, delta, self.settings.w_true, dt)
+
+
+#: The name this block had while it simulated only the wing rock.
+WingRockPlant = Plant

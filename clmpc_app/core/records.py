@@ -15,12 +15,26 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-#: Export columns (docs/contracts.md), in order; ``W*`` and ``Wtrue*`` are 6 columns each.
-COLUMNS: tuple[str, ...] = (
-    "t", "phi", "p", "phi_meas", "p_meas", "phi_rm", "p_rm", "r", "delta", "delta_cmd",
-    "nu_ad", *(f"W{i}" for i in range(6)), *(f"Wtrue{i}" for i in range(6)),
-    "mode", "rank", "sigma_min", "residual", "qp_us",
-)
+from .wing_rock import PAPER_W
+
+
+def columns(m: int) -> tuple[str, ...]:
+    """Export columns (docs/contracts.md) for a basis of length ``m``, in order: ``W0`` …
+    ``W{m-1}`` and ``Wtrue0`` … ``Wtrue{m-1}`` are m columns each."""
+    return (
+        "t", "phi", "p", "phi_meas", "p_meas", "phi_rm", "p_rm", "r", "delta", "delta_cmd",
+        "nu_ad", *(f"W{i}" for i in range(m)), *(f"Wtrue{i}" for i in range(m)),
+        "mode", "rank", "sigma_min", "residual", "qp_us",
+    )
+
+
+def basis_length(names: Sequence[str]) -> int:
+    """m of a set of export columns: how many ``W<i>`` columns it has."""
+    return sum(1 for n in names if n.startswith("W") and n[1:].isdigit())
+
+
+#: The export columns of the default plant (the paper's wing rock, m = len(PAPER_W)).
+COLUMNS: tuple[str, ...] = columns(len(PAPER_W))
 
 _EMPTY = np.zeros(0)
 
@@ -220,8 +234,8 @@ class StepRecord:
     """State of the closed loop at one sample ``t = step · dt``.
 
     The input fields (``delta``, ``delta_cmd``, ``nu_ad``) are the ones applied over
-    ``[t, t + dt)``. Field names equal the export columns; ``W`` and ``W_true`` (6 floats
-    each, native units) expand to ``W0..W5`` and ``Wtrue0..Wtrue5``.
+    ``[t, t + dt)``. Field names equal the export columns; ``W`` and ``W_true`` (m floats
+    each, native units) expand to ``W0..W{m-1}`` and ``Wtrue0..Wtrue{m-1}``.
     """
 
     step: int
@@ -293,12 +307,17 @@ class Trace:
         by a sink propagates out of :meth:`append` / :meth:`flush`.
     chunk_rows
         Samples per chunk.
+    names
+        The column names; None: :data:`COLUMNS`, or the plant's (:func:`columns`) once the
+        first record shows its basis length.
     """
 
     def __init__(self, keep: bool = True, sinks: Sequence[ChunkSink] = (),
-                 chunk_rows: int = 8192) -> None:
+                 chunk_rows: int = 8192, names: Sequence[str] | None = None) -> None:
         if chunk_rows < 1:
             raise ValueError("chunk_rows must be at least 1")
+        self.names: tuple[str, ...] = COLUMNS if names is None else tuple(names)
+        self._fixed = names is not None
         self.keep = keep
         self.sinks: tuple[ChunkSink, ...] = tuple(sinks)
         self.chunk_rows = chunk_rows
@@ -310,6 +329,9 @@ class Trace:
         self._sealed = 0
 
     def append(self, record: StepRecord) -> None:
+        if not self._fixed:
+            self.names = columns(len(record.W))
+            self._fixed = True
         self._rows.append(record.row())
         if record.events:
             self._row_events.extend(record.events)
@@ -323,7 +345,7 @@ class Trace:
 
     def _seal(self) -> None:
         data = np.ascontiguousarray(
-            np.asarray(self._rows, dtype=np.float64).reshape(-1, len(COLUMNS)).T)
+            np.asarray(self._rows, dtype=np.float64).reshape(-1, len(self.names)).T)
         events = self._row_events
         self._rows = []
         self._row_events = []
@@ -336,7 +358,7 @@ class Trace:
             self.events.extend(events[:room])
             self.events_dropped += max(len(events) - room, 0)
         if self.sinks:
-            cols = {name: data[i] for i, name in enumerate(COLUMNS)}
+            cols = {name: data[i] for i, name in enumerate(self.names)}
             for sink in self.sinks:
                 sink(cols, events)
 
@@ -345,14 +367,14 @@ class Trace:
 
     @property
     def rows(self) -> list[tuple[float, ...]]:
-        """The kept samples as row tuples in :data:`COLUMNS` order, equal to the records'
+        """The kept samples as row tuples in :attr:`names` order, equal to the records'
         :meth:`StepRecord.row` (a NaN is ``math.nan``, the object the core emits)."""
         data = self.columns()
-        table = np.stack([data[c] for c in COLUMNS], axis=1).tolist()
+        table = np.stack([data[c] for c in self.names], axis=1).tolist()
         return [tuple(math.nan if v != v else v for v in row) for row in table]
 
     def columns(self) -> dict[str, np.ndarray]:
-        """One read-only float64 array per name of :data:`COLUMNS`.
+        """One read-only float64 array per name of :attr:`names`.
 
         Raises
         ------
@@ -364,8 +386,8 @@ class Trace:
         self.flush()
         if len(self._chunks) != 1:
             joined = (np.concatenate(self._chunks, axis=1) if self._chunks
-                      else np.zeros((len(COLUMNS), 0)))
+                      else np.zeros((len(self.names), 0)))
             self._chunks = [joined]
         data = self._chunks[0]
         data.flags.writeable = False
-        return {name: data[i] for i, name in enumerate(COLUMNS)}
+        return {name: data[i] for i, name in enumerate(self.names)}
