@@ -118,8 +118,9 @@ def after_split(columns: dict[str, np.ndarray], params: Params, t_split: float |
     d_cmd = columns["delta_cmd"][mask]
     d_ex = np.maximum(np.maximum(d_cmd - params["limits.delta_max"],
                                  params["limits.delta_min"] - d_cmd), 0.0)
-    w = np.stack([columns[f"W{i}"] for i in range(6)], axis=1)
-    w_true = np.stack([columns[f"Wtrue{i}"] for i in range(6)], axis=1)
+    m = params.plant.m
+    w = np.stack([columns[f"W{i}"] for i in range(m)], axis=1)
+    w_true = np.stack([columns[f"Wtrue{i}"] for i in range(m)], axis=1)
     defined = t_split is not None and err.size > 0
     return {
         "rms_cmd_after": float(np.sqrt(np.mean(err * err))) if defined else None,

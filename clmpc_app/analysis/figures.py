@@ -37,7 +37,8 @@ import numpy as np
 
 from ..core.closed_loop import RunResult
 from ..core.params import ParamError, Params
-from ..core.records import COLUMNS, Event, Trace
+from ..core.plant_model import subscript
+from ..core.records import COLUMNS, Event, Trace, basis_length, columns
 from ..support.atomic import write_bytes_atomic
 from . import metrics as metrics_mod
 
@@ -57,8 +58,8 @@ MAX_NPZ_SAMPLES = 20_000_000
 
 _C_MAIN, _C_RM, _C_CMD, _C_BOUND, _C_MPC = "#1f77b4", "#2ca02c", "#ff7f0e", "#d62728", "#9467bd"
 _C_COMPARE = ("#8c564b", "#e377c2", "#7f7f7f", "#17becf")
-_W_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
-_SUB = "₀₁₂₃₄₅"
+_W_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+             "#7f7f7f", "#bcbd22", "#17becf")
 
 
 def png_size(name: str) -> tuple[int, int]:
@@ -78,11 +79,13 @@ class FigureRun:
     controller
         The run's controller, or None if unknown (an export does not say).
     columns
-        One array per name of :data:`~clmpc_app.core.records.COLUMNS` (user units).
+        One array per export column of the plant (:func:`~clmpc_app.core.records.columns`, user units).
     p_max, delta_min, delta_max
         The limits drawn, deg/s and deg/s².
     metrics
         The metrics object (docs/contracts.md) of the run.
+    terms
+        The plant's basis terms (labels of the weights), or () if unknown (an export).
     """
 
     label: str
@@ -92,6 +95,17 @@ class FigureRun:
     delta_min: float
     delta_max: float
     metrics: dict[str, Any] = field(default_factory=dict)
+    terms: tuple[str, ...] = ()
+
+    @property
+    def m(self) -> int:
+        """The basis length: the number of ``W<i>`` columns."""
+        return basis_length(list(self.columns))
+
+    def weight_label(self, i: int) -> str:
+        """``W₂ · p``, or ``W₂`` without the terms."""
+        return f"W{subscript(i)} · {self.terms[i]}" if len(self.terms) > i \
+            else f"W{subscript(i)}"
 
     @property
     def name(self) -> str:
@@ -104,7 +118,8 @@ def from_result(result: Any, metrics: dict[str, Any] | None = None) -> FigureRun
     p = result.params
     return FigureRun(p["name"], p["controller"], result.columns, p["limits.p_max"],
                      p["limits.delta_min"], p["limits.delta_max"],
-                     metrics if metrics is not None else metrics_mod.compute(result))
+                     metrics if metrics is not None else metrics_mod.compute(result),
+                     tuple(p.plant.terms))
 
 
 def mode_events(columns: Mapping[str, np.ndarray]) -> list[Event]:
@@ -130,13 +145,14 @@ def read_npz(path: Path) -> tuple[dict[str, np.ndarray], bool]:
         raise ParamError(f"{path}: no such file")
     try:
         with np.load(path, allow_pickle=False) as data:
-            missing = [c for c in COLUMNS if c not in data.files]
+            names = columns(basis_length(data.files) or basis_length(COLUMNS))
+            missing = [c for c in names if c not in data.files]
             if missing:
                 raise ParamError(f"{path}: not a clmpc export: columns {', '.join(missing[:4])}"
                                  f"{' …' if len(missing) > 4 else ''} missing (write one with "
                                  "'clmpc run PRESET --export RUN.npz')")
             cols = {}
-            for c in COLUMNS:
+            for c in names:
                 a = data[c]
                 if a.ndim != 1 or a.size > MAX_NPZ_SAMPLES or a.dtype.kind not in "fiu":
                     raise ParamError(f"{path}: column {c!r} is not a 1-D numeric array of at "
@@ -250,14 +266,15 @@ def fig3_weights(run: FigureRun, compared: Sequence[FigureRun] = ()) -> Any:
     ax = fig.subplots()
     c = run.columns
     t = c["t"]
-    for i in range(6):
-        ax.plot(t, c[f"W{i}"], color=_W_COLORS[i], lw=1.5, label=f"W{_SUB[i]}")
-        ax.plot(t, c[f"Wtrue{i}"], color=_W_COLORS[i], ls="--", lw=1.0,
+    for i in range(run.m):
+        color = _W_COLORS[i % len(_W_COLORS)]
+        ax.plot(t, c[f"W{i}"], color=color, lw=1.5, label=run.weight_label(i))
+        ax.plot(t, c[f"Wtrue{i}"], color=color, ls="--", lw=1.0,
                 label="W* optimal weights" if i == 0 else None)
     for j, other in enumerate(compared):
         oc = other.columns
-        for i in range(6):
-            ax.plot(oc["t"], oc[f"W{i}"], color=_W_COLORS[i], lw=0.7, alpha=0.6,
+        for i in range(other.m):
+            ax.plot(oc["t"], oc[f"W{i}"], color=_W_COLORS[i % len(_W_COLORS)], lw=0.7, alpha=0.6,
                     ls=(0, (1, 1 + j)), label=f"W ({other.name})" if i == 0 else None)
     _switches(ax, run)
     ax.set_xlabel("t [s]")

@@ -13,7 +13,7 @@ from ..analysis import compare, metrics
 from ..config import lessons
 from ..core.closed_loop import run
 from ..core.params import ParamError, Params
-from ..core.records import Trace
+from ..core.records import Trace, columns
 from ..outputs import export
 from ..support.signals import SignalCatcher
 from .args import (
@@ -189,7 +189,8 @@ def _run_headless(args: argparse.Namespace, stop: StopOnSignal) -> int:
     if "--record" in outs:
         os.environ.setdefault("RUST_LOG", "off")   # failures are reported here, in one line
     online = metrics.Online(params if lesson is None else lesson.lesson.steps[-1].params)
-    writer = export.ColumnWriter(outs["--export"].path) if "--export" in outs else None
+    writer = (export.ColumnWriter(outs["--export"].path, columns(params.plant.m))
+              if "--export" in outs else None)
 
     def write_chunk(cols: dict[str, Any], _events: Any) -> None:
         assert writer is not None

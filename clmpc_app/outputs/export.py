@@ -21,7 +21,8 @@ from typing import BinaryIO
 
 import numpy as np
 
-from ..core.records import COLUMNS
+from ..core.records import COLUMNS, basis_length
+from ..core.records import columns as columns_for
 from ..support.atomic import AtomicFile, writable_target, write_text_atomic
 
 __all__ = ["SUFFIXES", "ColumnWriter", "write_columns", "write_text_atomic"]
@@ -40,7 +41,8 @@ class ColumnWriter:
         Target ``.npz`` or ``.csv`` (a symbolic link is followed). Nothing is created before
         the first :meth:`write` or :meth:`close`.
     columns
-        Column names, in order (the contract's :data:`COLUMNS`).
+        Column names, in order (the contract's :data:`COLUMNS`, or
+        :func:`~clmpc_app.core.records.columns` of the plant's basis length).
 
     Raises
     ------
@@ -173,6 +175,6 @@ def _npy_member(zf: zipfile.ZipFile, name: str, src: BinaryIO, n: int, descr: st
 def write_columns(path: Path | str, columns: Mapping[str, np.ndarray],
                   complete: bool = True) -> Path:
     """Write one row per sample with the columns of docs/contracts.md (``.npz`` or ``.csv``)."""
-    writer = ColumnWriter(path)
+    writer = ColumnWriter(path, columns_for(basis_length(list(columns))))
     writer.write(columns)
     return writer.close(complete)

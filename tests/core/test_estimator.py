@@ -367,9 +367,9 @@ def test_stored_points_and_the_residual_use_the_smoothed_state(kind):
     pushed: list[float] = []
     offer, push = sim.stack.offer, sim.supervisor.push
 
-    def offer_traced(z, dhat):
+    def offer_traced(z, dhat, state=None):
         offered.append((sim.k - sim.estimator.lag, z, dhat))
-        return offer(z, dhat)
+        return offer(z, dhat, state)
 
     def push_traced(residual, x_norm):
         pushed.append(residual)

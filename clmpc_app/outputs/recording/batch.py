@@ -29,8 +29,9 @@ import rerun as rr
 from rerun.chunk import Chunk
 
 from ...analysis.inspector import weight_error
-from ...core.records import COLUMNS, Event, Prediction, StepRecord, materialize
+from ...core.records import Event, Prediction, StepRecord, columns, materialize
 from .layout import (
+    DEFAULT_M,
     DERIVED,
     EVENTS,
     FIELDS,
@@ -38,9 +39,9 @@ from .layout import (
     PLAN_GUIDES,
     PLAN_X_PER_S,
     PLAN_Y_SIGN,
-    SERIES,
     TIMELINE_STEP,
     TIMELINE_TIME,
+    series_for,
 )
 from .learning import LearningLog
 from .review import RunReview
@@ -75,21 +76,64 @@ class SampleBuffer:
         return out
 
 
-#: Record fields the export row (:meth:`StepRecord.row`, which run() computes anyway for the
-#: trace) does not hold.
-_EXTRA: tuple[str, ...] = tuple(f for f in FIELDS if f not in COLUMNS)
+@dataclass(frozen=True, slots=True)
+class SourceLayout:
+    """Where each value sits in the source matrix of a plant with m weights.
 
-#: Columns of the source matrix built at flush: the export row (with W and W*), the other
-#: record fields, derived values.
-SOURCE: tuple[str, ...] = (*COLUMNS, *_EXTRA, *DERIVED)
-_SOURCE_INDEX = {name: i for i, name in enumerate(SOURCE)}
-_ENTITY_COLUMNS = [np.array([_SOURCE_INDEX[n] for n in s.names]) for s in SERIES]
+    Attributes
+    ----------
+    names
+        The source matrix's columns: the export row (with W and W*), the other record fields
+        (``extra``), the derived values.
+    index
+        Column of each name.
+    entity_columns
+        Per entity of :func:`~.layout.series_for`, its columns.
+    """
+
+    m: int
+    names: tuple[str, ...]
+    extra: tuple[str, ...]
+    index: dict[str, int]
+    entity_columns: tuple[np.ndarray, ...]
+    w: np.ndarray
+    w_true: np.ndarray
+
+    @property
+    def n_row(self) -> int:
+        """Values of one export row."""
+        return len(self.names) - len(self.extra) - len(DERIVED)
+
+
+@functools.cache
+def source_layout(m: int) -> SourceLayout:
+    """The :class:`SourceLayout` of a plant with m weights (cached)."""
+    cols = columns(m)
+    # Record fields the export row (StepRecord.row, which run() computes anyway for the
+    # trace) does not hold.
+    extra = tuple(f for f in FIELDS if f not in cols)
+    names = (*cols, *extra, *DERIVED)
+    index = {name: i for i, name in enumerate(names)}
+    return SourceLayout(
+        m, names, extra, index,
+        tuple(np.array([index[n] for n in s.names]) for s in series_for(m)),
+        np.array([index[f"W{i}"] for i in range(m)]),
+        np.array([index[f"Wtrue{i}"] for i in range(m)]))
+
+
+_DEFAULT = source_layout(DEFAULT_M)
+#: The source matrix's columns for the default plant.
+SOURCE: tuple[str, ...] = _DEFAULT.names
+_EXTRA = _DEFAULT.extra
 _GET_EXTRA = attrgetter(*_EXTRA)
-_STEP, _T, _P_MAX, _MODE = (_SOURCE_INDEX[k] for k in ("step", "t", "p_max", "mode"))
-_W = np.array([_SOURCE_INDEX[f"W{i}"] for i in range(6)])
-_W_TRUE = np.array([_SOURCE_INDEX[f"Wtrue{i}"] for i in range(6)])
+_STEP, _T, _P_MAX, _MODE = (_DEFAULT.index[k] for k in ("step", "t", "p_max", "mode"))
 _INDEX_FIELDS = [pa.field(TIMELINE_STEP, pa.int64()),
                  pa.field(TIMELINE_TIME, pa.duration("ns"))]
+
+
+def layout_of(records: Sequence[StepRecord]) -> SourceLayout:
+    """The :class:`SourceLayout` of a batch (its plant's m, from the first record)."""
+    return source_layout(len(records[0].W)) if records else _DEFAULT
 
 
 def source_matrix(records: Sequence[StepRecord], thresholds: Mapping[str, float],
@@ -100,14 +144,16 @@ def source_matrix(records: Sequence[StepRecord], thresholds: Mapping[str, float]
     it they are NaN.
     """
     n = len(records)
-    rows = np.array([r.row() for r in records], dtype=np.float64).reshape(n, len(COLUMNS))
+    lay = layout_of(records)
+    rows = np.array([r.row() for r in records], dtype=np.float64).reshape(n, lay.n_row)
     extra = np.fromiter(chain.from_iterable(map(_GET_EXTRA, records)), dtype=np.float64,
                         count=n * len(_EXTRA)).reshape(n, len(_EXTRA))
     base = np.hstack((rows, extra))
     if learning is None:
         rates = np.full((n, 2), np.nan)
     else:
-        rates = learning.rates(records, base[:, _T], weight_error(base[:, _W], base[:, _W_TRUE]),
+        rates = learning.rates(records, base[:, _T],
+                               weight_error(base[:, lay.w], base[:, lay.w_true]),
                                base[:, _P_MAX], base[:, _MODE])
     derived = np.column_stack((-base[:, _P_MAX], np.full(n, thresholds["eps_tol"]),
                                np.full(n, thresholds["eps_back"]), rates))
@@ -138,22 +184,23 @@ def _index_arrays(steps: np.ndarray, times: np.ndarray) -> list[pa.Array]:
 def scalar_chunks(records: Sequence[StepRecord], thresholds: Mapping[str, float],
                   prefix: str = "", learning: LearningLog | None = None,
                   review: RunReview | None = None) -> list[Chunk]:
-    """One chunk per entity of :data:`~.layout.SERIES` holding every sample of ``records``;
+    """One chunk per entity of :func:`~.layout.series_for` holding every sample of ``records``;
     ``prefix`` (e.g. ``/compare/clmrac``) goes before every entity path; ``learning`` gives
     the rates (and queues the stack rows, see :func:`source_matrix`); ``review`` adds the
     3D rolls (``Transform3D`` columns of its own entities, no prefix) and queues the state
     lanes."""
     src = source_matrix(records, thresholds, learning)
+    lay = layout_of(records)
     fields = list(_INDEX_FIELDS)
     arrays = _index_arrays(src[:, _STEP], src[:, _T])
-    for s, cols in zip(SERIES, _ENTITY_COLUMNS, strict=True):
+    for s, cols in zip(series_for(lay.m), lay.entity_columns, strict=True):
         arr = _list_column(src[:, cols])
         path = prefix + s.path
         meta = {**_SCALAR_META, b"rerun:entity_path": path.encode()}
         fields.append(pa.field(f"{path}:{_SCALARS.component}", arr.type, metadata=meta))
         arrays.append(arr)
     if review is not None:
-        for fld, col in review.push(records, src, _SOURCE_INDEX):
+        for fld, col in review.push(records, src, lay.index):
             fields.append(fld)
             arrays.append(col)
     batch = pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))

@@ -67,7 +67,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ...config.presets import to_toml
-from ...core.records import COLUMNS
+from ...core.records import COLUMNS, basis_length, columns
 
 TIMELINE_TIME = "sim_time"
 TIMELINE_STEP = "step"
@@ -121,7 +121,9 @@ PURPLE: Color = (148, 103, 189)
 GRAY: Color = (127, 127, 127)
 DARK: Color = (60, 60, 60)
 LIGHT_BLUE: Color = (120, 180, 230)
-WEIGHT_COLORS: tuple[Color, ...] = (BLUE, ORANGE, GREEN, RED, PURPLE, (140, 86, 75))
+WEIGHT_COLORS: tuple[Color, ...] = (BLUE, ORANGE, GREEN, RED, PURPLE, (140, 86, 75),
+                                     (227, 119, 194), (127, 127, 127), (188, 189, 34),
+                                     (23, 190, 207))
 #: W* is drawn as a wide translucent band in its weight's colour behind the thin W line.
 W_TRUE_ALPHA = 70
 W_TRUE_COLORS: tuple[tuple[int, ...], ...] = tuple((*c, W_TRUE_ALPHA) for c in WEIGHT_COLORS)
@@ -173,38 +175,57 @@ def _s(path: str, names: tuple[str, ...], colors: tuple[tuple[int, ...], ...],
     return Series(path, names, colors, widths or (2.0,) * len(names), step)
 
 
-SERIES: tuple[Series, ...] = (
-    _s("/roll/angle", ("phi", "phi_rm", "r"), (BLUE, ORANGE, DARK), (2.0, 1.5, 1.0)),
-    _s("/roll/rate", ("p", "p_rm"), (BLUE, ORANGE), (2.0, 1.5)),
-    _s("/roll/rate_limits", ("p_max", "-p_max"), (RED, RED), (1.0, 1.0)),
-    _s("/roll/measured", ("phi_meas", "p_meas"), (LIGHT_BLUE, GRAY), (1.0, 1.0)),
-    _s("/control/delta", ("delta",), (BLUE,)),
-    _s("/control/delta_cmd", ("delta_cmd",), (LIGHT_BLUE,), (1.0,)),
-    _s("/control/delta_limits", ("delta_min", "delta_max"), (RED, RED), (1.0, 1.0)),
-    _s("/control/nu_ad", ("nu_ad",), (GREEN,), (1.0,)),
-    _s("/weights/W", tuple(f"W{i}" for i in range(6)), WEIGHT_COLORS, (1.5,) * 6),
-    _s("/weights/W_true", tuple(f"Wtrue{i}" for i in range(6)), W_TRUE_COLORS, (7.0,) * 6),
-    _s("/mode", ("mode",), (PURPLE,), step=True),
-    _s("/learning/sigma_min", ("sigma_min",), (GREEN,)),
-    _s("/learning/rank", ("rank",), (GRAY,), (1.0,), step=True),
-    _s("/learning/stack_points", ("stack_points",), (DARK,), (1.0,), step=True),
-    _s(RATE_PREDICTED, ("predicted",), (GREEN,), (2.0,)),
-    _s(RATE_OBSERVED, ("observed",), (BLUE,), (1.5,)),
-    _s("/switch/residual", ("residual",), (BLUE,)),
-    _s("/switch/thresholds", ("eps_tol", "eps_back"), (GREEN, RED), (1.0, 1.0)),
-    _s("/mpc/qp_us", ("qp_us",), (GRAY,), (1.0,)),
-)
+def _weight_colors(m: int, alpha: int | None = None) -> tuple[tuple[int, ...], ...]:
+    cs = tuple(WEIGHT_COLORS[i % len(WEIGHT_COLORS)] for i in range(m))
+    return cs if alpha is None else tuple((*c, alpha) for c in cs)
+
+
+@functools.cache
+def series_for(m: int) -> tuple[Series, ...]:
+    """The per-sample entities of a run whose plant has m weights (``W0`` … ``W{m-1}``)."""
+    return (
+        _s("/roll/angle", ("phi", "phi_rm", "r"), (BLUE, ORANGE, DARK), (2.0, 1.5, 1.0)),
+        _s("/roll/rate", ("p", "p_rm"), (BLUE, ORANGE), (2.0, 1.5)),
+        _s("/roll/rate_limits", ("p_max", "-p_max"), (RED, RED), (1.0, 1.0)),
+        _s("/roll/measured", ("phi_meas", "p_meas"), (LIGHT_BLUE, GRAY), (1.0, 1.0)),
+        _s("/control/delta", ("delta",), (BLUE,)),
+        _s("/control/delta_cmd", ("delta_cmd",), (LIGHT_BLUE,), (1.0,)),
+        _s("/control/delta_limits", ("delta_min", "delta_max"), (RED, RED), (1.0, 1.0)),
+        _s("/control/nu_ad", ("nu_ad",), (GREEN,), (1.0,)),
+        _s("/weights/W", tuple(f"W{i}" for i in range(m)), _weight_colors(m), (1.5,) * m),
+        _s("/weights/W_true", tuple(f"Wtrue{i}" for i in range(m)),
+           _weight_colors(m, W_TRUE_ALPHA), (7.0,) * m),
+        _s("/mode", ("mode",), (PURPLE,), step=True),
+        _s("/learning/sigma_min", ("sigma_min",), (GREEN,)),
+        _s("/learning/rank", ("rank",), (GRAY,), (1.0,), step=True),
+        _s("/learning/stack_points", ("stack_points",), (DARK,), (1.0,), step=True),
+        _s(RATE_PREDICTED, ("predicted",), (GREEN,), (2.0,)),
+        _s(RATE_OBSERVED, ("observed",), (BLUE,), (1.5,)),
+        _s("/switch/residual", ("residual",), (BLUE,)),
+        _s("/switch/thresholds", ("eps_tol", "eps_back"), (GREEN, RED), (1.0, 1.0)),
+        _s("/mpc/qp_us", ("qp_us",), (GRAY,), (1.0,)),
+    )
+
+
+#: The default plant's basis length.
+DEFAULT_M = basis_length(COLUMNS)
+SERIES: tuple[Series, ...] = series_for(DEFAULT_M)
 SERIES_BY_PATH: dict[str, Series] = {s.path: s for s in SERIES}
 
-#: Export column -> (entity path, series index): where each ``--export`` column is recorded.
-COLUMN_ENTITY: dict[str, tuple[str, int]] = {
-    name: (s.path, i)
-    for s in SERIES for i, name in enumerate(s.names)
-    if name in COLUMNS
-}
-COLUMN_ENTITY.update({f"W{i}": ("/weights/W", i) for i in range(6)})
-COLUMN_ENTITY.update({f"Wtrue{i}": ("/weights/W_true", i) for i in range(6)})
-assert set(COLUMN_ENTITY) == set(COLUMNS) - {"t"}, "every export column is recorded"
+
+@functools.cache
+def column_entity(m: int) -> dict[str, tuple[str, int]]:
+    """Export column -> (entity path, series index): where each ``--export`` column of a
+    plant with m weights is recorded."""
+    names = columns(m)
+    out = {name: (s.path, i) for s in series_for(m) for i, name in enumerate(s.names)
+           if name in names}
+    assert set(out) == set(names) - {"t"}, "every export column is recorded"
+    return out
+
+
+#: Export column -> (entity path, series index) for the default plant.
+COLUMN_ENTITY: dict[str, tuple[str, int]] = column_entity(DEFAULT_M)
 
 PLAN_COLORS: tuple[Color, ...] = (BLUE, ORANGE, GREEN)
 PLAN_LABELS = ("φ plan (deg)", "p plan (deg/s)", "ν_avail plan (deg)")
@@ -223,14 +244,14 @@ REPLACED_COLOR, REPLACED_RADIUS = GRAY, 6.0
 
 
 @functools.cache
-def static_styling() -> tuple[tuple[str, Any], ...]:
+def static_styling(m: int = DEFAULT_M) -> tuple[tuple[str, Any], ...]:
     """Every static (entity, archetype) pair: series styling and plan legends (cached).
 
     The stack's points and the plan's strips carry no labels of their own (ten "stored
     point" labels on top of each other); each view has a legend entity instead
     (:func:`legends`), one entry per class.
     """
-    items: list[tuple[str, Any]] = [(s.path, s.styling()) for s in SERIES]
+    items: list[tuple[str, Any]] = [(s.path, s.styling()) for s in series_for(m)]
     radius = rr.Radius.ui_points(1.5)
     items.append((PLAN, rr.LineStrips2D.from_fields(
         colors=list(PLAN_COLORS), labels=list(PLAN_LABELS), radii=radius, show_labels=False)))

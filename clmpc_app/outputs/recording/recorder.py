@@ -266,11 +266,12 @@ class Recorder:
 
     def _init_stream(self, stream: rr.RecordingStream) -> None:
         stream.send_recording_name(f"{self._params['name']} · run {self._run}")
-        for path, archetype in static_styling():
+        m = len(self._params["plant.W"])
+        for path, archetype in static_styling(m):
             stream.log(path, archetype, static=True)
         stream.log(PARAMS_DOC, params_document(self._params), static=True)
         p = self._params
-        for path, archetype in (*scene_static(), *lane_static(),
+        for path, archetype in (*scene_static(), *lane_static(m),
                                 *legends(p["mpc.horizon"] * p["mpc.dt"], p["limits.p_max"])):
             stream.log(path, archetype, static=True)
         stream.log(SUMMARY, summary_document(self._params, None, self._run, final=False),
@@ -419,7 +420,7 @@ class Recorder:
         if controller not in self._compared_styled:   # series names and colours, once
             self._compared_styled.add(controller)
             for sink in self._sinks():
-                for path, archetype in static_styling():
+                for path, archetype in static_styling(len(self._params["plant.W"])):
                     sink.active.log(prefix + path, archetype, static=True)
                 color = COMPARE_COLORS.get(controller, "#808080")
                 for path, archetype in (*compared_static(controller),

@@ -28,12 +28,11 @@ import pyarrow as pa
 import rerun as rr
 
 from ...analysis.metrics import Online
-from ...core.records import COLUMNS, MODE_NAMES, StepRecord
+from ...core.records import MODE_NAMES, StepRecord, columns
 from ...core.text import show
 from .layout import LANE_MODE, LANE_PLANT, LANE_RANK, STATE_COMPARE, TIMELINE_STEP, TIMELINE_TIME
 from .scene import ROLLS, compared_path, transform_fields
 
-N_BASIS = 6
 FULL_RANK = "full rank"
 
 
@@ -43,16 +42,17 @@ def compared_lane(controller: str) -> str:
     return f"{STATE_COMPARE}/{controller}/mode"
 
 
-def lane_static() -> tuple[tuple[str, Any], ...]:
-    """The static ``rr.StateConfiguration`` s (labels and colours of the known states)."""
-    ranks = [f"rank {k} of {N_BASIS}" for k in range(N_BASIS)]
+def lane_static(m: int) -> tuple[tuple[str, Any], ...]:
+    """The static ``rr.StateConfiguration`` s (labels and colours of the known states) of a
+    plant with m weights."""
+    ranks = [f"rank {k} of {m}" for k in range(m)]
     return (
         (LANE_MODE, rr.StateConfiguration(
             values=list(MODE_NAMES.values()), labels=["adaptive (CL-MRAC)", "MPC"],
             colors=[0x1F77B4FF, 0xFF7F0EFF])),
         (LANE_RANK, rr.StateConfiguration(
-            values=[*ranks, FULL_RANK], labels=[*ranks, "full rank (6 of 6)"],
-            colors=[0xBBBBBBFF] * N_BASIS + [0x2CA02CFF])),
+            values=[*ranks, FULL_RANK], labels=[*ranks, f"full rank ({m} of {m})"],
+            colors=[0xBBBBBBFF] * m + [0x2CA02CFF])),
     )
 
 
@@ -91,6 +91,8 @@ class RunReview:
     def __init__(self, params: Mapping[str, Any], controller: str | None = None) -> None:
         self.params = params
         self.controller = controller
+        self.m = m = len(params["plant.W"])
+        self._columns = columns(m)
         if controller is None:
             self.rolls: tuple[tuple[str, str], ...] = ROLLS
             self.lanes: tuple[str, ...] = (LANE_MODE, LANE_RANK, LANE_PLANT)
@@ -116,7 +118,7 @@ class RunReview:
         """The batch's transform columns; queues its lane rows and feeds the metrics.
 
         ``src`` is the batch's source matrix, ``index`` its column of each field name (the
-        export columns :data:`~clmpc_app.core.records.COLUMNS`, ``step``, …).
+        export columns :func:`~clmpc_app.core.records.columns`, ``step``, …).
         """
         if self._t0 is None:
             self._t0 = time.perf_counter()
@@ -128,15 +130,16 @@ class RunReview:
         if self.online is None:
             return out
         rank = src[:, index["rank"]]
-        self._queue(LANE_RANK, steps, times, np.minimum(rank, N_BASIS),
-                    lambda v: FULL_RANK if v >= N_BASIS else f"rank {int(v)} of {N_BASIS}")
-        self._queue_plant(steps, times, src[:, [index[f"Wtrue{i}"] for i in range(N_BASIS)]])
+        m = self.m
+        self._queue(LANE_RANK, steps, times, np.minimum(rank, m),
+                    lambda v: FULL_RANK if v >= m else f"rank {int(v)} of {m}")
+        self._queue_plant(steps, times, src[:, [index[f"Wtrue{i}"] for i in range(m)]])
         events = [e for r in records if r.events for e in r.events]
         for e in events:
             self._diverged |= e.kind == "divergence"
             self._qp_failures += e.kind == "qp_failure"
         self._qp_solves += int(np.count_nonzero(src[:, index["qp_us"]] > 0.0))
-        self.online.add({name: src[:, index[name]] for name in COLUMNS}, events)
+        self.online.add({name: src[:, index[name]] for name in self._columns}, events)
         return out
 
     def _queue(self, lane: str, steps: np.ndarray, times: np.ndarray, values: np.ndarray,
@@ -154,7 +157,7 @@ class RunReview:
 
     def _queue_plant(self, steps: np.ndarray, times: np.ndarray, w_true: np.ndarray) -> None:
         last = self._last.get(LANE_PLANT)
-        prev = np.vstack((np.full((1, N_BASIS), np.nan) if last is None else last[None, :],
+        prev = np.vstack((np.full((1, self.m), np.nan) if last is None else last[None, :],
                           w_true[:-1]))
         changed = np.flatnonzero(np.any(w_true != prev, axis=1))
         rows = self._pending[LANE_PLANT]
