@@ -482,8 +482,9 @@ def coerce(key: str, value: Any, plant: PlantModel | None = None) -> Any:
         if isinstance(value, list | tuple) and len(value) != spec.length \
                 and key in PLANT_KEYS and spec.length != 2:
             model = plant or SHIPPED[DEFAULT_PLANT]
-            raise ParamError(f"{key} has {len(value)} entries for {model.name}, which has "
-                             f"{spec.length} weights on [{', '.join(model.terms)}]")
+            n = len(value)
+            raise ParamError(f"{key} has {n} entr{'y' if n == 1 else 'ies'} for {model.name}, "
+                             f"which has {spec.length} weights on [{', '.join(model.terms)}]")
         if not isinstance(value, list | tuple) or len(value) != spec.length:
             raise ParamError(f"{key}: expected {spec.allowed()}, got {_show(value)}")
         return tuple(_number(spec, v, f"{key}[{i}]") for i, v in enumerate(value))

@@ -137,7 +137,8 @@ def _instantiate(obj: object, reference: str) -> PlantModel:
                              f"{type(exc).__name__}: {exc}") from None
     if isinstance(obj, PlantModel):
         return obj
-    raise PlantError(f"plant {reference}: {type(obj).__name__} is not a "
+    what = f"the class {obj.__name__}" if isinstance(obj, type) else type(obj).__name__
+    raise PlantError(f"plant {reference}: {what} is not a "
                      "clmpc_app.core.plant_model.PlantModel")
 
 

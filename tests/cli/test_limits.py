@@ -176,7 +176,8 @@ def test_huge_numbers_are_refused_before_conversion(text, tmp_path, monkeypatch,
 def test_values_at_the_limits_reach_the_spec_check(capsys):
     """16 deep and 100 digits pass the limits; the parameter spec then refuses them as usual."""
     assert main(["run", "paper", "--set", f"plant.W={'[' * 16}{']' * 16}"]) == 2
-    assert "plant.W: expected a list of 6 numbers" in one_error_line(capsys.readouterr().err)
+    assert "plant.W has 1 entry for wing_rock_chowdhary, which has 6 weights" in \
+        one_error_line(capsys.readouterr().err)
     assert main(["run", "paper", "--set", f"sim.seed={'9' * 100}"]) == 2
     assert "sim.seed = 99999" in one_error_line(capsys.readouterr().err)
 
