@@ -39,7 +39,7 @@ def line(out: str, prefix: str) -> str:
 
 
 def test_every_example_is_tested():
-    tested = {"headless_run.py", "custom_preset.py", "recording_roundtrip.py"}
+    tested = {"headless_run.py", "custom_preset.py", "recording_roundtrip.py", "custom_plant.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -100,3 +100,25 @@ def test_recording_roundtrip_reads_back_what_it_wrote(tmp_path):
     assert f"t = {switches[0].t:6.2f} s" in out
     plans = rec.plans()
     assert plans and f"MPC plans: {len(plans)}" in out
+
+
+@pytest.mark.slow
+def test_custom_plant_learns_the_pendulum_and_its_preset_replays(tmp_path):
+    """The pendulum plugin runs, learns W* (printed against the run of its own preset), and
+    the preset it writes replays through ``clmpc run`` with the same switch."""
+    out = run_example("custom_plant.py", str(tmp_path))
+    assert line(out, "basis:") == "[sin θ, ω, tanh(ω/v₀)]"
+    w_true = json.loads(line(out, "true W*:"))
+    w_final = json.loads(line(out, "final W:"))
+    assert w_true == [-9.81, -0.4, -0.8]
+    assert np.linalg.norm(np.subtract(w_final, w_true)) < 0.3
+    switches = json.loads(line(out, "switches to MPC at:"))
+    assert len(switches) >= 1 and float(line(out, "omega above its bound in MPC [deg/s]:")) == 0.0
+    preset = tmp_path / "pendulum.toml"
+    assert 'model = "examples/custom_plant.py:DampedPendulum"' in preset.read_text()
+    proc = subprocess.run([sys.executable, "-m", "clmpc_app", "run", str(preset), "--quiet",
+                           "--metrics", str(tmp_path / "m.json")], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["switch_times"] == switches
