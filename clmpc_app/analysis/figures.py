@@ -79,7 +79,8 @@ class FigureRun:
     controller
         The run's controller, or None if unknown (an export does not say).
     columns
-        One array per export column of the plant (:func:`~clmpc_app.core.records.columns`, user units).
+        One array per export column of the plant
+        (:func:`~clmpc_app.core.records.columns`, user units).
     p_max, delta_min, delta_max
         The limits drawn, deg/s and deg/s².
     metrics

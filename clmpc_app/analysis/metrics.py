@@ -60,7 +60,8 @@ class Online:
         The run's parameters (limits for the excesses, ``sim.dt``).
 
     Call :meth:`add` with each chunk of columns (``{name: array}``, names of
-    :func:`~clmpc_app.core.records.columns` of the plant's m) and the events of its samples, in order, then
+    :func:`~clmpc_app.core.records.columns` of the plant's m)
+    and the events of its samples, in order, then
     :meth:`finish` with the run's result.
     """
 

@@ -456,13 +456,10 @@ def coerce(key: str, value: Any, plant: PlantModel | None = None) -> Any:
     ParamError
         With a one-line message naming the key, the value and what is allowed.
     """
-    spec = get_spec(key)
-    if plant is not None:
-        spec = plant_specs(plant).get(key, spec)
+    spec = get_spec(key) if plant is None else plant_specs(plant).get(key) or get_spec(key)
     k = spec.kind
     if key == "plant.model":
-        plant_of(value)
-        return value.strip()
+        return _model_reference(value)
     if k == "float":
         return _number(spec, value, key)
     if k == "int":
@@ -479,18 +476,29 @@ def coerce(key: str, value: Any, plant: PlantModel | None = None) -> Any:
                              f"{suggest(value, spec.choices or ())}")
         return value
     if k == "vector":
-        if isinstance(value, list | tuple) and len(value) != spec.length \
-                and key in PLANT_KEYS and spec.length != 2:
-            model = plant or SHIPPED[DEFAULT_PLANT]
-            n = len(value)
-            raise ParamError(f"{key} has {n} entr{'y' if n == 1 else 'ies'} for {model.name}, "
-                             f"which has {spec.length} weights on [{', '.join(model.terms)}]")
+        _check_weight_count(spec, value, plant)
         if not isinstance(value, list | tuple) or len(value) != spec.length:
             raise ParamError(f"{key}: expected {spec.allowed()}, got {_show(value)}")
         return tuple(_number(spec, v, f"{key}[{i}]") for i, v in enumerate(value))
     if k == "segments":
         return _segments(spec, value)
     return _changes(spec, value)
+
+
+def _model_reference(value: Any) -> str:
+    """``plant.model``'s value, once the plant it names has loaded."""
+    plant_of(value)
+    return str(value).strip()
+
+
+def _check_weight_count(spec: ParamSpec, value: Any, plant: PlantModel | None) -> None:
+    """A per-weight vector of the wrong length: say which plant wants how many."""
+    if isinstance(value, list | tuple) and len(value) != spec.length \
+            and spec.key in ("plant.W", "adaptive.w0"):
+        model = plant or SHIPPED[DEFAULT_PLANT]
+        n = len(value)
+        raise ParamError(f"{spec.key} has {n} entr{'y' if n == 1 else 'ies'} for {model.name}, "
+                         f"which has {spec.length} weights on [{', '.join(model.terms)}]")
 
 
 def _segments(spec: ParamSpec, value: Any) -> tuple[tuple[float, float, float], ...]:

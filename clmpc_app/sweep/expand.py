@@ -90,7 +90,7 @@ def expand(sweep: Sweep) -> list[RunSpec]:
     runs = []
     for spec in iter_runs(sweep):
         try:
-            check_consistency({**start, **spec.values})
+            check_consistency({**start, **spec.values}, sweep.start.plant)
         except ParamError as exc:
             raise SweepError(f"{sweep.source}: run {spec.run} ({describe(spec.values)}): "
                              f"{exc}") from None

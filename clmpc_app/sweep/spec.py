@@ -9,6 +9,7 @@ the key and what is allowed.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -315,6 +316,8 @@ def _distribution(key: str, table: Any, start: Any, source: str) -> Distribution
         raise SweepError(f"{where}: unknown distribution {dist!r}{suggest(str(dist), DISTS)}; "
                          f"allowed: {', '.join(DISTS)}")
     spec = SPEC_BY_KEY[key]
+    if spec.kind == "vector" and isinstance(start, tuple) and len(start) != spec.length:
+        spec = dataclasses.replace(spec, length=len(start))   # the plant's basis length
     if spec.kind not in DIST_KINDS[dist]:
         hint = " (use 'integers')" if spec.kind == "int" else ""
         raise SweepError(f"{where}: dist = '{dist}' cannot draw a {spec.kind} value{hint}; "

@@ -325,7 +325,7 @@ def _check_corners(start: Params, params: Mapping[str, Range], source: str) -> N
     for corner in corners:
         values = dict(zip(keys, corner, strict=True))
         try:
-            check_consistency({**base, **values})
+            check_consistency({**base, **values}, start.plant)
         except ParamError as exc:
             at = ", ".join(f"{k} = {show(v)}" for k, v in values.items())
             raise TuneError(f"{source}: [params] the corner {at} of the search box is not a "

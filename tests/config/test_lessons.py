@@ -29,6 +29,7 @@ from clmpc_app.config import lessons, presets
 from clmpc_app.config.lessons import LessonRun
 from clmpc_app.config.locate import builtin_root
 from clmpc_app.core.params import ParamError, Params
+
 N_BASIS = 6   # the paper basis of the lesson presets
 
 LESSONS = lessons.builtin_lessons()

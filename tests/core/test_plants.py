@@ -97,7 +97,7 @@ def test_tarn_hsu_weights_from_the_coefficients():
 def test_every_shipped_plant_cites_its_source():
     docs = (ROOT / "docs" / "plants.md").read_text()
     for name, model in SHIPPED.items():
-        assert model.source and model.__doc__ and "Source" in model.__doc__ or \
+        assert (model.source and model.__doc__ and "Source" in model.__doc__) or \
             name == "wing_rock_chowdhary"
         assert name in docs
     for year in ("1989", "1993", "2018"):
@@ -118,7 +118,7 @@ def test_a_weight_vector_of_the_wrong_length_names_the_plant():
     with pytest.raises(ParamError, match=r"^plant.W has 6 entries for wing_rock_elzebda, "
                                          r"which has 5 weights on \[φ, φ′"):
         Params({"plant.model": "wing_rock_elzebda", "plant.W": [0.0] * 6})
-    with pytest.raises(ParamError, match="adaptive.w0 has 5 entries for wing_rock_chowdhary"):
+    with pytest.raises(ParamError, match=r"adaptive\.w0 has 5 entries for wing_rock_chowdhary"):
         Params({"adaptive.w0": [0.0] * 5})
     with pytest.raises(ParamError, match=r"plant.changes\[0\].W: expected a list of 5"):
         Params({"plant.model": "wing_rock_tarn_hsu", "plant.changes": [{"t": 1.0, "W": [0.0] * 6}]})
