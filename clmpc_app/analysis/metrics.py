@@ -17,7 +17,7 @@ import numpy as np
 
 from ..core.closed_loop import RunResult
 from ..core.params import Params
-from ..core.records import Event
+from ..core.records import Event, basis_length
 
 
 def _f(x: float | np.floating | None) -> float | None:
@@ -100,11 +100,12 @@ class Online:
         if m == 0:
             return
         start = self.n
-        w = np.stack([c[f"W{i}"] for i in range(self._m)], axis=1)
-        w_true = np.stack([c[f"Wtrue{i}"] for i in range(self._m)], axis=1)
+        n_w = basis_length(list(c)) or self._m     # an export knows its m, not its plant
+        w = np.stack([c[f"W{i}"] for i in range(n_w)], axis=1)
+        w_true = np.stack([c[f"Wtrue{i}"] for i in range(n_w)], axis=1)
         w_err = np.linalg.norm(w - w_true, axis=1)
         if self._t_full is None:
-            full = np.flatnonzero(c["rank"] >= self._m)
+            full = np.flatnonzero(c["rank"] >= n_w)
             if full.size:
                 self._t_full = float(t[full[0]])
         err = c["phi"] - c["r"]

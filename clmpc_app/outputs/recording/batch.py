@@ -126,7 +126,6 @@ _DEFAULT = source_layout(DEFAULT_M)
 SOURCE: tuple[str, ...] = _DEFAULT.names
 _EXTRA = _DEFAULT.extra
 _GET_EXTRA = attrgetter(*_EXTRA)
-_STEP, _T, _P_MAX, _MODE = (_DEFAULT.index[k] for k in ("step", "t", "p_max", "mode"))
 _INDEX_FIELDS = [pa.field(TIMELINE_STEP, pa.int64()),
                  pa.field(TIMELINE_TIME, pa.duration("ns"))]
 
@@ -145,6 +144,7 @@ def source_matrix(records: Sequence[StepRecord], thresholds: Mapping[str, float]
     """
     n = len(records)
     lay = layout_of(records)
+    ix = lay.index
     rows = np.array([r.row() for r in records], dtype=np.float64).reshape(n, lay.n_row)
     extra = np.fromiter(chain.from_iterable(map(_GET_EXTRA, records)), dtype=np.float64,
                         count=n * len(_EXTRA)).reshape(n, len(_EXTRA))
@@ -152,10 +152,10 @@ def source_matrix(records: Sequence[StepRecord], thresholds: Mapping[str, float]
     if learning is None:
         rates = np.full((n, 2), np.nan)
     else:
-        rates = learning.rates(records, base[:, _T],
+        rates = learning.rates(records, base[:, ix["t"]],
                                weight_error(base[:, lay.w], base[:, lay.w_true]),
-                               base[:, _P_MAX], base[:, _MODE])
-    derived = np.column_stack((-base[:, _P_MAX], np.full(n, thresholds["eps_tol"]),
+                               base[:, ix["p_max"]], base[:, ix["mode"]])
+    derived = np.column_stack((-base[:, ix["p_max"]], np.full(n, thresholds["eps_tol"]),
                                np.full(n, thresholds["eps_back"]), rates))
     return np.hstack((base, derived))
 
@@ -192,7 +192,7 @@ def scalar_chunks(records: Sequence[StepRecord], thresholds: Mapping[str, float]
     src = source_matrix(records, thresholds, learning)
     lay = layout_of(records)
     fields = list(_INDEX_FIELDS)
-    arrays = _index_arrays(src[:, _STEP], src[:, _T])
+    arrays = _index_arrays(src[:, lay.index["step"]], src[:, lay.index["t"]])
     for s, cols in zip(series_for(lay.m), lay.entity_columns, strict=True):
         arr = _list_column(src[:, cols])
         path = prefix + s.path
