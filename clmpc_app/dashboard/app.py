@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import viser
 
 from ..core.params import Params
+from ..core.plant_model import PlantModel
 from ..core.records import Event, StepRecord
 from ..core.text import printable
 from ..runner import ComparedRecord, ParamsChanged, Rebuilt, Runner
@@ -57,6 +58,16 @@ LOOPBACK = ("127.0.0.1", "localhost", "::1")
 SCENE_LEGEND = ("**3D view**: grey aircraft = the plant's roll angle φ · translucent blue ghost "
                 "= the reference model's φ_rm · orange line across the roll dial (ticks every "
                 "15°) = the commanded roll angle r · coloured ghosts = compared runs.")
+
+
+def scene_legend(plant: PlantModel) -> str:
+    """The 3D view's legend in the plant's words (:data:`SCENE_LEGEND` for the wing rock)."""
+    s1 = plant.states[0]
+    what = "grey aircraft" if plant.model3d is not None else \
+        "grey aircraft (the plant has no 3D model of its own: the fighter turns by x₁)"
+    return (f"**3D view**: {what} = the plant's {s1.label} {s1.symbol} · translucent blue "
+            f"ghost = the reference model's {s1.symbol}_rm · orange line across the roll dial "
+            f"(ticks every 15°) = the commanded {s1.label} r · coloured ghosts = compared runs.")
 TITLE = "clmpc · CL-MPC on wing rock"
 
 
@@ -150,12 +161,13 @@ class Dashboard:
         charts_panel = gui.add_panel()
         plots_tab = charts_panel.add_tab("Plots")
         self.charts = Charts(gui, plots_tab, self.history, runner.params["controller"],
-                             points=points)
+                             points=points, plant=runner.params.plant)
         with plots_tab:
             self.timeline = Timeline(gui, self.history, runner.pause,
                                      runner.params["sim.duration"])
             self.timeline.set_span(window_s)
-            gui.add_markdown(SCENE_LEGEND, order=115.0)
+            self.scene_legend = gui.add_markdown(scene_legend(runner.params.plant),
+                                                 order=115.0)
         with charts_panel.add_tab("Stack"):
             self.inspector = InspectorView(gui, runner.params)
         charts_panel.dock_left()
@@ -364,6 +376,8 @@ class Dashboard:
         if new_run is not None:  # events, timeline and the 3D view are per run
             self.panel.event_log.clear_events()
             self.timeline.new_run(float(new_run["sim.duration"]))
+            self.charts.set_plant(new_run.plant)
+            self.scene_legend.content = scene_legend(new_run.plant)
             self.charts.new_run()
             self.compare.new_run(new_run["controller"], self.runner.compared, new_run)
             self._initial = new_run

@@ -48,6 +48,7 @@ import viser
 
 from ..config import presets
 from ..core.params import GROUPS, SPECS, ParamError, Params, ParamSpec
+from ..core.plant_model import subscript
 from ..core.text import show, toml
 from ..runner import Runner, UpdateResult
 from ..support.clock import MONOTONIC, Clock
@@ -61,10 +62,9 @@ SLIDER_MAX_STEPS = 2000
 LOG_STEP = 0.01
 #: Significant digits of a value set with a log-scaled slider.
 LOG_DIGITS = 3
-#: Labels of the elements of the basis φ(x) that W multiplies (eq. 39).
-BASIS_LABELS = ("1", "φ", "p", "|φ|p", "|p|p", "φ³")
+#: Keys whose elements are the plant's weights: labelled with its basis terms.
+WEIGHT_KEYS = ("plant.W", "adaptive.w0")
 ON_RESET = " (on Reset)"
-_SUB = "₀₁₂₃₄₅₆₇₈₉"
 
 #: Longest TOML text a list widget takes (characters), and its deepest nesting: a list of
 #: segments needs 2 levels, a list of plant changes 3 (``[{ t = 40, W = [...] }]``).
@@ -190,8 +190,10 @@ class _Control:
         Index of the widget the user changed last (its value is the one applied).
     """
 
-    def __init__(self, gui: viser.GuiApi, spec: ParamSpec, value: Any) -> None:
+    def __init__(self, gui: viser.GuiApi, spec: ParamSpec, value: Any,
+                 terms: tuple[str, ...] = (), order: float | None = None) -> None:
         self.spec = spec
+        self.terms = terms
         self.last = 0
         label, hint = control_label(spec), spec.help
         k = spec.kind
@@ -223,10 +225,11 @@ class _Control:
         elif k == "vector":
             hs = []
             for i, v in enumerate(value):
-                basis = f" · {BASIS_LABELS[i]}" if spec.length == len(BASIS_LABELS) else ""
-                elem = f"{spec.symbol}{_SUB[i]}{basis}" + ("" if spec.live else ON_RESET)
+                basis = f" · {terms[i]}" if i < len(terms) else ""
+                elem = f"{spec.symbol}{subscript(i)}{basis}" + ("" if spec.live else ON_RESET)
                 h = gui.add_number(elem, initial_value=float(v), min=_finite(spec.lo),
-                                   max=_finite(spec.hi), step=spec.step, hint=hint)
+                                   max=_finite(spec.hi), step=spec.step, hint=hint,
+                                   order=None if order is None else order + 1e-3 * i)
                 h.precision = 6
                 hs.append(h)
             self.handles = tuple(hs)
@@ -409,12 +412,34 @@ class Controls:
                 self.folders[group] = folder
                 with folder:
                     for spec in specs:
-                        control = _Control(gui, spec, params[spec.key])
-                        for i, h in enumerate(control.handles):
-                            h.on_update(self._callback(control, i))
+                        self._add(gui, spec.key, params)
                         if expect is not None and spec.kind in ("segments", "changes"):
-                            expect(control.handles[0], _list_check(spec))
-                        self.controls[spec.key] = control
+                            expect(self.controls[spec.key].handles[0], _list_check(spec))
+        self._gui = gui
+        self._plant = params.plant
+
+    def _add(self, gui: viser.GuiApi, key: str, params: Params,
+             order: float | None = None) -> _Control:
+        """The widgets of ``key`` for the plant of ``params`` (its length and term names)."""
+        terms = tuple(params.plant.terms) if key in WEIGHT_KEYS else ()
+        control = _Control(gui, params.spec(key), params[key], terms, order)
+        for i, h in enumerate(control.handles):
+            h.on_update(self._callback(control, i))
+        self.controls[key] = control
+        return control
+
+    def _replant(self, params: Params) -> None:
+        """Another plant: rebuild the weight widgets with its length and term names, in
+        place (same folder, same order)."""
+        self._plant = params.plant
+        for key in WEIGHT_KEYS:
+            old = self.controls[key]
+            order = float(old.handles[0].order)
+            folder = self.folders[old.spec.group]
+            for h in old.handles:
+                h.remove()
+            with self.form, folder:
+                self._add(self._gui, key, params, order)
 
     def _callback(self, control: _Control, index: int) -> Callable[[viser.GuiEvent], None]:
         immediate = control.spec.kind in ("bool", "choice")
@@ -489,6 +514,8 @@ class Controls:
         """
         waiting = self.settler.waiting()
         with self._lock:
+            if params.plant is not self._plant:
+                self._replant(params)
             for key, control in self.controls.items():
                 if key not in waiting:
                     control.write(params[key])

@@ -24,10 +24,11 @@ import numpy as np
 from ..core.params import CONTROLLERS, Params
 from ..core.records import MODE_MPC, StepRecord
 
-#: Per-run columns of a row, then per controller the compared-run columns.
+#: Per-run columns of a row, then per controller the compared-run columns; the plant's m
+#: weights W and W* follow them (:func:`column_index`).
 MAIN_FIELDS: tuple[str, ...] = (
     "t", "phi", "phi_rm", "r", "p", "p_rm", "p_max", "delta", "delta_cmd", "delta_min",
-    "delta_max", *(f"W{i}" for i in range(6)), *(f"Wt{i}" for i in range(6)), "mpc", "rank",
+    "delta_max", "mpc", "rank",
     "sigma_min", "residual", "eps_tol", "eps_back", "w_err", "mark_rank", "mark_plant",
 )
 #: What each compared run contributes to a row (``phi.clmrac``, …).
@@ -38,6 +39,17 @@ COL: dict[str, int] = {name: i for i, name in enumerate(FIELDS)}
 _N_MAIN = len(MAIN_FIELDS)
 _MARKS = {"full_rank": COL["mark_rank"], "plant_change": COL["mark_plant"]}
 _CMP = {ctrl: COL[f"phi.{ctrl}"] for ctrl in CONTROLLERS}
+
+
+def column_index(name: str, width: int) -> int:
+    """Column of ``name`` in a row of ``width`` values: :data:`COL`, or ``W<i>`` / ``Wt<i>``
+    among the m weights after :data:`FIELDS` (m = (width − len(FIELDS)) / 2)."""
+    if name in COL:
+        return COL[name]
+    m = (width - len(FIELDS)) // 2
+    if name.startswith("Wt"):
+        return len(FIELDS) + m + int(name[2:])
+    return len(FIELDS) + int(name[1:])
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,7 +72,7 @@ class RunHistory:
     spacing
         Simulated seconds between kept rows at the start of a run (doubles when full).
     capacity
-        Rows kept at most (memory: ``capacity × len(FIELDS) × 8`` bytes).
+        Rows kept at most (memory: ``capacity × width × 8`` bytes).
     """
 
     def __init__(self, spacing: float = 0.02, capacity: int = 8192) -> None:
@@ -68,7 +80,8 @@ class RunHistory:
             raise ValueError(f"capacity must be at least 64 rows, got {capacity}")
         self.base_spacing = spacing
         self.capacity = capacity
-        self._buf = np.full((capacity, len(FIELDS)), np.nan)
+        self.m = len(Params.defaults()["plant.W"])
+        self._buf = np.full((capacity, self.width), np.nan)
         self._pinned = np.zeros(capacity, dtype=bool)
         self._lock = threading.Lock()
         self._eps = (0.03, 0.5)
@@ -104,6 +117,9 @@ class RunHistory:
         record arrives (the charts never get empty data, which uPlot cannot recover from)."""
         with self._lock:
             self._reset_state()
+            if params is not None and len(params["plant.W"]) != self.m:
+                self.m = len(params["plant.W"])       # another plant: another row width
+                self._buf = np.full((self.capacity, self.width), np.nan)
             self._buf[:] = np.nan
             self._pinned[:] = False
             if params is not None:
@@ -115,23 +131,31 @@ class RunHistory:
     def _initial_row(self, v: Params) -> np.ndarray:
         phi0, p0 = v["sim.x0"]
         w0, wt = v["adaptive.w0"], v["plant.W"]
-        row = np.full(len(FIELDS), np.nan)
+        row = np.full(self.width, np.nan)
         row[:_N_MAIN] = (
             0.0, phi0, phi0, 0.0, p0, p0, v["limits.p_max"], 0.0, 0.0, v["limits.delta_min"],
-            v["limits.delta_max"], *w0, *wt, 0.0, 0.0, 0.0, 0.0, *self._eps,
+            v["limits.delta_max"], 0.0, 0.0, 0.0, 0.0, *self._eps,
             math.dist(w0, wt), np.nan, np.nan)
+        row[len(FIELDS):] = (*w0, *wt)
         return row
+
+    @property
+    def width(self) -> int:
+        """Values in a row: :data:`FIELDS` and the plant's 2m weights."""
+        return len(FIELDS) + 2 * self.m
 
     def push(self, rec: StepRecord) -> None:
         """Runner subscriber (main run): keep ``rec`` as the latest and, when due, as a row."""
         self.latest = rec
         resid = rec.residual if math.isfinite(rec.residual) else 0.0
-        row = np.full(len(FIELDS), np.nan)
+        row = np.full(self.width, np.nan)
         row[:_N_MAIN - 2] = (
             rec.t, rec.phi, rec.phi_rm, rec.r, rec.p, rec.p_rm, rec.p_max, rec.delta,
-            rec.delta_cmd, rec.delta_min, rec.delta_max, *rec.W, *rec.W_true,
+            rec.delta_cmd, rec.delta_min, rec.delta_max,
             float(rec.mode == MODE_MPC), float(rec.rank), rec.sigma_min, resid, *self._eps,
             math.dist(rec.W, rec.W_true))
+        if len(rec.W) == self.m:
+            row[len(FIELDS):] = (*rec.W, *rec.W_true)
         marked = [e for e in rec.events if e.kind in MARK_KINDS]
         with self._lock:
             self._head, self._head_k, self._head_rows = row, rec.step, []
@@ -209,7 +233,7 @@ class RunHistory:
 
     def view(self, t_end: float | None = None, span: float | None = 20.0,
              points: int = 400) -> np.ndarray:
-        """Rows for a chart, shape (n, len(FIELDS)).
+        """Rows for a chart, shape (n, :attr:`width`).
 
         Parameters
         ----------
@@ -241,10 +265,12 @@ class RunHistory:
                 rows = np.vstack([rows, head])
         if not len(rows):
             if head is None:
-                return np.zeros((0, len(FIELDS)))
+                return np.zeros((0, self.width))
             rows = head[None, :].copy()
         main = rows[:, :_N_MAIN - 2]
         rows[:, :_N_MAIN - 2] = np.nan_to_num(main, nan=0.0, posinf=1e9, neginf=-1e9)
+        weights = rows[:, len(FIELDS):]
+        rows[:, len(FIELDS):] = np.nan_to_num(weights, nan=0.0, posinf=1e9, neginf=-1e9)
         return rows
 
     def row_at(self, t: float) -> np.ndarray | None:

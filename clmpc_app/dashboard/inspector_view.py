@@ -37,9 +37,6 @@ from ..core.adaptive_law import STACK_CONTROLLERS
 from ..core.params import Params
 from ..core.records import StackView, StepRecord
 
-#: Basis dimension m: full rank means rank m.
-RANK_FULL = 6
-
 #: Phase-plane point series, in drawing order (later ones on top); indices into the arrays.
 PHASE_SERIES = ("trajectory", "stored", "newest", "evicted", "now")
 _TRAJ, _STORED, _NEWEST, _EVICTED, _NOW = range(len(PHASE_SERIES))
@@ -80,7 +77,7 @@ def _line(label: str, color: str, dash: tuple[float, ...] | None = None,
 
 def inspector_text(controller: str, rank: int, sigma_min: float, sigma_mod: bool,
                    kappa: float, stored: int, capacity: int, predicted: float,
-                   observed: float | None) -> str:
+                   observed: float | None, m: int | None = None) -> str:
     """The markdown line next to the charts.
 
     Parameters
@@ -97,7 +94,11 @@ def inspector_text(controller: str, rank: int, sigma_min: float, sigma_mod: bool
         Stored points and the stack's capacity.
     predicted, observed
         Rates in 1/s; ``observed`` None while its fit window fills.
+    m
+        The plant's basis length (full rank); None: the default plant's.
     """
+    if m is None:
+        m = len(Params.defaults()["plant.W"])
     if controller not in STACK_CONTROLLERS:
         return f"**History stack** · no history stack ({controller})"
     if sigma_mod:
@@ -105,7 +106,7 @@ def inspector_text(controller: str, rank: int, sigma_min: float, sigma_mod: bool
     else:
         smod = "σ-mod off" + (" (κ = 0)" if kappa == 0.0 else "")
     obs = "—" if observed is None or not math.isfinite(observed) else f"{observed:.3g}"
-    return (f"**History stack** · rank {rank}/{RANK_FULL} · σ_min(Z) = {sigma_min:.3g} · "
+    return (f"**History stack** · rank {rank}/{m} · σ_min(Z) = {sigma_min:.3g} · "
             f"{smod} · stored {stored}/{capacity}  \n"
             f"Rate Γλ_min/p: predicted **{predicted:.3g}** 1/s · observed −d/dt ln‖W − W*‖ "
             f"**{obs}** 1/s")
@@ -187,6 +188,7 @@ class InspectorView:
         self.controller: str = params["controller"]
         self.has_stack = self.controller in STACK_CONTROLLERS
         self.capacity: int = params["adaptive.stack_size"]
+        self.m: int = len(params["plant.W"])      # full rank is rank m
         self._params = params
         self._kappa: float = params["adaptive.kappa"]
         self._observed = ObservedRate(max(2, int(round(self.fit_s / params["sim.dt"]))))
@@ -281,8 +283,9 @@ class InspectorView:
     # ------------------------------------------------------------------ UI thread
     def _status(self) -> str:
         return inspector_text(self.controller, self._rank, self._sigma_min,
-                              self._rank < RANK_FULL and self._kappa > 0.0, self._kappa,
-                              self._stored, self.capacity, self.predicted, self.observed)
+                              self._rank < self.m and self._kappa > 0.0, self._kappa,
+                              self._stored, self.capacity, self.predicted, self.observed,
+                              self.m)
 
     def _phase_data(self) -> tuple[tuple[np.ndarray, ...], float]:
         """The phase-plane arrays (lock held) and the half height of its y range."""

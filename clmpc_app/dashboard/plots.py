@@ -24,16 +24,18 @@ import viser
 import viser.uplot as up
 
 from ..analysis.aircraft import COMPARE_COLORS
-from .history import COL, RunHistory
+from ..core.params import Params, weight_labels
+from ..core.plant_model import PlantModel, subscript
+from .history import RunHistory, column_index
 
 if TYPE_CHECKING:
     from .plan_view import PlanOverlay
 
 MAIN_COLOR = "#1f77b4"
-_W_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2")
+_W_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+             "#7f7f7f", "#bcbd22", "#ff7f0e")
 _MPC_FILL = "rgba(255, 140, 0, 0.16)"
 _PLAN_COLOR = "#e8590c"
-_SUB = "₀₁₂₃₄₅"
 _MARK_SERIES = (("mark_rank", "full rank", "#2b8a3e"), ("mark_plant", "plant change", "#ae3ec9"))
 
 
@@ -98,30 +100,34 @@ _SCALES: dict[str, up.Scale] = {"x": {"time": False}, "mode": {"range": (0.0, 1.
 _X: up.Series = {"label": "t [s]"}
 
 
-def _fast_specs(main: str, compared: Sequence[str]) -> list[tuple]:
-    """(title, columns, series, scales, axes, plan columns) of the three fast charts."""
+def _fast_specs(main: str, compared: Sequence[str], plant: PlantModel) -> list[tuple]:
+    """(title, columns, series, scales, axes, plan columns) of the three fast charts, labelled
+    with the plant's states and units."""
     tag = f" · {main}" if compared else ""
+    s1, s2 = plant.states
+    x1, x2 = s1.symbol, s2.symbol
 
     def cmp(quantity: str, symbol: str) -> tuple[tuple[str, ...], tuple[up.Series, ...]]:
         cols = tuple(f"{quantity}.{c}" for c in compared)
         return cols, tuple(_line(f"{symbol} · {c}", COMPARE_COLORS[c]) for c in compared)
 
-    phi_c, phi_s = cmp("phi", "φ")
-    p_c, p_s = cmp("p", "p")
+    phi_c, phi_s = cmp("phi", x1)
+    p_c, p_s = cmp("p", x2)
     d_c, d_s = cmp("delta", "δ")
-    deg = ({}, {"label": "deg", "size": 50})
+    deg = ({}, {"label": s1.unit, "size": 50})
     nu_scales: dict[str, up.Scale] = {**_SCALES, "nu": {}}
     return [
-        ("Roll angle", ("phi", "phi_rm", "r", *phi_c, "mpc", *_MARK_COLUMNS), (
-            _line(f"φ{tag}", MAIN_COLOR, width=2), _line("φ_rm", "#2ca02c", (6, 3)),
+        (s1.label.capitalize(), ("phi", "phi_rm", "r", *phi_c, "mpc", *_MARK_COLUMNS), (
+            _line(f"{x1}{tag}", MAIN_COLOR, width=2), _line(f"{x1}_rm", "#2ca02c", (6, 3)),
             _line("r", "#ff7f0e"), *phi_s, _mpc_band(), *_marks(),
-            _line("φ plan", _PLAN_COLOR, (5, 3), width=2)), _SCALES, deg, ("plan_phi",)),
-        ("Roll rate", ("p", "p_rm", "p_max", "-p_max", *p_c, "mpc", *_MARK_COLUMNS), (
-            _line(f"p{tag}", MAIN_COLOR, width=2), _line("p_rm", "#2ca02c", (6, 3)),
+            _line(f"{x1} plan", _PLAN_COLOR, (5, 3), width=2)), _SCALES, deg, ("plan_phi",)),
+        (s2.label.capitalize(), ("p", "p_rm", "p_max", "-p_max", *p_c, "mpc", *_MARK_COLUMNS), (
+            _line(f"{x2}{tag}", MAIN_COLOR, width=2), _line(f"{x2}_rm", "#2ca02c", (6, 3)),
             _line("+p_max", "#d62728", (3, 3), width=1),
             _line("−p_max", "#d62728", (3, 3), width=1), *p_s, _mpc_band(), *_marks(),
-            _line("p plan", _PLAN_COLOR, (5, 3), width=2), _dots("p bound active", "#c92a2a")),
-            _SCALES, ({}, {"label": "deg/s", "size": 50}), ("plan_p", "plan_p_active")),
+            _line(f"{x2} plan", _PLAN_COLOR, (5, 3), width=2),
+            _dots(f"{x2} bound active", "#c92a2a")),
+            _SCALES, ({}, {"label": s2.unit, "size": 50}), ("plan_p", "plan_p_active")),
         ("Input δ", ("delta", "delta_cmd", "delta_min", "delta_max", *d_c, "mpc",
                      *_MARK_COLUMNS), (
             _line(f"δ{tag}", MAIN_COLOR, width=2), _line("δ_cmd", "#17becf", (2, 2), width=1),
@@ -132,21 +138,29 @@ def _fast_specs(main: str, compared: Sequence[str]) -> list[tuple]:
             _line("ν_max (14)", "#fa5252", (1, 3), scale="nu", width=1),
             _dots("ν bound active", "#c92a2a", scale="nu")),
             nu_scales,
-            ({}, {"label": "deg/s²", "size": 50},
+            ({}, {"label": f"deg/{plant.time_unit}²", "size": 50},
              {"label": "ν plan [deg]", "scale": "nu", "side": 1, "grid": {"show": False},
               "size": 45}),
             ("plan_nu", "plan_nu_lo", "plan_nu_hi", "plan_nu_active")),
     ]
 
 
-def _slow_specs() -> list[tuple]:
-    w_series = tuple(_line(f"W{_SUB[i]}", _W_COLORS[i]) for i in range(6)) + tuple(
-        _line(f"W*{_SUB[i]}", _W_COLORS[i], (2, 3), width=1) for i in range(6))
+def _w_color(i: int) -> str:
+    return _W_COLORS[i % len(_W_COLORS)]
+
+
+def _slow_specs(plant: PlantModel) -> list[tuple]:
+    """The weights chart (one series per weight of the plant, named by its basis term) and
+    the learning chart."""
+    m = plant.m
+    labels = weight_labels(plant) if m <= 8 else tuple(f"W{subscript(i)}" for i in range(m))
+    w_series = tuple(_line(label, _w_color(i)) for i, label in enumerate(labels)) + tuple(
+        _line(f"W*{subscript(i)}", _w_color(i), (2, 3), width=1) for i in range(m))
     diag_scales: dict[str, up.Scale] = {
-        **_SCALES, "res": {"distr": 4, "asinh": 0.001}, "rank": {"range": (0.0, 6.5)}}
+        **_SCALES, "res": {"distr": 4, "asinh": 0.001}, "rank": {"range": (0.0, m + 0.5)}}
     return [
         ("Weights W vs W* (dotted)",
-         (*(f"W{i}" for i in range(6)), *(f"Wt{i}" for i in range(6)), "mpc", *_MARK_COLUMNS),
+         (*(f"W{i}" for i in range(m)), *(f"Wt{i}" for i in range(m)), "mpc", *_MARK_COLUMNS),
          (*w_series, _mpc_band(), *_marks()), _SCALES, ({}, {"label": "W", "size": 50}), ()),
         ("Learning: residual vs ε_tol, σ_min, ‖W − W*‖, rank",
          ("residual", "eps_tol", "eps_back", "sigma_min", "w_err", "rank", "mpc",
@@ -186,7 +200,7 @@ class Charts:
 
     def __init__(self, gui: viser.GuiApi, container: viser.GuiTabHandle, history: RunHistory,
                  main: str = "clmpc", *, height: int = 150, slow_height: int = 170,
-                 points: int = 250) -> None:
+                 points: int = 250, plant: PlantModel | None = None) -> None:
         self.gui, self.container, self.history = gui, container, history
         self.height, self.slow_height, self.points = height, slow_height, points
         self._fast_key: tuple | None = None
@@ -195,14 +209,15 @@ class Charts:
         self.bytes_sent = 0
         self.compared: tuple[str, ...] = ()
         self.main = main
+        self.plant = plant if plant is not None else Params.defaults().plant
         self.plan: PlanOverlay | None = None
         self._plan_version = 0
         self._fresh = True
         with container:
             self.fast = [self._add(spec, self.height, order=100.0 + i, ranged=True)
-                         for i, spec in enumerate(_fast_specs(main, ()))]
+                         for i, spec in enumerate(_fast_specs(main, (), self.plant))]
             self.slow = [self._add(spec, self.slow_height, order=120.0 + i)
-                         for i, spec in enumerate(_slow_specs())]
+                         for i, spec in enumerate(_slow_specs(self.plant))]
 
     def _add(self, spec: tuple, height: int, order: float, ranged: bool = False,
              ranges: dict[str, tuple[float, float]] | None = None) -> _Chart:
@@ -244,13 +259,32 @@ class Charts:
         if (main, compared) == (self.main, self.compared):
             return
         self.main, self.compared = main, compared
+        self._rebuild_fast()
+
+    def _rebuild_fast(self) -> None:
         old = self.fast
         with self.container:
             self.fast = [self._add(spec, self.height, order=chart.order, ranged=True)
-                         for spec, chart in zip(_fast_specs(main, compared), old, strict=True)]
+                         for spec, chart in zip(_fast_specs(self.main, self.compared,
+                                                            self.plant), old, strict=True)]
         for chart in old:
             chart.handle.remove()
         self._fast_key = None
+
+    def set_plant(self, plant: PlantModel) -> None:
+        """Label the charts for ``plant`` and give the weights chart its m series; rebuilds
+        them if the plant changed."""
+        if plant is self.plant:
+            return
+        self.plant = plant
+        self._rebuild_fast()
+        old = self.slow
+        with self.container:
+            self.slow = [self._add(spec, self.slow_height, order=chart.order)
+                         for spec, chart in zip(_slow_specs(plant), old, strict=True)]
+        for chart in old:
+            chart.handle.remove()
+        self._slow_key = None
 
     def set_plan(self, plan: PlanOverlay | None) -> None:
         """The MPC plan to draw ahead of the newest sample (None: none)."""
@@ -306,7 +340,8 @@ class Charts:
         for name in chart.plan:
             past = np.full(len(data), np.nan)
             if name in ("plan_phi", "plan_p") and plan is not None and ahead:
-                past[-1] = data[-1, COL["phi" if name == "plan_phi" else "p"]]
+                col = column_index("phi" if name == "plan_phi" else "p", data.shape[1])
+                past[-1] = data[-1, col]
             cols.append(np.concatenate([past, extra[name]]) if ahead else past)
         arrays = (t.copy(), *cols)
         ranges = _fit_ranges(chart, arrays, grow=not fresh)
@@ -367,8 +402,11 @@ def nice_range(lo: float, hi: float) -> tuple[float, float]:
 
 def _column(data: np.ndarray, name: str) -> np.ndarray:
     if name.startswith("-"):
-        return -data[:, COL[name[1:]]]
-    return data[:, COL[name]].copy()
+        return -data[:, column_index(name[1:], data.shape[1])]
+    i = column_index(name, data.shape[1])
+    if i >= data.shape[1]:           # a chart of the last plant for a moment: nothing to draw
+        return np.zeros(len(data))
+    return data[:, i].copy()
 
 
 _PLAN_NAMES = ("plan_phi", "plan_p", "plan_p_active", "plan_nu", "plan_nu_lo", "plan_nu_hi",
