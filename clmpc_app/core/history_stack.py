@@ -69,6 +69,7 @@ class HistoryStack:
         self.zn = np.zeros((m, capacity))       # columns as judged (unit norm if normalize)
         self.dhat = np.zeros(capacity)          # Δ̂_j, rad/s²
         self.states = np.zeros((2, capacity))   # the state x_j of each point (rad, rad/s)
+        self._state: tuple[float, float] | None = None   # the state of the point on offer
         self.purge()
 
     @classmethod
