@@ -186,8 +186,11 @@ def from_columns(columns: Mapping[str, np.ndarray], params: Params, label: str,
                        int(np.count_nonzero(qp > 0)), 0, interrupted=not complete)
     m = online.finish(result)
     m["controller"] = controller
+    # the weights' labels: the plant of params, if the columns have its m (an export does not
+    # name its plant)
+    terms = tuple(params.plant.terms) if basis_length(list(columns)) == params.plant.m else ()
     return FigureRun(label, controller, columns, params["limits.p_max"],
-                     params["limits.delta_min"], params["limits.delta_max"], m)
+                     params["limits.delta_min"], params["limits.delta_max"], m, terms)
 
 
 def from_npz(path: Path, params: Params, controller: str | None = None) -> FigureRun:

@@ -278,3 +278,15 @@ def test_check_model_refuses_a_one_term_basis():
 
     with pytest.raises(PlantError, match="at least 2"):
         check_model(One())
+
+
+def test_params_of_a_file_plant_pickle_by_reference(tmp_path):
+    """Sweep workers get Params by pickle: the plant travels as its reference, not its class."""
+    import pickle
+
+    path = write(tmp_path, "pickled.py", "")
+    p = Params({"plant.model": f"{path}:Spring", "adaptive.stack_size": 4})
+    data = pickle.dumps(p)
+    assert b"Spring" in data and b"basis" not in data
+    q = pickle.loads(data)
+    assert q == p and q.plant.name == p.plant.name and q["plant.W"] == (-2.0, -0.5)

@@ -66,7 +66,9 @@ def test_a_run_on_the_plant_draws_and_the_inspector_counts_to_m(tarn: Dashboard)
     assert tarn.history.m == 5
     view = tarn.history.view(points=50)
     assert view.shape[1] == tarn.history.width
-    tarn.charts.update()
+    assert wait_for(lambda: tarn.charts.update() or len(tarn.charts.slow[0].handle.data[0]) > 1,
+                    10.0)
+    assert wait_for(lambda: len(tarn.charts.slow[0].handle.data[0]) > 1, 10.0)
     data = tarn.charts.slow[0].handle.data
     assert len(data) == 1 + 10 + 1 + 2                   # t, W, W*, mpc band, two marks
     np.testing.assert_allclose(data[6][-1], runner.params["plant.W"][0])   # W*₀ dotted
