@@ -28,6 +28,7 @@ import pyarrow as pa
 import rerun as rr
 
 from ...analysis.metrics import Online
+from ...core.plant_loader import DEFAULT_PLANT
 from ...core.records import MODE_NAMES, StepRecord, columns
 from ...core.text import show
 from .layout import LANE_MODE, LANE_PLANT, LANE_RANK, STATE_COMPARE, TIMELINE_STEP, TIMELINE_TIME
@@ -282,6 +283,11 @@ def summary_document(params: Mapping[str, Any], metrics: Mapping[str, Any] | Non
     desc = params.get("description")
     if desc:
         lines += [f"*{desc}*", ""]
+    plant = getattr(params, "plant", None)
+    if plant is not None and params.get("plant.model") != DEFAULT_PLANT:
+        lines += [f"**Plant:** `{plant.name}`, {plant.m} weights W on "
+                  f"[{', '.join(plant.terms)}] (series W0 … W{plant.m - 1}; time in "
+                  f"{plant.time_unit}).", ""]
     if metrics is None or not final:
         lines += ["**Metrics:** the run is being recorded; its metrics are written here when "
                   "the recording closes.", ""]
