@@ -37,7 +37,7 @@ import numpy as np
 
 from ..core.closed_loop import RunResult
 from ..core.params import ParamError, Params
-from ..core.plant_model import subscript
+from ..core.plant_model import PlantModel, subscript
 from ..core.records import COLUMNS, Event, Trace, basis_length, columns
 from ..support.atomic import write_bytes_atomic
 from . import metrics as metrics_mod
@@ -87,6 +87,8 @@ class FigureRun:
         The metrics object (docs/contracts.md) of the run.
     terms
         The plant's basis terms (labels of the weights), or () if unknown (an export).
+    plant
+        The plant (state symbols and units, time unit), or None: the wing rock's labels.
     """
 
     label: str
@@ -97,6 +99,17 @@ class FigureRun:
     delta_max: float
     metrics: dict[str, Any] = field(default_factory=dict)
     terms: tuple[str, ...] = ()
+    plant: PlantModel | None = None
+
+    def state(self, i: int) -> tuple[str, str]:
+        """(symbol, unit) of state ``i`` (0: x₁, 1: x₂): the plant's, or the wing rock's."""
+        # an export whose plant is not known: the interface's default, the wing rock's states
+        states = self.plant.states if self.plant is not None else PlantModel.states
+        return states[i].symbol, states[i].unit
+
+    @property
+    def time_unit(self) -> str:
+        return self.plant.time_unit if self.plant is not None else "s"
 
     @property
     def m(self) -> int:
@@ -120,7 +133,7 @@ def from_result(result: Any, metrics: dict[str, Any] | None = None) -> FigureRun
     return FigureRun(p["name"], p["controller"], result.columns, p["limits.p_max"],
                      p["limits.delta_min"], p["limits.delta_max"],
                      metrics if metrics is not None else metrics_mod.compute(result),
-                     tuple(p.plant.terms))
+                     tuple(p.plant.terms), p.plant)
 
 
 def mode_events(columns: Mapping[str, np.ndarray]) -> list[Event]:
@@ -188,9 +201,11 @@ def from_columns(columns: Mapping[str, np.ndarray], params: Params, label: str,
     m["controller"] = controller
     # the weights' labels: the plant of params, if the columns have its m (an export does not
     # name its plant)
-    terms = tuple(params.plant.terms) if basis_length(list(columns)) == params.plant.m else ()
+    known = basis_length(list(columns)) == params.plant.m
     return FigureRun(label, controller, columns, params["limits.p_max"],
-                     params["limits.delta_min"], params["limits.delta_max"], m, terms)
+                     params["limits.delta_min"], params["limits.delta_max"], m,
+                     tuple(params.plant.terms) if known else (),
+                     params.plant if known else None)
 
 
 def from_npz(path: Path, params: Params, controller: str | None = None) -> FigureRun:
@@ -238,23 +253,24 @@ def fig2_performance(run: FigureRun, compared: Sequence[FigureRun] = ()) -> Any:
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     c = run.columns
     t = c["t"]
-    ax1.plot(t, c["phi"], color=_C_MAIN, lw=1.6, label="φ plant")
-    ax1.plot(t, c["phi_rm"], color=_C_RM, ls="--", lw=1.2, label="φ_rm reference model")
+    (x1, u1), (x2, u2) = run.state(0), run.state(1)
+    ax1.plot(t, c["phi"], color=_C_MAIN, lw=1.6, label=f"{x1} plant")
+    ax1.plot(t, c["phi_rm"], color=_C_RM, ls="--", lw=1.2, label=f"{x1}_rm reference model")
     ax1.plot(t, c["r"], color=_C_CMD, lw=1.0, label="r command")
-    ax2.plot(t, c["p"], color=_C_MAIN, lw=1.6, label="p plant")
-    ax2.plot(t, c["p_rm"], color=_C_RM, ls="--", lw=1.2, label="p_rm reference model")
+    ax2.plot(t, c["p"], color=_C_MAIN, lw=1.6, label=f"{x2} plant")
+    ax2.plot(t, c["p_rm"], color=_C_RM, ls="--", lw=1.2, label=f"{x2}_rm reference model")
     ax2.axhline(run.p_max, color=_C_BOUND, ls="-.", lw=1.0, label="±p_max constraint")
     ax2.axhline(-run.p_max, color=_C_BOUND, ls="-.", lw=1.0)
     for i, other in enumerate(compared):
         col = _C_COMPARE[i % len(_C_COMPARE)]
         oc = other.columns
-        ax1.plot(oc["t"], oc["phi"], color=col, lw=0.9, alpha=0.9, label=f"φ {other.name}")
-        ax2.plot(oc["t"], oc["p"], color=col, lw=0.9, alpha=0.9, label=f"p {other.name}")
+        ax1.plot(oc["t"], oc["phi"], color=col, lw=0.9, alpha=0.9, label=f"{x1} {other.name}")
+        ax2.plot(oc["t"], oc["p"], color=col, lw=0.9, alpha=0.9, label=f"{x2} {other.name}")
     _switches(ax1, run)
     _switches(ax2, run, legend=False)
-    ax1.set_ylabel("φ [deg]")
-    ax2.set_ylabel("p [deg/s]")
-    ax2.set_xlabel("t [s]")
+    ax1.set_ylabel(f"{x1} [{u1}]")
+    ax2.set_ylabel(f"{x2} [{u2}]")
+    ax2.set_xlabel(f"t [{run.time_unit}]")
     ax1.set_title(_title(run, "Performance"))
     ax1.legend(loc="upper left", fontsize=8, ncol=3, framealpha=0.9)
     ax2.legend(loc="upper left", fontsize=8, ncol=3, framealpha=0.9)
@@ -281,7 +297,7 @@ def fig3_weights(run: FigureRun, compared: Sequence[FigureRun] = ()) -> Any:
             ax.plot(oc["t"], oc[f"W{i}"], color=_W_COLORS[i % len(_W_COLORS)], lw=0.7, alpha=0.6,
                     ls=(0, (1, 1 + j)), label=f"W ({other.name})" if i == 0 else None)
     _switches(ax, run)
-    ax.set_xlabel("t [s]")
+    ax.set_xlabel(f"t [{run.time_unit}]")
     ax.set_ylabel("W")
     ax.set_title(_title(run, "Evolution of the adaptive weights"))
     ax.legend(loc="upper left", fontsize=8, ncol=5)
@@ -307,8 +323,9 @@ def fig4_phase(run: FigureRun, compared: Sequence[FigureRun] = ()) -> Any:
         ax.plot(mpc_phi, c["p"], color=_C_MPC, lw=1.2, label="adaptive controller and MPC")
     ax.axhline(run.p_max, color=_C_BOUND, ls="-.", lw=1.0, label="state constraint ±p_max")
     ax.axhline(-run.p_max, color=_C_BOUND, ls="-.", lw=1.0)
-    ax.set_xlabel("φ [deg]")
-    ax.set_ylabel("p [deg/s]")
+    (x1, u1), (x2, u2) = run.state(0), run.state(1)
+    ax.set_xlabel(f"{x1} [{u1}]")
+    ax.set_ylabel(f"{x2} [{u2}]")
     ax.set_title(_title(run, "Phase plane"))
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
@@ -329,8 +346,8 @@ def fig5_input(run: FigureRun, compared: Sequence[FigureRun] = ()) -> Any:
     ax.axhline(run.delta_max, color=_C_BOUND, ls="-.", lw=1.0, label="input constraint")
     ax.axhline(run.delta_min, color=_C_BOUND, ls="-.", lw=1.0)
     _switches(ax, run)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("δ [deg/s²]")
+    ax.set_xlabel(f"t [{run.time_unit}]")
+    ax.set_ylabel(f"δ [deg/{run.time_unit}²]")
     ax.set_title(_title(run, "Control input"))
     ax.legend(loc="upper left", fontsize=8, ncol=4)
     ax.grid(alpha=0.3)
