@@ -79,10 +79,11 @@ def _from_npz(args: argparse.Namespace) -> tuple[FigureRun, list[FigureRun], str
     if args.duration is not None:
         raise ParamError("--duration: an exported run has its own duration")
     sets = dict(parse_set(s) for s in args.set)
-    wrong = [k for k in sets if not k.startswith("limits.")]
+    wrong = [k for k in sets if not k.startswith("limits.") and k != "plant.model"]
     if wrong:
         raise ParamError(f"--set {wrong[0]}: for an exported run only the limits drawn "
-                         "(limits.p_max, limits.delta_min, limits.delta_max) can be set")
+                         "(limits.p_max, limits.delta_min, limits.delta_max) and the plant "
+                         "whose labels to use (plant.model) can be set")
     params = Params(sets)
     main = from_npz(path, params)
     compared = []
