@@ -290,3 +290,4 @@ def test_params_of_a_file_plant_pickle_by_reference(tmp_path):
     assert b"Spring" in data and b"basis" not in data
     q = pickle.loads(data)
     assert q == p and q.plant.name == p.plant.name and q["plant.W"] == (-2.0, -0.5)
+
