@@ -17,8 +17,8 @@ entity                        series (names)                        unit
 ``/control/delta_cmd``        delta_cmd (before saturation)         deg/s²
 ``/control/delta_limits``     delta_min, delta_max                  deg/s²
 ``/control/nu_ad``            nu_ad                                 deg/s²
-``/weights/W``                W0 … W5                               native
-``/weights/W_true``           Wtrue0 … Wtrue5 (W*)                  native
+``/weights/W``                W0 … W{m-1} (m: the plant's weights)      native
+``/weights/W_true``           Wtrue0 … Wtrue{m-1} (W*)              native
 ``/mode``                     mode (0 adaptive, 1 MPC)              –
 ``/learning/sigma_min``       sigma_min                             –
 ``/learning/rank``            rank                                  –

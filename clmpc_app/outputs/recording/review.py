@@ -5,7 +5,7 @@ batches from one flush to the next:
 
 - the **state lanes** (``rr.StateChange``, shown by a ``StateTimelineView``): the mode on
   :data:`LANE_MODE` ("adaptive" / "MPC"), the history stack's rank on :data:`LANE_RANK`
-  ("rank k of 6" until "full rank") and the plant on :data:`LANE_PLANT` ("plant 1", then
+  ("rank k of m" until "full rank") and the plant on :data:`LANE_PLANT` ("plant 1", then
   "plant 2 (W* changed)", …). A lane gets a row at the run's first sample and one at each
   sample where its state changed, so ``/state/mode`` has one row per switch (plus the first);
   a compared run has its mode lane on ``/state/compare/<controller>/mode``;
