@@ -449,7 +449,8 @@ def coerce(key: str, value: Any, plant: PlantModel | None = None) -> Any:
     ----------
     plant
         The plant the value is for (the length of ``plant.W``, ``adaptive.w0`` and the W of
-        ``plant.changes``); None: the default plant.
+        ``plant.changes``); None: a value for any plant (those keys' elements are checked,
+        their number is left to :class:`Params`, which knows the plant).
 
     Raises
     ------
@@ -457,6 +458,8 @@ def coerce(key: str, value: Any, plant: PlantModel | None = None) -> Any:
         With a one-line message naming the key, the value and what is allowed.
     """
     spec = get_spec(key) if plant is None else plant_specs(plant).get(key) or get_spec(key)
+    if plant is None and key in WEIGHT_KEYS:
+        spec = _any_plant(spec, value)
     k = spec.kind
     if key == "plant.model":
         return _model_reference(value)
@@ -483,6 +486,24 @@ def coerce(key: str, value: Any, plant: PlantModel | None = None) -> Any:
     if k == "segments":
         return _segments(spec, value)
     return _changes(spec, value)
+
+
+#: Keys with one element per weight of the plant.
+WEIGHT_KEYS = ("plant.W", "adaptive.w0", "plant.changes")
+
+
+def _any_plant(spec: ParamSpec, value: Any) -> ParamSpec:
+    """``spec`` with the length ``value`` has (a per-weight key checked without its plant:
+    ``--set``, sweep and tune files; the length is checked when the plant is known)."""
+    if spec.kind == "vector" and isinstance(value, list | tuple) and len(value) >= 2:
+        return replace(spec, length=len(value))
+    if spec.kind == "changes" and isinstance(value, list | tuple) and value:
+        first = value[0]
+        w = first.get("W") if isinstance(first, Mapping) else \
+            first[1] if isinstance(first, list | tuple) and len(first) == 2 else None
+        if isinstance(w, list | tuple) and len(w) >= 2:
+            return replace(spec, length=len(w))
+    return spec
 
 
 def _model_reference(value: Any) -> str:
