@@ -457,9 +457,7 @@ def coerce(key: str, value: Any, plant: PlantModel | None = None) -> Any:
     ParamError
         With a one-line message naming the key, the value and what is allowed.
     """
-    spec = get_spec(key) if plant is None else plant_specs(plant).get(key) or get_spec(key)
-    if plant is None and key in WEIGHT_KEYS:
-        spec = _any_plant(spec, value)
+    spec = _spec_for(key, value, plant)
     k = spec.kind
     if key == "plant.model":
         return _model_reference(value)
@@ -490,6 +488,15 @@ def coerce(key: str, value: Any, plant: PlantModel | None = None) -> Any:
 
 #: Keys with one element per weight of the plant.
 WEIGHT_KEYS = ("plant.W", "adaptive.w0", "plant.changes")
+
+
+def _spec_for(key: str, value: Any, plant: PlantModel | None) -> ParamSpec:
+    """The spec ``value`` is checked against: the plant's, or for no plant one that takes a
+    per-weight value of any length (:func:`_any_plant`)."""
+    if plant is not None:
+        return plant_specs(plant).get(key) or get_spec(key)
+    spec = get_spec(key)
+    return _any_plant(spec, value) if key in WEIGHT_KEYS else spec
 
 
 def _any_plant(spec: ParamSpec, value: Any) -> ParamSpec:

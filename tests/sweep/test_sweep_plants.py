@@ -47,5 +47,5 @@ def test_a_sweep_that_sets_the_wrong_length_names_the_plant():
     bad = TEXT.replace("[grid]", '[set]\n"plant.W" = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n\n[grid]')
     bad = bad.replace('"plant.W" = { dist = "scale", low = 0.8, high = 1.2 }', "")
     bad = bad.replace("[random]\n", "")
-    with pytest.raises(ParamError, match="plant.W has 6 entries for wing_rock_tarn_hsu"):
+    with pytest.raises(ParamError, match=r"plant\.W has 6 entries for wing_rock_tarn_hsu"):
         spec.parse(bad, "bad.toml")
