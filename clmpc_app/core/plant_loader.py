@@ -16,6 +16,7 @@ would: a preset that names a file is a program.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import importlib.metadata
@@ -74,7 +75,7 @@ def resolve(reference: str) -> PlantModel:
         model = SHIPPED[key]
     elif ":" in key:
         model = _instantiate(_load_object(key), key)
-        model.name = key            # type: ignore[misc]  # errors name it as written
+        _name(model, key)           # errors name it as written
     else:
         model = _from_entry_point(key)
     check_model(model)
@@ -142,6 +143,12 @@ def _instantiate(obj: object, reference: str) -> PlantModel:
                      "clmpc_app.core.plant_model.PlantModel")
 
 
+def _name(model: PlantModel, reference: str) -> None:
+    """Give ``model`` the name it was loaded by (kept if its class does not allow it)."""
+    with contextlib.suppress(AttributeError, TypeError):
+        object.__setattr__(model, "name", reference)
+
+
 def _entry_points() -> list[importlib.metadata.EntryPoint]:
     return sorted(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP),
                   key=lambda ep: ep.name)
@@ -156,7 +163,7 @@ def _from_entry_point(name: str) -> PlantModel:
                 raise PlantError(f"plant {name}: loading entry point {ep.value} raised "
                                  f"{type(exc).__name__}: {exc}") from None
             model = _instantiate(obj, name)
-            model.name = name        # type: ignore[misc]
+            _name(model, name)
             return model
     known = sorted(SHIPPED) + [ep.name for ep in _entry_points()]
     raise PlantError(f"plant.model = {name!r} is not a shipped plant, an installed "
