@@ -81,8 +81,10 @@ def test_a_preset_load_to_the_paper_rebuilds_for_six_weights(tarn: Dashboard) ->
     assert wait_for(lambda: tarn._new_run is None, 10.0)
     assert wait_for(lambda: len(tarn.controls.controls["plant.W"].handles) == 6, 10.0)
     assert tarn.controls.controls["plant.W"].handles[5].label == "W*₅ · φ³"
-    assert len([x for x in series_labels(tarn.charts.slow[0]) if x and x.startswith("W*")]) == 6
-    assert tarn.charts.fast[1].spec[0] == "Roll rate"
+    # the UI thread rebuilds the charts after it has taken the new run
+    assert wait_for(lambda: len([x for x in series_labels(tarn.charts.slow[0])
+                                 if x and x.startswith("W*")]) == 6, 10.0)
+    assert wait_for(lambda: tarn.charts.fast[1].spec[0] == "Roll rate", 10.0)
     tarn.runner.step(100)
     assert tarn.runner.wait_applied(30.0) and tarn.runner.error is None
     tarn.session.load_params(presets.load(str(ROOT / "presets" / "wing_rock_tarn_hsu.toml")),
