@@ -175,6 +175,7 @@ class Classroom:
         self._build_teacher_folder()
         self._build_student_folder()
         self.students.guard.gate = self.student_gate
+        self.students.guard.on_refused = self._tell_student
         self._unfollow = runner.param_changes.subscribe(self._follow_params)
         self._mirror_controls()
         self.disable_student_controls()
@@ -258,6 +259,15 @@ class Classroom:
                           f"clmpc classroom: refused {label!r} from student client "
                           f"{client_id}: students cannot change the teacher's run")
         return "students cannot change the teacher's run (press My own run to steer a copy)"
+
+    def _tell_student(self, client_id: int, handle: Any, reason: str) -> None:
+        """A student's refused value: told to that student only (the shared message line of
+        the students' page stays the teacher's run's)."""
+        client = self.students.server.get_clients().get(client_id)
+        if client is not None:
+            label = str(getattr(handle, "label", "") or "value")
+            client.add_notification("Value refused", f"refused: {label}: {reason}",
+                                    auto_close_seconds=8.0, color="red")
 
     def _follow_params(self, change: ParamsChanged) -> None:
         """The students' widgets show the teacher's values (their own dashboard skips

@@ -423,7 +423,8 @@ class UpdateGuard:
 
     def __init__(self, server: viser.ViserServer, on_refused: RefusalCallback) -> None:
         self._server = server
-        self._on_refused = on_refused
+        #: Told about each refused value (replaceable: the classroom tells only the sender).
+        self.on_refused = on_refused
         self._checks: dict[str, ValueCheck] = {}
         self.refused = 0
         #: Checked before everything else: ``gate(client_id, handle)`` gives the reason a
@@ -475,5 +476,5 @@ class UpdateGuard:
         if not handle._impl.is_button:  # put the value in use back in the sender's widget
             self._server._websock_server.queue_message(
                 _messages.GuiUpdateMessage(message.uuid, {"value": handle.value}))
-        self._on_refused(client_id, handle, reason)
+        self.on_refused(client_id, handle, reason)
         return False

@@ -198,6 +198,8 @@ def test_every_crafted_student_message_is_refused_and_the_run_unchanged(
             sent += 1
         assert wait_for(lambda: room_.refused.count - refused >= sent)
         c.pump(lambda _c: False, 1.0)
+        assert any(n.get("title") == "Value refused" for n in c.notifications)   # told
+        assert "refused" not in room_.students.panel.messages.line.content  # the others not
     assert room_.refused.count - refused == sent
     assert runner.wait_applied()
     after = runner.snapshot()
