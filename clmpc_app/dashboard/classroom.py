@@ -45,6 +45,7 @@ from ..runner import ParamsChanged, Runner
 from ..support.signals import SignalCatcher
 from .app import Dashboard
 from .guard import ServerGuards
+from .inbound import RefusedMessages
 from .lesson_panel import LessonPlayer
 from .tokens import AccessCheck, ClassTokens, TokenFileError, link, load_or_create, new_token
 
@@ -166,7 +167,8 @@ class Classroom:
             self.students = Dashboard(
                 runner, host=host, port=self.teacher.port + 1, allow_origins=self._origins,
                 lesson=self.teacher.lesson,
-                guards=ServerGuards(access=self.student_access, allowed=STUDENT_MESSAGES),
+                guards=ServerGuards(access=self.student_access, allowed=STUDENT_MESSAGES,
+                                    messages=RefusedMessages(allowed=STUDENT_MESSAGES)),
                 **dash_kw)
         except BaseException:
             self.teacher.stop()

@@ -118,6 +118,8 @@ class RefusedMessages:
     log: Callable[[str], None] = field(default=lambda line: print(line, file=sys.stderr))
     refused: int = 0
     by_type: Counter[str] = field(default_factory=Counter)
+    #: The types the connection takes, named in the log line.
+    allowed: frozenset[str] = ALLOWED
     _lock: threading.Lock = field(init=False, default_factory=threading.Lock)
 
     def report(self, peer: Any, kind: str, why: str) -> None:
@@ -129,7 +131,7 @@ class RefusedMessages:
         if (first and len(self.by_type) <= _MAX_LOGGED) or count % 100 == 0:
             where = f" from {peer[0]}:{peer[1]}" if isinstance(peer, tuple) else ""
             self.log(f"clmpc dashboard: refused a {kind} message{where}: {why} (it takes "
-                     f"{', '.join(sorted(ALLOWED))}); {count} refused so far")
+                     f"{', '.join(sorted(self.allowed))}); {count} refused so far")
 
 
 class CheckedConnection:
