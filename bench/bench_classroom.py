@@ -211,8 +211,10 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
         time.sleep(1.0)
         result["students_connected"] = room.students_connected()
         rss2, threads2 = _rss_mb(), _threads()
-        result["student_rss_mb_each"] = (rss2 - rss1) / (students + private)
-        result["student_threads_each"] = (threads2 - threads1) / (students + private)
+        connections = ready["connected"] + 2     # the worker's, the follower, the teacher
+        result["connections"] = connections
+        result["rss_mb_per_connection"] = (rss2 - rss1) / connections
+        result["threads_per_connection"] = (threads2 - threads1) / connections
         import psutil
 
         proc = psutil.Process()

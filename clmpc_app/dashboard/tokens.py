@@ -81,6 +81,7 @@ def load_or_create(path: Path | None) -> ClassTokens:
         tokens = ClassTokens(new_token(), new_token())
         text = json.dumps({"teacher": tokens.teacher, "student": tokens.student}) + "\n"
         try:
+            path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
             fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         except OSError as exc:
             raise TokenFileError(f"cannot create {path}: {exc.strerror or exc}") from None

@@ -150,7 +150,7 @@ def test_the_link_moves_the_token_into_a_cookie_and_out_of_the_address(
 
 
 def test_a_token_file_keeps_the_tokens_and_is_private(tmp_path: Path) -> None:
-    path = tmp_path / "class.json"
+    path = tmp_path / "new" / "class.json"    # its folder is made too
     first = load_or_create(path)
     assert (path.stat().st_mode & 0o777) == 0o600
     assert load_or_create(path) == first
