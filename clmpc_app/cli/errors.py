@@ -26,13 +26,15 @@ def shown(text: object, limit: int = 120) -> str:
     return shorten(str(text), limit, middle=True)
 
 
-#: Longest ``error:`` line printed, in characters (a longer message is cut and ends in "…").
+#: Longest ``error:`` line printed, in characters (a longer message is cut in the middle).
 MAX_ERROR_CHARS = 300
 
 
 def error_line(message: object, limit: int = MAX_ERROR_CHARS) -> str:
-    """``error: MESSAGE`` on one line (line breaks and control characters escaped), cut to
-    ``limit`` characters with a final "…"."""
+    """``error: MESSAGE`` on one line (line breaks and control characters escaped), at most
+    ``limit`` characters: a longer one keeps its start and its end (where the reason and what
+    is allowed are) around "…"."""
     raw = f"error: {message}"
-    text = printable(raw[:limit + 1])
-    return text if len(text) <= limit and len(raw) <= limit else text[:limit - 1] + "…"
+    if len(raw) > 4 * limit:                 # a huge message: only its two ends are shown
+        raw = raw[:2 * limit] + raw[-2 * limit:]
+    return shorten(printable(raw), limit, middle=True)

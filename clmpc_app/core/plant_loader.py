@@ -115,7 +115,7 @@ def _load_object(reference: str) -> object:
             spec.loader.exec_module(module)
         except Exception as exc:            # the plugin's own fault, in one line
             sys.modules.pop(mod_name, None)
-            raise PlantError(f"plant.model = {reference!r}: importing {where} raised "
+            raise PlantError(f"plant.model = {reference!r}: importing the file raised "
                              f"{type(exc).__name__}: {exc}") from None
     else:
         try:

@@ -291,9 +291,12 @@ def test_error_lines_are_cut_at_a_few_hundred_characters(capsys):
     assert len(one_error_line(capsys.readouterr().err)) <= MAX_ERROR_CHARS
     assert main(["run", "a/" * 50_000 + "x.toml"]) == 2       # the path is in the message
     line = one_error_line(capsys.readouterr().err)
-    assert len(line) == MAX_ERROR_CHARS and line.endswith("…")
+    assert len(line) == MAX_ERROR_CHARS and line.startswith("error: preset file 'a/a/")
+    assert line.count("…") >= 1 and line.endswith("x.toml'")
     assert error_line("a\nb\x1b[31m") == "error: a\\nb\\x1b[31m"
-    assert error_line("x" * 1000, 50) == "error: " + "x" * 42 + "…"
+    # the start and the end (the reason) stay, the middle goes
+    assert error_line("x" * 1000 + " because", 50) == (
+        "error: " + "x" * 26 + "…" + "x" * 8 + " because")
 
 
 def test_save_user_refuses_a_name_with_a_trailing_newline(tmp_path, monkeypatch):
