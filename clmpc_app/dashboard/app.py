@@ -427,7 +427,8 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
     sweep
         A sweep whose runs the Sweep folder lists and replays (``--sweep DIR``).
     tune
-        A tune whose Pareto points the Tune folder lists and applies (``--tune DIR``).
+        A tune folder the Tune folder shows first (``--tune DIR``); without it the folder
+        offers a new tune only.
     lesson
         The lesson to open in the Lesson panel (``clmpc serve LESSON``, also a file); a
         built-in or saved lesson named by ``params`` opens without it.
@@ -464,8 +465,7 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
         dashboard.attach_recorder(live)
     if sweep is not None:  # clmpc serve --sweep DIR (docs/sweeps.md)
         attach_sweep(dashboard, sweep)
-    if tune is not None:  # clmpc serve --tune DIR (docs/tuning.md)
-        attach_tune(dashboard, tune)
+    tune_view = attach_tune(dashboard, tune)  # the Tune folder; --tune DIR (docs/tuning.md)
     if lesson is not None and dashboard.lesson.view.lesson != lesson:
         dashboard.lesson.open(lesson)
     with _until_signal() as stop:
@@ -478,6 +478,7 @@ def serve(params: Params, *, host: str = "127.0.0.1", port: int = 8080,
             while not stop.wait(0.5):
                 pass
         finally:
+            tune_view.close()      # a tune started from the page stops with the dashboard
             runner.stop()
             dashboard.stop()
             _close((None, live))

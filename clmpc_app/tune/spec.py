@@ -303,6 +303,41 @@ def _number_range(key: str, table: Mapping[str, Any], where: str) -> Range:
     return Range(key, spec.kind, low, high, log)
 
 
+def default_range(key: str) -> Range:
+    """The search space ``"KEY" = {}`` gives: the spec's slider range with its log flag (its
+    bounds where it has no slider), or every value of a boolean or a choice.
+
+    Raises
+    ------
+    TuneError
+        If ``key`` is not a key of the spec, or a value of its kind cannot be tuned.
+    """
+    try:
+        spec = get_spec(key)
+    except ParamError as exc:
+        raise TuneError(f"[params] {exc}") from None
+    if spec.kind == "bool":
+        return Range(key, spec.kind, values=(True, False))
+    if spec.kind == "choice":
+        return Range(key, spec.kind, values=tuple(spec.choices or ()))
+    return _number_range(key, {}, f"[params] {key}")
+
+
+def from_range(key: str, table: Mapping[str, Any], source: str = "new tune") -> Range:
+    """The search space of ``"KEY" = TABLE`` in a tune file's ``[params]``, checked.
+
+    Raises
+    ------
+    TuneError
+        If ``key`` is not a spec key, cannot be tuned, or ``table`` is not a valid range.
+    """
+    try:
+        get_spec(key)
+    except ParamError as exc:
+        raise TuneError(f"{source}: [params] {exc}") from None
+    return _range(key, table, source)
+
+
 def _ends(r: Range) -> tuple[Any, ...]:
     if r.values is not None:
         return r.values
