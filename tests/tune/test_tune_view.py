@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -175,7 +174,7 @@ def test_start_runs_the_chosen_tune_in_the_background_and_the_front_grows(
                 points_seen.append(n)
             return n
 
-        assert helpers.wait_for(lambda: front() >= 1 and view.running or not view.running,
+        assert helpers.wait_for(lambda: (front() >= 1 and view.running) or not view.running,
                                 120, 0.1)
         assert helpers.wait_for(lambda: not view.running, 180, 0.2)
         view.close()
@@ -255,8 +254,8 @@ def test_stop_ends_the_tune_and_its_workers_and_repeated_start_stop_grows_nothin
         assert view.start() is None                                  # one at a time
         assert "a tune is running" in dash.panel.messages.line.content
         if i == 0:   # once with trials told; the others at once (during the child's start)
-            assert helpers.wait_for(lambda: TuneCatalog(out).told >= 2
-                                    if (out / "tune.json").is_file() else False, 120, 0.1)
+            assert helpers.wait_for(lambda o=out: TuneCatalog(o).told >= 2
+                                    if (o / "tune.json").is_file() else False, 120, 0.1)
         job = view.job
         assert job is not None and job.survivors()
         view.stop()
