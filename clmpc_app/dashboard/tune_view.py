@@ -63,7 +63,7 @@ from ..tune.job import DONE, INTERRUPTED, TuneJob, tune_command
 from ..tune.metrics import LISTS, NUMBERS
 from ..tune.objectives import AGGREGATES, DIRECTIONS
 from ..tune.pareto import nondominated
-from .safe_text import plain
+from .safe_text import code, plain
 
 #: A chart series: (label, colour, point size).
 KINDS = (("Pareto", "#d62728", 9), ("dominated", "#1f77b4", 6), ("infeasible", "#7f7f7f", 5))
@@ -486,7 +486,7 @@ class TuneView:
         return True
 
     def _show_chosen(self) -> None:
-        lines = [f"- `{plain(r.describe())}`" for r in self.chosen.values()]
+        lines = [f"- {code(r.describe())}" for r in self.chosen.values()]
         self.chosen_md.content = ("**Keys to tune**\n\n" + "\n".join(lines)) if lines else \
             "**Keys to tune**: none yet (Key, then Add key)"
 
@@ -678,7 +678,11 @@ class TuneView:
             if self.scatter.series != series:
                 self.scatter.series = series
                 self.scatter.axes = ({"label": xlabel}, {"label": ylabel, "size": 50})
-            self.scatter.data = self._arrays(data)
+            arrays = self._arrays(data)
+            scales = self._scales(arrays)
+            if self.scatter.scales != scales:
+                self.scatter.scales = scales
+            self.scatter.data = arrays
             self.stop_button.disabled = not running
             self.resume_button.visible = not running and not done
             self._show_points(done)
@@ -702,6 +706,24 @@ class TuneView:
         return ({"label": xlabel}, *({"label": label, "stroke": colour, "width": 0,
                                       "points": {"show": True, "size": size, "fill": colour}}
                                      for label, colour, size in KINDS))
+
+    @staticmethod
+    def _scales(arrays: tuple[np.ndarray, ...]) -> dict[str, Any]:
+        """Fixed x and y ranges around the points (5 % margin). uPlot would take its ranges
+        from the data, but a series has NaN where a trial is of another kind (viser sends
+        float arrays, so no null), which leaves an automatic range undefined and the chart
+        empty."""
+        def span(values: np.ndarray) -> list[float]:
+            finite = values[np.isfinite(values)]
+            if finite.size == 0:
+                return [0.0, 1.0]
+            lo, hi = float(finite.min()), float(finite.max())
+            pad = 0.05 * (hi - lo) if hi > lo else max(abs(lo) * 0.05, 0.5)
+            return [lo - pad, hi + pad]
+
+        ys = np.concatenate(arrays[1:]) if len(arrays) > 1 else np.array([])
+        return {"x": {"time": False, "auto": False, "range": span(arrays[0])},
+                "y": {"auto": False, "range": span(ys)}}
 
     @staticmethod
     def _arrays(data: tuple[list[float], ...]) -> tuple[np.ndarray, ...]:
