@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -364,3 +365,38 @@ def test_serve_tune_opens_a_finished_study(folder: Path, tmp_path: Path) -> None
         proc.send_signal(signal.SIGINT)
         assert proc.wait(30) == 0
         err.close()
+
+
+def test_the_live_run_keeps_its_pace_while_a_tune_runs(tmp_path: Path) -> None:
+    """The tune's processes run at a lower priority in their own group: the live run plays at
+    1× meanwhile (simulated seconds per wall second, no slip), with as many workers as the
+    machine has cores."""
+    runner = Runner(presets.load("paper"), playing=True).start()
+    d = Dashboard(runner, port=free_port())
+    view = attach(d, None, root=tmp_path / "tunes", workers=os.cpu_count() or 2)
+    try:
+        view.chosen.clear()
+        view.key.value = "adaptive.gamma_w"
+        assert view.add_key()
+        view.trials.value, view.duration.value, view.seeds.value = 2000, 10.0, 2
+        view.objective1.value, view.objective2.value = "rms_cmd", "w_err_final"
+        out = view.start()
+        assert out is not None
+        job = view.job
+        assert job is not None
+        assert os.getpriority(os.PRIO_PROCESS, job.process.pid) >= 10
+        assert helpers.wait_for(lambda: (out / "study.db").is_file()
+                                and TuneCatalog(out).told >= 1, 120, 0.1)
+        assert all(os.getpriority(os.PRIO_PROCESS, pid) >= 10 for pid in job.survivors())
+        assert len(job.survivors()) >= 2                           # the tune and its workers
+        before, slips, t0 = runner.snapshot(), runner.snapshot().slips, time.monotonic()
+        time.sleep(6.0)
+        after, t1 = runner.snapshot(), time.monotonic()
+        assert view.running and after.generation == before.generation
+        pace = (after.t - before.t) / (t1 - t0)
+        assert 0.9 <= pace <= 1.1, pace
+        assert after.slips == slips
+    finally:
+        view.close()
+        runner.stop()
+        d.stop()
