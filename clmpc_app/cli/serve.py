@@ -26,8 +26,8 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     serve.add_argument("--sweep", metavar="DIR",
                        help="list the runs of the sweep in DIR and replay one (docs/sweeps.md)")
     serve.add_argument("--tune", metavar="DIR",
-                       help="list the Pareto points of the tune in DIR and apply one "
-                            "(docs/tuning.md)")
+                       help="open the Tune folder on the tune in DIR: its front, its Pareto "
+                            "points to apply, Resume (docs/tuning.md)")
     serve.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
                        help="also accept browsers on this web origin, e.g. "
                             "https://proxy.example (repeatable; default: same origin only)")

@@ -86,7 +86,8 @@ def main(args: argparse.Namespace) -> int:
     results, checks, index = finish(tune, out, backend, True, warn, note)
     if not args.quiet:
         print(summary_text(tune, results, checks, outcome))
-        print(f"\nstudy: {out}/study.db (optuna-dashboard {out}/study.db); table: {index}")
+        print(f"\nstudy: {out}/study.db (optuna-dashboard sqlite:///{out.resolve()}/study.db)"
+              f"; table: {index}")
     return 0
 
 

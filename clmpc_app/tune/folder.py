@@ -9,7 +9,7 @@
 
 The same command on the same DIR resumes the study; a different tune file (anything but
 ``name``, ``description`` and ``trials``) is refused, naming what changed. ``optuna-dashboard
-DIR/study.db`` opens the study.
+sqlite:///DIR/study.db`` should open the study (untried: not installed here).
 """
 
 from __future__ import annotations

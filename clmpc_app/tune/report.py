@@ -180,7 +180,7 @@ td,th{{border:1px solid #ccc;padding:3px 6px;font-size:13px}}tr.fails{{backgroun
 <code>clmpc run pareto/NN.toml</code> (the point without any draw).</p>
 <h2>Pareto front</h2><img src="pareto.png" alt="Pareto front">
 <h2>Hypervolume history</h2><img src="hypervolume.png" alt="hypervolume history">
-<p>Every trial: <code>{TRIALS}</code>; the study: <code>optuna-dashboard study.db</code>.</p>
+<p>Every trial: <code>{TRIALS}</code>; the study: <code>optuna-dashboard sqlite:///study.db</code>.</p>
 </body></html>
 """
 
