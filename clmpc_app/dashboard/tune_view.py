@@ -632,6 +632,16 @@ class TuneView:
             job.stop()
         self._join_follower(timeout)
 
+    def wait(self, timeout: float = 30.0) -> bool:
+        """Wait until no tune runs and the folder has been followed to its end; False if
+        ``timeout`` seconds passed first."""
+        follower = self._follower
+        if follower is not None and follower is not threading.current_thread():
+            follower.join(timeout)
+            if follower.is_alive():
+                return False
+        return not self.running
+
     def _join_follower(self, timeout: float = 30.0) -> None:
         follower = self._follower
         if follower is not None and follower is not threading.current_thread():

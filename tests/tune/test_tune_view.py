@@ -261,7 +261,7 @@ def test_stop_ends_the_tune_and_its_workers_and_repeated_start_stop_grows_nothin
         assert job is not None and job.survivors()
         view.stop()
         assert helpers.wait_for(lambda: not view.running, 60, 0.1)
-        view._join_follower()
+        assert view.wait()
         assert job.survivors() == [], job.survivors()               # no orphan worker
         assert job.returncode in (130, -signal.SIGTERM), job.last_error()
         assert "stopped" in dash.panel.messages.line.content
@@ -305,7 +305,7 @@ def test_resume_continues_an_opened_unfinished_tune(dash: Dashboard, tmp_path: P
         client.click(client.button("Resume"))
         assert helpers.wait_for(lambda: view.job is not None, 10.0)
         assert helpers.wait_for(lambda: not view.running, 240, 0.1)
-        view._join_follower()
+        assert view.wait()
         assert view.exit_status == 0 and view.catalog.told == 6
         assert view.progress.content.startswith("**small**: 6 of 6 trials told")
         assert view.table.visible and not view.resume_button.visible
@@ -400,3 +400,29 @@ def test_the_live_run_keeps_its_pace_while_a_tune_runs(tmp_path: Path) -> None:
         view.close()
         runner.stop()
         d.stop()
+
+
+def test_a_tune_folders_texts_are_shown_as_text(folder: Path, tmp_path: Path) -> None:
+    import json
+    import re
+    import shutil
+
+    from clmpc_app.dashboard.safe_text import plain
+
+    payload = '<img src=x onerror="window.__pwned=1">'
+    copy = tmp_path / "evil"
+    shutil.copytree(folder, copy)
+    manifest = json.loads((copy / "tune.json").read_text())
+    manifest["name"] = payload
+    objectives = manifest["normalized"]["objectives"]
+    manifest["normalized"]["objectives"] = {payload: objectives["rms_cmd"],
+                                            "w_err_final": objectives["w_err_final"]}
+    (copy / "tune.json").write_text(json.dumps(manifest))
+    point = json.loads((copy / "pareto" / "00.json").read_text())
+    point["holdout_failing"] = [payload]
+    point["values"] = {payload: "not a number"}
+    (copy / "pareto" / "00.json").write_text(json.dumps(point))
+    cat = TuneCatalog(copy)
+    for text in (cat.progress(), cat.markdown()):
+        assert not re.search(r"(?<!\\)<", text) and plain(payload) in text   # every < escaped
+    assert cat.chart()[1:] == ("objective 1", "w_err_final")
