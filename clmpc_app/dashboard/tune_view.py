@@ -302,6 +302,13 @@ def _number(value: Any) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
+def _set(handle: Any, name: str, value: Any) -> None:
+    """Set a widget property only when it changes (every assignment is sent to every
+    browser)."""
+    if getattr(handle, name) != value:
+        setattr(handle, name, value)
+
+
 def next_name(root: Path) -> str:
     """The first ``dashboard-N`` with neither a tune file nor a folder in ``root``."""
     n = 1
@@ -416,7 +423,7 @@ class TuneView:
                                                   hint="each run draws W* × U(1 − u, 1 + u)")
                 self.duration = gui.add_number("Run length (s)", 30.0, min=1.0, max=3600.0,
                                                step=1.0, hint="sim.duration of the trials")
-                self.workers = gui.add_number("Workers", max(1, min(cores - 1, cores))
+                self.workers = gui.add_number("Workers", max(1, cores - 1)
                                               if workers is None else workers, min=1,
                                               max=cores, step=1,
                                               hint="worker processes of the tune")
@@ -583,9 +590,14 @@ class TuneView:
             return True
 
     def _launch(self, command: list[str], out: Path, client: Any, text: str) -> None:
+        try:
+            job = TuneJob(command, out.parent / f"{out.name}.log")
+        except OSError as exc:
+            self._message("refused", f"tune not started: cannot run clmpc tune ({exc})", client)
+            return
         self.exit_status = None
         self.pending = out
-        self.job = TuneJob(command, out.parent / f"{out.name}.log")
+        self.job = job
         self.catalog = TuneCatalog(out) if (out / "tune.json").is_file() else None
         self._message("info", text, client)
         self._follower = threading.Thread(target=self._follow, args=(self.job,), daemon=True,
@@ -662,13 +674,13 @@ class TuneView:
             running = self.running
             catalog = self.catalog
             if catalog is None:
-                self.progress.content = (f"**{plain(self.pending.name)}**: starting…"
-                                         if running and self.pending else
-                                         "No tune yet: choose under **New tune**, then Start.")
-                self.bar.value = 0.0
+                _set(self.progress, "content",
+                     f"**{plain(self.pending.name)}**: starting…" if running and self.pending
+                     else "No tune yet: choose under **New tune**, then Start.")
+                _set(self.bar, "value", 0.0)
                 self._show_points(False)
-                self.stop_button.disabled = not running
-                self.resume_button.visible = False
+                _set(self.stop_button, "disabled", not running)
+                _set(self.resume_button, "visible", False)
                 return
             catalog.refresh()
             data, xlabel, ylabel = catalog.chart()
@@ -681,9 +693,9 @@ class TuneView:
                          "the held-out set…" if catalog.told >= target else " · running")
             elif not done:
                 text += " · not finished (Resume continues it)"
-            self.progress.content = text
-            self.bar.value = catalog.fraction()
-            self.bar.animated = running
+            _set(self.progress, "content", text)
+            _set(self.bar, "value", catalog.fraction())
+            _set(self.bar, "animated", running)
             series = self._series(xlabel)
             if self.scatter.series != series:
                 self.scatter.series = series
@@ -692,15 +704,19 @@ class TuneView:
             scales = self._scales(arrays)
             if self.scatter.scales != scales:
                 self.scatter.scales = scales
-            self.scatter.data = arrays
-            self.stop_button.disabled = not running
-            self.resume_button.visible = not running and not done
+            shown = self.scatter.data
+            if len(shown) != len(arrays) or not all(
+                    np.array_equal(a, b, equal_nan=True) for a, b in zip(shown, arrays,
+                                                                         strict=True)):
+                self.scatter.data = arrays            # only a change goes to the browsers
+            _set(self.stop_button, "disabled", not running)
+            _set(self.resume_button, "visible", not running and not done)
             self._show_points(done)
 
     def _show_points(self, done: bool) -> None:
         catalog = self.catalog
         if done and catalog is not None:
-            self.table.content = catalog.markdown()
+            _set(self.table, "content", catalog.markdown())
             self._labels = {catalog.label(p): p["index"] for p in catalog.points}
             options = tuple(self._labels) or ("—",)
             if tuple(self.choice.options) != options:
@@ -709,7 +725,7 @@ class TuneView:
         else:
             self._labels = {}
         for widget in (self.table, self.choice, self.apply_button):
-            widget.visible = done
+            _set(widget, "visible", done)
 
     @staticmethod
     def _series(xlabel: str) -> tuple[dict[str, Any], ...]:

@@ -426,3 +426,71 @@ def test_a_tune_folders_texts_are_shown_as_text(folder: Path, tmp_path: Path) ->
     for text in (cat.progress(), cat.markdown()):
         assert not re.search(r"(?<!\\)<", text) and plain(payload) in text   # every < escaped
     assert cat.chart()[1:] == ("objective 1", "w_err_final")
+
+
+def _tune_processes(marker: str) -> list[int]:
+    """Live processes whose command line holds ``marker`` (zombies excluded)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if marker in cmd and state != "Z":
+            out.append(int(entry.name))
+    return out
+
+
+@pytest.mark.slow
+def test_stopping_clmpc_serve_stops_the_tune_it_started(tmp_path: Path) -> None:
+    """SIGTERM to ``clmpc serve`` while a tune it started runs: serve ends (0), the tune
+    child and its workers end with it, and the tune folder is resumable."""
+    port = free_port()
+    err = open(tmp_path / "serve.err", "w+")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen([sys.executable, "-m", "clmpc_app", "serve", "--port", str(port),
+                             "--paused"], stdout=subprocess.PIPE, stderr=err, text=True,
+                            cwd=tmp_path)
+    file = tmp_path / "tunes" / "dashboard-1.toml"
+    try:
+        lines: list[str] = []
+        while not any("clmpc dashboard: http://" in x for x in lines):
+            line = proc.stdout.readline()
+            assert line, "".join(lines) + (tmp_path / "serve.err").read_text()
+            lines.append(line)
+        with bench_load.WireClient(f"http://127.0.0.1:{port}/") as client:
+            _set(client, "Key", "switch.eps_tol", "GuiDropdownMessage")
+            time.sleep(0.3)
+            for label, value, kind in (
+                    ("Objective 1", "rms_cmd", "GuiDropdownMessage"),
+                    ("Objective 2", "w_err_final", "GuiDropdownMessage"),
+                    ("Constraints", "qp_failures == 0", "GuiTextMessage"),
+                    ("Trials", 2000, "GuiNumberMessage"), ("Runs per trial", 1,
+                                                          "GuiNumberMessage"),
+                    ("Run length (s)", 3.0, "GuiNumberMessage")):
+                _set(client, label, value, kind)
+            time.sleep(0.5)
+            client.click(client.button("Start"))
+            assert helpers.wait_for(lambda: (tmp_path / "tunes" / "dashboard-1" / "study.db"
+                                             ).is_file(), 120, 0.1), \
+                (tmp_path / "serve.err").read_text()
+            assert helpers.wait_for(lambda: TuneCatalog(file.with_suffix("")).told >= 1,
+                                    120, 0.1)
+            assert _tune_processes(str(file))
+            client.drain()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 0
+        assert _tune_processes(str(file)) == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        err.close()
+    told = TuneCatalog(file.with_suffix("")).told
+    again = subprocess.run([sys.executable, "-m", "clmpc_app", "tune", str(file), "--out",
+                            str(file.with_suffix("")), "--workers", "1", "--trials",
+                            str(told + 1), "--quiet"], capture_output=True, text=True,
+                           timeout=300, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert TuneCatalog(file.with_suffix("")).told == told + 1
