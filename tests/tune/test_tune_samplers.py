@@ -12,6 +12,8 @@ import pytest
 
 from clmpc_app.config import presets
 
+pytestmark = pytest.mark.slow
+
 STUDY = "clmpc-tune"
 
 

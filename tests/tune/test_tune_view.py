@@ -45,6 +45,7 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root / "out"
 
 
+@pytest.mark.slow
 def test_the_catalog_reads_progress_and_points_without_optuna(folder: Path) -> None:
     cat = TuneCatalog(folder)
     assert cat.told == 6 and cat.points and cat.finished and cat.fraction() == 100.0
@@ -81,6 +82,7 @@ def dash() -> Iterator[Dashboard]:
     d.stop()
 
 
+@pytest.mark.slow
 def test_apply_sets_the_points_values_through_the_normal_parameter_path(
         dash: Dashboard, folder: Path) -> None:
     """The diff is shown by the modified mark, Revert puts it back, Reset keeps it."""
@@ -149,6 +151,7 @@ def _wait_form(view: TuneView, trials: int) -> bool:
                             and view.constraints.value == "qp_failures == 0", 5.0, 0.02)
 
 
+@pytest.mark.slow
 def test_start_runs_the_chosen_tune_in_the_background_and_the_front_grows(
         dash: Dashboard, tmp_path: Path) -> None:
     root = tmp_path / "tunes"
@@ -236,6 +239,7 @@ def _live() -> list[int]:
     return out
 
 
+@pytest.mark.slow
 def test_stop_ends_the_tune_and_its_workers_and_repeated_start_stop_grows_nothing(
         dash: Dashboard, tmp_path: Path) -> None:
     root = tmp_path / "tunes"
@@ -293,6 +297,7 @@ def _partial(root: Path, name: str, trials: int, first: int) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_resume_continues_an_opened_unfinished_tune(dash: Dashboard, tmp_path: Path) -> None:
     out = _partial(tmp_path, "resume", trials=6, first=2)
     (out / "pareto").rename(out / "pareto-old")     # as if stopped before its end
@@ -312,6 +317,7 @@ def test_resume_continues_an_opened_unfinished_tune(dash: Dashboard, tmp_path: P
         client.drain()
 
 
+@pytest.mark.slow
 def test_the_chart_tells_pareto_dominated_and_infeasible_trials_apart(folder: Path) -> None:
     import pyarrow.parquet as pq
 
@@ -339,6 +345,7 @@ def test_the_key_dropdown_offers_the_spec_keys_that_can_be_tuned() -> None:
     assert (r.low, r.high, r.log) == (0.005, 0.2, True)
 
 
+@pytest.mark.slow
 def test_serve_tune_opens_a_finished_study(folder: Path, tmp_path: Path) -> None:
     port = free_port()
     err = open(tmp_path / "serve.err", "w+")  # noqa: SIM115 - closed below
@@ -367,6 +374,7 @@ def test_serve_tune_opens_a_finished_study(folder: Path, tmp_path: Path) -> None
         err.close()
 
 
+@pytest.mark.slow
 def test_the_live_run_keeps_its_pace_while_a_tune_runs(tmp_path: Path) -> None:
     """The tune's processes run at a lower priority in their own group: the live run plays at
     1× meanwhile (simulated seconds per wall second, no slip), with as many workers as the
@@ -402,6 +410,7 @@ def test_the_live_run_keeps_its_pace_while_a_tune_runs(tmp_path: Path) -> None:
         d.stop()
 
 
+@pytest.mark.slow
 def test_a_tune_folders_texts_are_shown_as_text(folder: Path, tmp_path: Path) -> None:
     import json
     import re
