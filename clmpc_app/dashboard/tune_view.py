@@ -83,6 +83,9 @@ OBJECTIVES = ("switch_times[0]", "rms_cmd_post",
               *(k for k in NUMBERS if k not in ("duration_s", "steps", "dt", "rms_cmd_post")),
               *(f"count({k})" for k in LISTS))
 NONE = "none"
+#: The keys a new tune starts with (those of ``presets/tunes/quick.toml``).
+FIRST_KEYS: dict[str, dict[str, Any]] = {"switch.eps_tol": {},
+                                         "adaptive.gamma_wb": {"low": 1.0, "high": 20.0}}
 #: A label the chart may show (a metric expression; anything else is replaced).
 _LABEL = re.compile(r"^[A-Za-z0-9_\[\]().]{1,64}$")
 #: Seconds between two looks at a running tune's folder.
@@ -440,9 +443,9 @@ class TuneView:
         self.stop_button.on_click(lambda _e: self.stop())
         self.resume_button.on_click(lambda e: self.resume(e.client))
         self._show_range()
-        for key in ("switch.eps_tol", "adaptive.gamma_wb"):
+        for key, table in FIRST_KEYS.items():   # presets/tunes/quick.toml's keys
             if key in self.keys:
-                self.chosen[key] = tune_spec.default_range(key)
+                self.chosen[key] = tune_spec.from_range(key, table)
         self._show_chosen()
         self.refresh()
 
@@ -464,7 +467,7 @@ class TuneView:
         """Tune the Key dropdown's key over Low … High (a boolean or choice: every value)."""
         key = self.key.value
         if key not in self.keys:
-            self._message("refused", f"{plain(key)} cannot be tuned", client)
+            self._message("refused", f"{str(key)[:80]!r} cannot be tuned", client)
             return False
         r = tune_spec.default_range(key)
         if r.values is None:
