@@ -503,3 +503,24 @@ def test_stopping_clmpc_serve_stops_the_tune_it_started(tmp_path: Path) -> None:
                            timeout=300, cwd=tmp_path)
     assert again.returncode == 0, again.stderr
     assert TuneCatalog(file.with_suffix("")).told == told + 1
+
+
+def test_the_default_form_is_a_valid_tune_like_quick_toml(dash: Dashboard, tmp_path: Path
+                                                          ) -> None:
+    """Untouched, the New tune folder asks for presets/tunes/quick.toml's study: its keys and
+    ranges, objectives, constraints, trials, runs and W* ± 10 % (aggregates aside)."""
+    from clmpc_app.tune.compose import compose
+
+    dash.tune_view = view = attach(dash, None, root=tmp_path / "tunes")
+    doc = compose(view.choices(), "dashboard-1", "paper")
+    tune = spec.from_document(doc, "new tune", tmp_path)
+    quick = spec.load("quick")
+    assert tune.params == quick.params
+    assert [(o.name, o.direction) for o in tune.objectives] == [
+        (o.name, o.direction) for o in quick.objectives]
+    assert [c.text for c in tune.constraints] == [c.text for c in quick.constraints]
+    assert (tune.trials, tune.batch, tune.sampler) == (quick.trials, quick.batch, quick.sampler)
+    assert tune.start["sim.duration"] == quick.start["sim.duration"] == 30.0
+    assert len(tune.robust.runs) == len(quick.robust.runs) == 2
+    assert tune.robust.normalized["random"] == quick.robust.normalized["random"]
+    assert not view.running and view.job is None
