@@ -37,7 +37,8 @@ import numpy as np
 
 from ..core.closed_loop import RunResult
 from ..core.params import ParamError, Params
-from ..core.records import COLUMNS, Event, Trace
+from ..core.plant_model import PlantModel, subscript
+from ..core.records import COLUMNS, Event, Trace, basis_length, columns
 from ..support.atomic import write_bytes_atomic
 from . import metrics as metrics_mod
 
@@ -57,8 +58,8 @@ MAX_NPZ_SAMPLES = 20_000_000
 
 _C_MAIN, _C_RM, _C_CMD, _C_BOUND, _C_MPC = "#1f77b4", "#2ca02c", "#ff7f0e", "#d62728", "#9467bd"
 _C_COMPARE = ("#8c564b", "#e377c2", "#7f7f7f", "#17becf")
-_W_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
-_SUB = "₀₁₂₃₄₅"
+_W_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+             "#7f7f7f", "#bcbd22", "#17becf")
 
 
 def png_size(name: str) -> tuple[int, int]:
@@ -78,11 +79,16 @@ class FigureRun:
     controller
         The run's controller, or None if unknown (an export does not say).
     columns
-        One array per name of :data:`~clmpc_app.core.records.COLUMNS` (user units).
+        One array per export column of the plant
+        (:func:`~clmpc_app.core.records.columns`, user units).
     p_max, delta_min, delta_max
         The limits drawn, deg/s and deg/s².
     metrics
         The metrics object (docs/contracts.md) of the run.
+    terms
+        The plant's basis terms (labels of the weights), or () if unknown (an export).
+    plant
+        The plant (state symbols and units, time unit), or None: the wing rock's labels.
     """
 
     label: str
@@ -92,6 +98,28 @@ class FigureRun:
     delta_min: float
     delta_max: float
     metrics: dict[str, Any] = field(default_factory=dict)
+    terms: tuple[str, ...] = ()
+    plant: PlantModel | None = None
+
+    def state(self, i: int) -> tuple[str, str]:
+        """(symbol, unit) of state ``i`` (0: x₁, 1: x₂): the plant's, or the wing rock's."""
+        # an export whose plant is not known: the interface's default, the wing rock's states
+        states = self.plant.states if self.plant is not None else PlantModel.states
+        return states[i].symbol, states[i].unit
+
+    @property
+    def time_unit(self) -> str:
+        return self.plant.time_unit if self.plant is not None else "s"
+
+    @property
+    def m(self) -> int:
+        """The basis length: the number of ``W<i>`` columns."""
+        return basis_length(list(self.columns))
+
+    def weight_label(self, i: int) -> str:
+        """``W₂ · p``, or ``W₂`` without the terms."""
+        return f"W{subscript(i)} · {self.terms[i]}" if len(self.terms) > i \
+            else f"W{subscript(i)}"
 
     @property
     def name(self) -> str:
@@ -104,7 +132,8 @@ def from_result(result: Any, metrics: dict[str, Any] | None = None) -> FigureRun
     p = result.params
     return FigureRun(p["name"], p["controller"], result.columns, p["limits.p_max"],
                      p["limits.delta_min"], p["limits.delta_max"],
-                     metrics if metrics is not None else metrics_mod.compute(result))
+                     metrics if metrics is not None else metrics_mod.compute(result),
+                     tuple(p.plant.terms), p.plant)
 
 
 def mode_events(columns: Mapping[str, np.ndarray]) -> list[Event]:
@@ -130,13 +159,14 @@ def read_npz(path: Path) -> tuple[dict[str, np.ndarray], bool]:
         raise ParamError(f"{path}: no such file")
     try:
         with np.load(path, allow_pickle=False) as data:
-            missing = [c for c in COLUMNS if c not in data.files]
+            names = columns(basis_length(data.files) or basis_length(COLUMNS))
+            missing = [c for c in names if c not in data.files]
             if missing:
                 raise ParamError(f"{path}: not a clmpc export: columns {', '.join(missing[:4])}"
                                  f"{' …' if len(missing) > 4 else ''} missing (write one with "
                                  "'clmpc run PRESET --export RUN.npz')")
             cols = {}
-            for c in COLUMNS:
+            for c in names:
                 a = data[c]
                 if a.ndim != 1 or a.size > MAX_NPZ_SAMPLES or a.dtype.kind not in "fiu":
                     raise ParamError(f"{path}: column {c!r} is not a 1-D numeric array of at "
@@ -169,8 +199,13 @@ def from_columns(columns: Mapping[str, np.ndarray], params: Params, label: str,
                        int(np.count_nonzero(qp > 0)), 0, interrupted=not complete)
     m = online.finish(result)
     m["controller"] = controller
+    # the weights' labels: the plant of params, if the columns have its m (an export does not
+    # name its plant)
+    known = basis_length(list(columns)) == params.plant.m
     return FigureRun(label, controller, columns, params["limits.p_max"],
-                     params["limits.delta_min"], params["limits.delta_max"], m)
+                     params["limits.delta_min"], params["limits.delta_max"], m,
+                     tuple(params.plant.terms) if known else (),
+                     params.plant if known else None)
 
 
 def from_npz(path: Path, params: Params, controller: str | None = None) -> FigureRun:
@@ -218,23 +253,24 @@ def fig2_performance(run: FigureRun, compared: Sequence[FigureRun] = ()) -> Any:
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     c = run.columns
     t = c["t"]
-    ax1.plot(t, c["phi"], color=_C_MAIN, lw=1.6, label="φ plant")
-    ax1.plot(t, c["phi_rm"], color=_C_RM, ls="--", lw=1.2, label="φ_rm reference model")
+    (x1, u1), (x2, u2) = run.state(0), run.state(1)
+    ax1.plot(t, c["phi"], color=_C_MAIN, lw=1.6, label=f"{x1} plant")
+    ax1.plot(t, c["phi_rm"], color=_C_RM, ls="--", lw=1.2, label=f"{x1}_rm reference model")
     ax1.plot(t, c["r"], color=_C_CMD, lw=1.0, label="r command")
-    ax2.plot(t, c["p"], color=_C_MAIN, lw=1.6, label="p plant")
-    ax2.plot(t, c["p_rm"], color=_C_RM, ls="--", lw=1.2, label="p_rm reference model")
+    ax2.plot(t, c["p"], color=_C_MAIN, lw=1.6, label=f"{x2} plant")
+    ax2.plot(t, c["p_rm"], color=_C_RM, ls="--", lw=1.2, label=f"{x2}_rm reference model")
     ax2.axhline(run.p_max, color=_C_BOUND, ls="-.", lw=1.0, label="±p_max constraint")
     ax2.axhline(-run.p_max, color=_C_BOUND, ls="-.", lw=1.0)
     for i, other in enumerate(compared):
         col = _C_COMPARE[i % len(_C_COMPARE)]
         oc = other.columns
-        ax1.plot(oc["t"], oc["phi"], color=col, lw=0.9, alpha=0.9, label=f"φ {other.name}")
-        ax2.plot(oc["t"], oc["p"], color=col, lw=0.9, alpha=0.9, label=f"p {other.name}")
+        ax1.plot(oc["t"], oc["phi"], color=col, lw=0.9, alpha=0.9, label=f"{x1} {other.name}")
+        ax2.plot(oc["t"], oc["p"], color=col, lw=0.9, alpha=0.9, label=f"{x2} {other.name}")
     _switches(ax1, run)
     _switches(ax2, run, legend=False)
-    ax1.set_ylabel("φ [deg]")
-    ax2.set_ylabel("p [deg/s]")
-    ax2.set_xlabel("t [s]")
+    ax1.set_ylabel(f"{x1} [{u1}]")
+    ax2.set_ylabel(f"{x2} [{u2}]")
+    ax2.set_xlabel(f"t [{run.time_unit}]")
     ax1.set_title(_title(run, "Performance"))
     ax1.legend(loc="upper left", fontsize=8, ncol=3, framealpha=0.9)
     ax2.legend(loc="upper left", fontsize=8, ncol=3, framealpha=0.9)
@@ -250,17 +286,18 @@ def fig3_weights(run: FigureRun, compared: Sequence[FigureRun] = ()) -> Any:
     ax = fig.subplots()
     c = run.columns
     t = c["t"]
-    for i in range(6):
-        ax.plot(t, c[f"W{i}"], color=_W_COLORS[i], lw=1.5, label=f"W{_SUB[i]}")
-        ax.plot(t, c[f"Wtrue{i}"], color=_W_COLORS[i], ls="--", lw=1.0,
+    for i in range(run.m):
+        color = _W_COLORS[i % len(_W_COLORS)]
+        ax.plot(t, c[f"W{i}"], color=color, lw=1.5, label=run.weight_label(i))
+        ax.plot(t, c[f"Wtrue{i}"], color=color, ls="--", lw=1.0,
                 label="W* optimal weights" if i == 0 else None)
     for j, other in enumerate(compared):
         oc = other.columns
-        for i in range(6):
-            ax.plot(oc["t"], oc[f"W{i}"], color=_W_COLORS[i], lw=0.7, alpha=0.6,
+        for i in range(other.m):
+            ax.plot(oc["t"], oc[f"W{i}"], color=_W_COLORS[i % len(_W_COLORS)], lw=0.7, alpha=0.6,
                     ls=(0, (1, 1 + j)), label=f"W ({other.name})" if i == 0 else None)
     _switches(ax, run)
-    ax.set_xlabel("t [s]")
+    ax.set_xlabel(f"t [{run.time_unit}]")
     ax.set_ylabel("W")
     ax.set_title(_title(run, "Evolution of the adaptive weights"))
     ax.legend(loc="upper left", fontsize=8, ncol=5)
@@ -286,8 +323,9 @@ def fig4_phase(run: FigureRun, compared: Sequence[FigureRun] = ()) -> Any:
         ax.plot(mpc_phi, c["p"], color=_C_MPC, lw=1.2, label="adaptive controller and MPC")
     ax.axhline(run.p_max, color=_C_BOUND, ls="-.", lw=1.0, label="state constraint ±p_max")
     ax.axhline(-run.p_max, color=_C_BOUND, ls="-.", lw=1.0)
-    ax.set_xlabel("φ [deg]")
-    ax.set_ylabel("p [deg/s]")
+    (x1, u1), (x2, u2) = run.state(0), run.state(1)
+    ax.set_xlabel(f"{x1} [{u1}]")
+    ax.set_ylabel(f"{x2} [{u2}]")
     ax.set_title(_title(run, "Phase plane"))
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
@@ -308,8 +346,8 @@ def fig5_input(run: FigureRun, compared: Sequence[FigureRun] = ()) -> Any:
     ax.axhline(run.delta_max, color=_C_BOUND, ls="-.", lw=1.0, label="input constraint")
     ax.axhline(run.delta_min, color=_C_BOUND, ls="-.", lw=1.0)
     _switches(ax, run)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("δ [deg/s²]")
+    ax.set_xlabel(f"t [{run.time_unit}]")
+    ax.set_ylabel(f"δ [deg/{run.time_unit}²]")
     ax.set_title(_title(run, "Control input"))
     ax.legend(loc="upper left", fontsize=8, ncol=4)
     ax.grid(alpha=0.3)

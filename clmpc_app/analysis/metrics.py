@@ -17,8 +17,7 @@ import numpy as np
 
 from ..core.closed_loop import RunResult
 from ..core.params import Params
-from ..core.plant import N_BASIS
-from ..core.records import Event
+from ..core.records import Event, basis_length
 
 
 def _f(x: float | np.floating | None) -> float | None:
@@ -61,12 +60,14 @@ class Online:
         The run's parameters (limits for the excesses, ``sim.dt``).
 
     Call :meth:`add` with each chunk of columns (``{name: array}``, names of
-    :data:`~clmpc_app.core.records.COLUMNS`) and the events of its samples, in order, then
+    :func:`~clmpc_app.core.records.columns` of the plant's m)
+    and the events of its samples, in order, then
     :meth:`finish` with the run's result.
     """
 
     def __init__(self, params: Params) -> None:
         self.params = params
+        self._m = params.plant.m
         self._p_max = params["limits.p_max"]
         self._d_lo, self._d_hi = params["limits.delta_min"], params["limits.delta_max"]
         self.n = 0
@@ -99,11 +100,12 @@ class Online:
         if m == 0:
             return
         start = self.n
-        w = np.stack([c[f"W{i}"] for i in range(6)], axis=1)
-        w_true = np.stack([c[f"Wtrue{i}"] for i in range(6)], axis=1)
+        n_w = basis_length(list(c)) or self._m     # an export knows its m, not its plant
+        w = np.stack([c[f"W{i}"] for i in range(n_w)], axis=1)
+        w_true = np.stack([c[f"Wtrue{i}"] for i in range(n_w)], axis=1)
         w_err = np.linalg.norm(w - w_true, axis=1)
         if self._t_full is None:
-            full = np.flatnonzero(c["rank"] >= N_BASIS)
+            full = np.flatnonzero(c["rank"] >= n_w)
             if full.size:
                 self._t_full = float(t[full[0]])
         err = c["phi"] - c["r"]
