@@ -8,6 +8,9 @@ import json
 import pyarrow.parquet as pq
 import pytest
 
+#: Every test here runs `clmpc tune` or its engine on worker processes.
+pytestmark = pytest.mark.slow
+
 distributed = pytest.importorskip("distributed")
 
 MACHINE = ("wall_s", "realtime_factor", "qp_us_p50", "qp_us_p99")

@@ -124,6 +124,7 @@ def test_a_mistake_is_refused_with_one_line(text, needle):
     assert needle in message and "\n" not in message and message.startswith("t.toml")
 
 
+@pytest.mark.slow
 def test_the_command_refuses_a_bad_file_with_one_error_line_and_exit_2(tmp_path, run_clmpc):
     bad = tmp_path / "bad.toml"
     bad.write_text(BASE.replace('"switch.eps_tol" = {}', '"switch.eps_tol" = { low = 0.2, '

@@ -8,12 +8,16 @@ import sqlite3
 
 import optuna
 import pyarrow.parquet as pq
+import pytest
 from helpers import assert_same_metrics
 
 from clmpc_app.analysis import metrics
 from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import run
 from clmpc_app.tune import pareto
+
+#: Every test here runs `clmpc tune` or its engine on worker processes.
+pytestmark = pytest.mark.slow
 
 MACHINE = ("wall_s", "realtime_factor", "qp_us_p50", "qp_us_p99")
 

@@ -14,6 +14,9 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+#: Every test here runs `clmpc tune` or its engine on worker processes.
+pytestmark = pytest.mark.slow
+
 
 def start(file: Path, out: Path) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "clmpc_app", "tune", str(file), "--out",
