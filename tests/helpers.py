@@ -246,3 +246,16 @@ def in_small_tmpfs(mnt: Path, script: str, size: str) -> subprocess.CompletedPro
 
 #: Fill what is left of the tmpfs of :func:`in_small_tmpfs` (``$D``).
 FULL = '(cat /dev/zero > "$D/fill") 2>/dev/null; '
+
+
+def catches_sigterm(pid: int) -> bool:
+    """True once process ``pid`` has installed a SIGTERM handler (Linux: SigCgt in
+    /proc/PID/status), so a signal sent now is its own to handle, not the default kill."""
+    import signal
+
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            caught = next(int(line.split()[1], 16) for line in fh if line.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(caught >> (signal.SIGTERM - 1) & 1)

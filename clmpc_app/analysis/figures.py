@@ -173,6 +173,8 @@ def read_npz(path: Path) -> tuple[dict[str, np.ndarray], bool]:
                                      f"most {MAX_NPZ_SAMPLES:,} samples")
                 cols[c] = a.astype(np.float64)
             complete = bool(int(data["complete"])) if "complete" in data.files else True
+    except ParamError:
+        raise                       # already says what is wrong (a ValueError: not wrapped)
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise ParamError(f"{path}: cannot read it as an .npz export ({exc})") from None
     lengths = {len(a) for a in cols.values()}

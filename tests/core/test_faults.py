@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import catches_sigterm, wait_for
 
 from clmpc_app.analysis import metrics
 from clmpc_app.config import presets
@@ -131,7 +132,10 @@ def test_sigterm_during_setup_acts_within_one_second(tmp_path):
                              "sim.dt=1e-4", "--duration", "900", "--metrics", str(m),
                              "--record", str(r)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)
+    # in setup: its handler is installed (a loaded machine can take seconds to get there)
+    # and the tables of 9 000 001 samples take seconds more
+    assert wait_for(lambda: catches_sigterm(proc.pid), 60.0), "no SIGTERM handler"
+    time.sleep(0.3)
     assert proc.poll() is None
     t0 = time.perf_counter()
     proc.send_signal(signal.SIGTERM)
