@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 import viser
+from viser import _messages
 
 from ..core.records import MODE_NAMES
 from .history import COL, Mark, RunHistory
@@ -34,6 +35,37 @@ def view_text(row: np.ndarray | None, t_view: float | None, t_now: float) -> str
             if t_view is not None else f"t = {t:.2f} s (live)")
     return (f"{head} · {mode} · φ {row[COL['phi']]:.1f}° · p {row[COL['p']]:.1f}°/s · "
             f"δ {row[COL['delta']]:.0f}°/s² · ‖W − W*‖ {row[COL['w_err']]:.3f}")
+
+
+def set_slider_marks(slider: viser.GuiSliderHandle,
+                     marks: tuple[tuple[float, str | None], ...] | None) -> None:
+    """Show ``marks`` ((value, label) pairs; None: viser's min and max labels) under
+    ``slider``, in every browser.
+
+    viser 1.1.1 takes a slider's marks only as a constructor argument: its handle has no
+    ``marks`` property (assigning one sets a plain attribute and sends nothing). The marks
+    are the private ``_marks`` prop of the slider, which viser's own prop machinery sends
+    as an update like any other prop; this is the one place the dashboard sets it
+    (docs/dashboard-polish.md).
+    """
+    value = None if not marks else tuple(
+        _messages.GuiSliderMark(value=float(v), label=label) for v, label in marks)
+    slider._marks = value  # viser has no public setter (see the docstring)
+
+
+def mark_labels(marks: tuple[Mark, ...],
+                t_max: float) -> tuple[tuple[float, str | None], ...]:
+    """The time slider's marks: 0 and the end of the run, then the run's last 12 switches,
+    full rank and plant changes (a label within 2 % of the range of the previous one is
+    left out, so that labels do not overlap; the tick of an event stays)."""
+    out: list[tuple[float, str | None]] = [(0.0, "0"), (round(t_max, 2), f"{t_max:g}")]
+    gap = 0.02 * max(t_max, 1e-9)
+    for m in marks[-12:]:
+        t = round(m.t, 2)
+        label = _MARK_LABELS.get(m.kind, m.kind)
+        crowded = any(abs(t - other) < gap and text for other, text in out)
+        out.append((t, None if crowded else label))
+    return tuple(sorted(out, key=lambda mark: mark[0]))
 
 
 class Timeline:
@@ -109,7 +141,7 @@ class Timeline:
         self.slider.max = max(duration, 0.01)
         self.slider.value = 0.0
         self._marks = ()
-        self.slider.marks = None
+        set_slider_marks(self.slider, None)
 
     # ------------------------------------------------------------------ UI thread
     def update(self, playing: bool) -> View:
@@ -132,8 +164,7 @@ class Timeline:
         marks = tuple(self.history.marks_until())
         if marks != self._marks:
             self._marks = marks
-            self.slider.marks = tuple((round(m.t, 2), _MARK_LABELS.get(m.kind, m.kind))
-                                      for m in marks[-12:]) or None
+            set_slider_marks(self.slider, mark_labels(marks, self.slider.max))
         text = view_text(self.history.row_at(shown), view.t_end, t_now)
         if text != self._shown:
             self.line.content = self._shown = text

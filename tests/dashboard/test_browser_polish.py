@@ -1,0 +1,81 @@
+"""Issue 22 (dashboard polish) in the system Chromium (``/usr/bin/chromium``) through
+Playwright: what a first-time user stumbles on. One dashboard and one page for the file
+(browser tests are slow); each test leaves the run paused. Skips when Chromium or Playwright
+is missing, except in CI.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import helpers
+import pytest
+from helpers import wait_for
+
+from clmpc_app.core.records import StepRecord
+from clmpc_app.dashboard import Dashboard
+from clmpc_app.runner import SPEED_FASTEST, Runner
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+LAPTOP = {"width": 1366, "height": 768}
+
+
+@pytest.fixture(scope="module")
+def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
+    with helpers.served_dashboard("paper", playing=False) as (runner, dash):
+        seen: list[StepRecord] = []
+
+        def keep(rec: StepRecord) -> None:
+            if rec.t == 0.0:
+                seen.clear()        # the records of the current run only
+            seen.append(rec)
+
+        unsubscribe = runner.records.subscribe(keep)
+        yield runner, dash, seen
+        unsubscribe()
+
+
+@pytest.fixture(scope="module")
+def page(served: tuple[Runner, Dashboard, list[StepRecord]]) -> Iterator[Any]:
+    with helpers.dashboard_page(served[1].url, LAPTOP) as p:
+        yield p
+
+
+def run_to_end(runner: Runner) -> None:
+    runner.reset()
+    assert runner.wait_applied()
+    runner.set_speed(SPEED_FASTEST)
+    runner.play()
+    assert wait_for(lambda: runner.snapshot().finished, 60.0)
+    runner.set_speed(1.0)
+
+
+def slider_mark_labels(page: Any, label: str) -> list[str]:
+    """The mark labels the browser draws under the slider labelled ``label``."""
+    return page.evaluate("""(label) => {
+        const l = [...document.querySelectorAll('label')]
+            .find(e => e.textContent.trim() === label);
+        if (!l) return null;
+        const root = document.getElementById(l.getAttribute('for'));
+        return [...root.querySelectorAll('.mantine-Slider-markLabel')]
+            .map(e => e.textContent.trim());
+    }""", label)
+
+
+# ---------------------------------------------------------------------- 1. time slider marks
+def test_1_the_time_slider_marks_full_rank_and_the_switch(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    runner, _, seen = served
+    run_to_end(runner)
+    kinds = {e.kind for r in seen for e in r.events}
+    assert {"full_rank", "switch_to_mpc"} <= kinds
+    assert wait_for(lambda: {"rank", "MPC"} <= set(slider_mark_labels(page, "Time [s]")
+                                                    or ()), 10.0), \
+        slider_mark_labels(page, "Time [s]")
+    labels = slider_mark_labels(page, "Time [s]")
+    assert labels[0] == "0" and labels[-1] == "60"
+    runner.reset()                         # a new run: only the ends again
+    assert runner.wait_applied()
+    assert wait_for(lambda: slider_mark_labels(page, "Time [s]") == ["0", "60"], 10.0)
