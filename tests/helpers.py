@@ -204,7 +204,9 @@ def dashboard_page(url: str, viewport: dict[str, int]) -> Iterator[Any]:
 
 
 def labelled_input(page: Any, label: str) -> Any:
-    """The input a ``<label>`` with text ``label`` points to (its ``for`` attribute)."""
+    """The input a ``<label>`` with text ``label`` points to (its ``for`` attribute), or for
+    a text input (whose ``<input>`` viser 1.1.1 gives another id: the parameters' number
+    boxes since issue 22) the first input after the label."""
     uid = page.evaluate(
         """(label) => {
             for (const el of document.querySelectorAll('label')) {
@@ -213,7 +215,10 @@ def labelled_input(page: Any, label: str) -> Any:
             return null;
         }""", label)
     assert uid, f"no label {label!r}"
-    return page.locator(f'input[id="{uid}"]')
+    own = page.locator(f'input[id="{uid}"]')
+    if own.count():
+        return own
+    return page.locator(f'label[for="{uid}"]').locator("xpath=following::input[1]")
 
 
 # ------------------------------------------------------------------ a full disk, for real

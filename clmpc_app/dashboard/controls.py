@@ -7,18 +7,24 @@ first, then those applied on Reset (labelled "(on Reset)"). The widget follows t
 kind                      widget
 ========================  ====================================================
 float, int                with a practical range (``ParamSpec.slider``): a number
-                          input for any valid value and a slider over the
+                          box for any valid value and a slider over the
                           practical range (on log₁₀ of the value for
                           ``ParamSpec.log``); else a slider (lo … hi by step), or
-                          a number input when the range has more than
+                          a number box when the range has more than
                           :data:`SLIDER_MAX_STEPS` steps
 bool                      checkbox
 choice                    dropdown
-vector of 2               vector input
-other vectors             one number input per element
+vector of 2               one number box holding "a, b"
+other vectors             one number box per element
 segments, changes         text input holding a TOML list
 text                      (not shown: name and description belong to presets)
 ========================  ====================================================
+
+A number box is a text input read strictly on the server (:mod:`.number_text`): viser's
+number input parses in the browser and misreads or silently drops what it cannot read
+("0.0.1" became 0.01, "1e-5" could not be typed). A box that does not hold one number (two
+for a 2-vector) is refused like any other bad value: the message says why and the box shows
+the value in use again.
 
 Commit, not keystrokes: viser sends a number, vector or text widget's value on every
 keystroke, so those values go through a :class:`~clmpc_app.dashboard.commit.Settler` and are
@@ -53,6 +59,7 @@ from ..runner import Runner, UpdateResult
 from ..support.clock import MONOTONIC, Clock
 from .commit import SETTLE_S, SLIDER_SETTLE_S, Settler
 from .guard import ValueCheck
+from .number_text import format_number, format_pair, parse_number, parse_pair
 from .session import shorten
 
 #: A slider is used only when its range has at most this many steps.
@@ -193,6 +200,8 @@ class _Control:
     def __init__(self, gui: viser.GuiApi, spec: ParamSpec, value: Any) -> None:
         self.spec = spec
         self.last = 0
+        #: The number widgets are text boxes read by :mod:`.number_text` (strictly).
+        self.boxes = False
         label, hint = control_label(spec), spec.help
         k = spec.kind
         if k in ("float", "int"):
@@ -203,10 +212,8 @@ class _Control:
                                         hint=hint)
                 self.handles = (h,)
             else:
-                h = gui.add_number(label, initial_value=cast(value), min=_finite(spec.lo),
-                                   max=_finite(spec.hi), step=spec.step, hint=hint)
-                if k == "float":
-                    h.precision = 8
+                self.boxes = True
+                h = gui.add_text(label, initial_value=format_number(value, k), hint=hint)
                 self.handles = (h,)
                 if practical_slider(spec):
                     self.handles = (h, self._add_practical_slider(gui, value))
@@ -216,19 +223,17 @@ class _Control:
             self.handles = (gui.add_dropdown(label, options=list(spec.choices or ()),
                                              initial_value=value, hint=hint),)
         elif k == "vector" and spec.length == 2:
-            lo = float(spec.lo) if spec.lo is not None else -1e9
-            hi = float(spec.hi) if spec.hi is not None else 1e9
-            self.handles = (gui.add_vector2(label, initial_value=tuple(value), min=(lo, lo),
-                                            max=(hi, hi), step=spec.step, hint=hint),)
+            self.boxes = True
+            self.handles = (gui.add_text(label, initial_value=format_pair(value),
+                                         hint=hint),)
         elif k == "vector":
+            self.boxes = True
             hs = []
             for i, v in enumerate(value):
                 basis = f" · {BASIS_LABELS[i]}" if spec.length == len(BASIS_LABELS) else ""
                 elem = f"{spec.symbol}{_SUB[i]}{basis}" + ("" if spec.live else ON_RESET)
-                h = gui.add_number(elem, initial_value=float(v), min=_finite(spec.lo),
-                                   max=_finite(spec.hi), step=spec.step, hint=hint)
-                h.precision = 6
-                hs.append(h)
+                hs.append(gui.add_text(elem, initial_value=format_number(float(v)),
+                                       hint=hint))
             self.handles = tuple(hs)
         else:
             self.handles = (gui.add_text(label, initial_value=format_list(spec, value),
@@ -279,6 +284,8 @@ class _Control:
         """
         try:
             return self._read()
+        except ParamError:
+            raise
         except (TypeError, ValueError, OverflowError) as exc:
             raise ParamError(f"{self.spec.key}: cannot read the widget value "
                              f"({type(exc).__name__}: {exc}); allowed: "
@@ -288,13 +295,16 @@ class _Control:
         k = self.spec.kind
         if k == "vector":
             if len(self.handles) == 1:
-                return tuple(float(x) for x in self.handles[0].value)
-            return tuple(float(h.value) for h in self.handles)
+                return parse_pair(self.handles[0].value, self.spec)
+            return tuple(float(parse_number(h.value, self.spec, "float"))
+                         for h in self.handles)
         if practical_slider(self.spec) and self.last == 1:
             return self.from_slider(self.handles[1].value)
         value = self.handles[0].value
         if k in ("segments", "changes"):
             return parse_list(self.spec, value)
+        if self.boxes:
+            return parse_number(value, self.spec)
         if k == "int":
             return int(round(value))
         if k == "float":
@@ -310,13 +320,28 @@ class _Control:
         k = self.spec.kind
         if k == "vector":
             if len(self.handles) == 1:
-                return (tuple(float(x) for x in value),)
-            return tuple(float(v) for v in value)
+                return (format_pair(value),)
+            return tuple(format_number(float(v)) for v in value)
         if k in ("segments", "changes"):
             return (format_list(self.spec, value),)
+        box = format_number(value, k) if self.boxes else value
         if practical_slider(self.spec):
-            return (value, self.slider_value(value))
-        return (value,)
+            return (box, self.slider_value(value))
+        return (box,)
+
+    def value(self, index: int = 0) -> Any:
+        """What widget ``index`` holds, as a number where it is a number box (None where its
+        text is not one): for tests and diagnostics."""
+        h = self.handles[index]
+        if not self.boxes or isinstance(h, viser.GuiSliderHandle):
+            return h.value
+        try:
+            if self.spec.kind == "vector" and len(self.handles) == 1:
+                return parse_pair(h.value, self.spec)
+            return parse_number(h.value, self.spec,
+                                "float" if self.spec.kind == "vector" else None)
+        except ParamError:
+            return None
 
     def write(self, value: Any) -> None:
         """Show the parameter ``value`` in every widget (only those that differ are sent)."""
@@ -326,8 +351,19 @@ class _Control:
 
     def agrees(self, value: Any) -> bool:
         """True if every widget shows the parameter ``value``."""
-        return all(_same(h.value, v) for h, v in
-                   zip(self.handles, self.widget_values(value), strict=True))
+        return all(_same(self.value(i), v) for i, v in
+                   enumerate(self.numbers(value)))
+
+    def numbers(self, value: Any) -> tuple[Any, ...]:
+        """What :meth:`value` gives for each widget when it shows the parameter ``value``."""
+        k = self.spec.kind
+        if k == "vector":
+            return (tuple(value),) if len(self.handles) == 1 else tuple(value)
+        if k in ("segments", "changes"):
+            return (format_list(self.spec, value),)
+        if practical_slider(self.spec):
+            return (value, self.slider_value(value))
+        return (value,)
 
 
 def _same(a: Any, b: Any) -> bool:

@@ -40,6 +40,13 @@ def page(served: tuple[Runner, Dashboard]) -> Iterator[Any]:
         yield p
 
 
+def own_input(page: Any, label: str) -> Any:
+    """The input the label's ``for`` names (nothing for a text input)."""
+    uid = page.evaluate("""(label) => [...document.querySelectorAll('label')]
+        .find(e => e.textContent.trim() === label)?.getAttribute('for')""", label)
+    return page.locator(f'input[id="{uid}"]')
+
+
 def shown_box(page: Any, folder: str, label: str) -> Any:
     box = helpers.labelled_input(page, label)
     if not box.is_visible():
@@ -96,8 +103,13 @@ def test_reset_undoes_the_plant_change(page: Any, served: tuple[Runner, Dashboar
                     5.0)  # the info line no longer warns
 
 
+@pytest.mark.xfail(strict=True, reason="the parameters' number boxes are text inputs since "
+                   "issue 22 (item 3: viser's number input misreads what is typed), and "
+                   "viser 1.1.1's TextInput gives its <input> another id than its label's "
+                   "for (see test_text_input_labels_point_at_their_inputs)")
 def test_number_input_labels_point_at_their_inputs(page: Any) -> None:
-    box = shown_box(page, "Limits", P_MAX)
+    shown_box(page, "Limits", P_MAX)
+    box = own_input(page, P_MAX)
     assert box.count() == 1 and box.get_attribute("type") != "hidden"
 
 

@@ -13,8 +13,10 @@ import helpers
 import pytest
 from helpers import wait_for
 
+from clmpc_app.core.params import SPEC_BY_KEY
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard
+from clmpc_app.dashboard.controls import control_label
 from clmpc_app.runner import SPEED_FASTEST, Runner
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -79,3 +81,47 @@ def test_1_the_time_slider_marks_full_rank_and_the_switch(
     runner.reset()                         # a new run: only the ends again
     assert runner.wait_applied()
     assert wait_for(lambda: slider_mark_labels(page, "Time [s]") == ["0", "60"], 10.0)
+
+
+# ---------------------------------------------------------------------- 3. strict number boxes
+def number_box(page: Any, key: str, folder: str) -> Any:
+    """The number box of ``key``, its folder opened."""
+    box = helpers.labelled_input(page, control_label(SPEC_BY_KEY[key]))
+    if not box.is_visible():
+        page.locator("form").get_by_text(folder, exact=True).first.click()
+    box.wait_for(timeout=10_000)
+    return box
+
+
+def type_enter(box: Any, text: str) -> None:
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially(text, delay=30)
+    box.press("Enter")
+
+
+def test_3_number_boxes_read_scientific_notation_and_refuse_the_malformed(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    runner, dash, _ = served
+    eps = number_box(page, "mpc.eps", "MPC")
+    type_enter(eps, "2e-6")
+    assert wait_for(lambda: runner.params["mpc.eps"] == 2e-6, 5.0)
+    assert wait_for(lambda: eps.input_value() == "2e-06", 5.0), eps.input_value()
+    for typed in ("0.0.1", "1,5", "1e999", "abc", "nan", "  "):
+        type_enter(eps, typed)
+        assert wait_for(lambda: eps.input_value() == "2e-06", 5.0), (typed, eps.input_value())
+        page.get_by_text("ε_OSQP stays 2e-06", exact=False).first.wait_for(timeout=5_000)
+        assert runner.params["mpc.eps"] == 2e-6, typed
+    type_enter(eps, "0.2e-1")                  # valid, but above 0.01: the range is named
+    page.get_by_text("0.02", exact=False).first.wait_for(timeout=5_000)
+    assert wait_for(lambda: eps.input_value() == "2e-06", 5.0)
+    noise = number_box(page, "plant.noise", "Plant & command")
+    type_enter(noise, "0.1, 0.2")
+    assert wait_for(lambda: runner.params["plant.noise"] == (0.1, 0.2), 5.0)
+    type_enter(noise, "0.1; 0.2")
+    page.get_by_text("cannot read '0.1; 0.2' as two numbers", exact=False).first.wait_for(
+        timeout=5_000)
+    assert wait_for(lambda: noise.input_value() == "0.1, 0.2", 5.0)
+    for key in ("mpc.eps", "plant.noise"):
+        runner.set_param(key, SPEC_BY_KEY[key].default, source="test")
+    assert dash.controls.settled()

@@ -77,6 +77,7 @@ def test_every_spec_but_text_has_a_control(dash: Dashboard) -> None:
 
 
 def test_labels_hints_and_widgets_follow_the_spec(dash: Dashboard) -> None:
+    params = dash.runner.params
     for key, control in dash.controls.controls.items():
         spec = SPEC_BY_KEY[key]
         for handle in control.handles:
@@ -85,9 +86,12 @@ def test_labels_hints_and_widgets_follow_the_spec(dash: Dashboard) -> None:
             assert handle.hint == spec.help
         (first,) = control.handles[:1]
         if spec.kind in ("float", "int"):
-            kind = viser.GuiSliderHandle if uses_slider(spec) else viser.GuiNumberHandle
-            assert isinstance(first, kind), key
-            assert first.min == spec.lo and first.max == spec.hi
+            if uses_slider(spec):
+                assert isinstance(first, viser.GuiSliderHandle), key
+                assert first.min == spec.lo and first.max == spec.hi
+            else:       # a number box, read strictly on the server (issue 22, item 3)
+                assert isinstance(first, viser.GuiTextHandle), key
+                assert control.value() == params[key]
         elif spec.kind == "bool":
             assert isinstance(first, viser.GuiCheckboxHandle)
         elif spec.kind == "choice":
@@ -95,7 +99,8 @@ def test_labels_hints_and_widgets_follow_the_spec(dash: Dashboard) -> None:
             assert tuple(first.options) == spec.choices
         elif spec.kind == "vector":
             if spec.length == 2:
-                assert isinstance(first, viser.GuiVector2Handle)
+                assert isinstance(first, viser.GuiTextHandle)
+                assert control.value() == params[key]
             else:
                 assert len(control.handles) == spec.length
         else:
@@ -145,10 +150,10 @@ def test_vector_widgets_reach_the_simulation(fresh: Dashboard) -> None:
 
 
 def test_invalid_widget_value_is_refused_visibly_and_put_back(fresh: Dashboard) -> None:
-    handle = fresh.controls.controls["switch.eps_tol"].handles[0]
-    handle.value = 0.9
+    control = fresh.controls.controls["switch.eps_tol"]
+    control.handles[0].value = 0.9
     assert fresh.controls.submit("switch.eps_tol") is None
-    assert handle.value == pytest.approx(0.03)
+    assert control.value() == pytest.approx(0.03)
     assert fresh.runner.params["switch.eps_tol"] == 0.03
     message = fresh.panel.messages.line.content
     assert "refused" in message and "eps_back" in message
@@ -189,13 +194,13 @@ def test_list_widgets_round_trip() -> None:
 def test_preset_load_and_plant_change_update_the_widgets(fresh: Dashboard) -> None:
     runner, controls = fresh.runner, fresh.controls.controls
     runner.set_param("adaptive.gamma_w", 2.0, source="test")
-    assert controls["adaptive.gamma_w"].handles[0].value == 2.0
+    assert controls["adaptive.gamma_w"].value() == 2.0
     fresh.session.load_preset("paper")
-    assert controls["adaptive.gamma_w"].handles[0].value == 6.0
+    assert controls["adaptive.gamma_w"].value() == 6.0
     assert fresh.panel.plant_change.perturb_plant()
-    assert controls["plant.W"].handles[0].value == pytest.approx(-0.8)
+    assert controls["plant.W"].value() == pytest.approx(-0.8)
     assert fresh.panel.plant_change.restore_plant()
-    assert controls["plant.W"].handles[0].value == pytest.approx(0.8)
+    assert controls["plant.W"].value() == pytest.approx(0.8)
 
 
 def test_save_preset_validates_the_name(fresh: Dashboard) -> None:

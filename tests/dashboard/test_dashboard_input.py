@@ -9,6 +9,7 @@ run, and a browser that connects afterwards sees the values in use.
 
 from __future__ import annotations
 
+import html
 import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -78,11 +79,13 @@ def refused_after(dash: Dashboard, n: int, before: int) -> bool:
 
 @pytest.mark.parametrize(("key", "values"), [
     ("adaptive.gamma_w", ["abc", None, [1.0], True, math.nan, math.inf, {"x": 1}]),
-    ("mpc.horizon", [math.nan, math.inf, -math.inf, 2.5, "3", None]),
-    ("mpc.max_iter", [math.nan, math.inf, "4000", [4000]]),
+    # a number box is a text box (issue 22, item 3): the guard refuses what is not text;
+    # text that is not a number is refused when it is applied (test_malformed_number_text)
+    ("mpc.horizon", [math.nan, math.inf, -math.inf, 2.5, 3, None]),
+    ("mpc.max_iter", [math.nan, math.inf, 4000, [4000]]),
     ("limits.saturate", ["false", 0, None]),
     ("controller", ["evil", 1, None]),
-    ("sim.x0", [["a", 1.0], [1.0], None, [math.nan, 0.0], "1, 2"]),
+    ("sim.x0", [["a", 1.0], [1.0], None, [math.nan, 0.0], [1.0, 2.0]]),
 ])
 def test_a_value_of_the_wrong_type_is_refused_visibly(dash: Dashboard, client: Any, key: str,
                                                       values: list[Any]) -> None:
@@ -97,10 +100,47 @@ def test_a_value_of_the_wrong_type_is_refused_visibly(dash: Dashboard, client: A
     assert wait_for(lambda: "refused" in dash.panel.messages.line.content)
     assert SPEC_BY_KEY[key].symbol in dash.panel.messages.line.content
     # the sender's widget is set back to the value in use
-    assert client.pump(lambda c: c.values[target] == pytest.approx(shown), 5.0)
+    assert client.pump(lambda c: same(c.values[target], shown), 5.0)
     with bench_load.WireClient(dash.url) as late:  # and a new browser sees that value
-        assert late.values[uuid(late, control_label(dash, key))] == pytest.approx(
-            shown)
+        assert same(late.values[uuid(late, control_label(dash, key))], shown)
+
+
+def same(a: Any, b: Any) -> bool:
+    """Equal, numbers approximately (a number box holds text)."""
+    return a == b if isinstance(b, str) else a == pytest.approx(b)
+
+
+@pytest.mark.parametrize(("typed", "why"), [
+    ("0.0.1", "cannot read '0.0.1' as a number"), ("1,5", "with a point for decimals"),
+    ("1e999", "'1e999' is not a finite number"), ("abc", "cannot read 'abc'"),
+    ("nan", "cannot read 'nan'"), ("   ", "the box is empty"),
+    ("0.1, 0.2", "cannot read '0.1, 0.2' as a number"),
+])
+def test_malformed_number_text_is_refused_and_the_value_in_use_comes_back(
+        dash: Dashboard, client: Any, typed: str, why: str) -> None:
+    """Issue 22, item 3: what viser's number input misread or dropped is refused visibly."""
+    control = dash.controls.controls["mpc.eps"]
+    target = uuid(client, control_label(dash, "mpc.eps"))
+    before = dash.runner.params["mpc.eps"]
+    send(client, target, typed)
+    line = lambda: html.unescape(dash.panel.messages.line.content)  # noqa: E731
+    assert wait_for(lambda: why in line(), 5.0), line()
+    assert "ε_OSQP stays 1e-05" in line()
+    assert dash.runner.params["mpc.eps"] == before
+    assert wait_for(lambda: control.value() == before)
+    assert client.pump(lambda c: c.values[target] == control.handles[0].value, 5.0)
+
+
+def test_scientific_notation_and_a_pair_are_read_exactly(dash: Dashboard, client: Any) -> None:
+    send(client, uuid(client, control_label(dash, "mpc.eps")), "2.5e-6")
+    send(client, uuid(client, control_label(dash, "plant.noise")), "0.1, 0.2")
+    send(client, uuid(client, control_label(dash, "mpc.max_iter")), " 5e3 ")
+    assert wait_for(lambda: dash.runner.params["mpc.eps"] == 2.5e-6)
+    assert wait_for(lambda: dash.runner.params["plant.noise"] == (0.1, 0.2))
+    assert wait_for(lambda: dash.runner.params["mpc.max_iter"] == 5000)
+    assert wait_for(lambda: dash.controls.controls["mpc.max_iter"].handles[0].value == "5000")
+    for key in ("mpc.eps", "plant.noise", "mpc.max_iter"):
+        dash.runner.set_param(key, presets.load("paper")[key], source="test")
 
 
 def test_only_a_value_may_be_set_and_buttons_only_pressed(dash: Dashboard, client: Any) -> None:

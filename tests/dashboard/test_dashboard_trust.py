@@ -105,11 +105,7 @@ def type_arrived(dash: Dashboard, client: Any, target: str, text: str) -> None:
     settler (viser runs the widget callbacks on a thread pool, in no fixed order)."""
     before = dash.controls.settler.touches
     shown, expected = client.values[target], 0
-    for i in range(1, len(text) + 1):
-        try:
-            value = float(text[:i])
-        except ValueError:
-            continue
+    for value in keystrokes(client, target, text):
         expected += value != shown          # viser calls back only on a change
         shown = value
         send(client, target, value)
@@ -123,14 +119,40 @@ def uuid(client: Any, label: str) -> str:
     return found
 
 
-def type_into(client: Any, target: str, text: str, gap: float = 0.03) -> None:
-    """What a browser sends while ``text`` is typed into a number box: every parseable
-    prefix, one message per keystroke."""
+def keystrokes(client: Any, target: str, text: str) -> list[Any]:
+    """What a browser sends while ``text`` is typed: into a number box (a text input since
+    issue 22) every prefix, into a slider's box every parseable prefix as a number."""
+    if client.types[target] == "GuiTextMessage":
+        return [text[:i] for i in range(1, len(text) + 1)]
+    out: list[Any] = []
     for i in range(1, len(text) + 1):
         try:
-            value: Any = float(text[:i])
+            out.append(float(text[:i]))
         except ValueError:
             continue
+    return out
+
+
+def numbers(control: Any) -> tuple[Any, ...]:
+    """What each widget of a control shows, as numbers (a number box holds text)."""
+    return tuple(control.value(i) for i in range(len(control.handles)))
+
+
+def same(a: Any, b: Any) -> bool:
+    """A widget value (text or number) equals ``b``, numbers approximately."""
+    if isinstance(a, str) and not isinstance(b, str):
+        try:
+            a = float(a)
+        except ValueError:
+            return False
+    if isinstance(b, str):
+        return a == b
+    return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
+
+
+def type_into(client: Any, target: str, text: str, gap: float = 0.03) -> None:
+    """What a browser sends while ``text`` is typed, one message per keystroke."""
+    for value in keystrokes(client, target, text):
         send(client, target, value)
         client.drain()
         time.sleep(gap)
@@ -173,7 +195,7 @@ def test_a_typed_number_is_applied_once_with_its_final_value(timed: tuple[Any, .
     finally:
         unsubscribe()
     assert changes(seen, "limits.p_max") == ["limits.p_max: 80 -> 40 (dashboard)"]
-    assert dash.controls.controls["limits.p_max"].shown() == (40.0, 40.0)
+    assert numbers(dash.controls.controls["limits.p_max"]) == (40.0, 40.0)
 
 
 def test_a_slider_value_is_applied_0_25_s_after_it_arrived(timed: tuple[Any, ...]) -> None:
@@ -187,7 +209,7 @@ def test_a_slider_value_is_applied_0_25_s_after_it_arrived(timed: tuple[Any, ...
     assert dash.runner.params["limits.p_max"] == 80.0
     clock.advance(0.001)
     assert dash.runner.params["limits.p_max"] == pytest.approx(50.0)
-    assert control.shown() == pytest.approx((50.0, 50.0))
+    assert numbers(control) == pytest.approx((50.0, 50.0))
 
 
 def test_n_p_typed_over_n_c_is_checked_with_its_final_value(fresh: Dashboard,
@@ -198,9 +220,9 @@ def test_n_p_typed_over_n_c_is_checked_with_its_final_value(fresh: Dashboard,
     settle(fresh)
     assert runner.params["mpc.horizon"] == 60
     assert "refused" not in fresh.panel.messages.line.content
-    assert fresh.controls.controls["mpc.horizon"].handles[0].value == 60
+    assert fresh.controls.controls["mpc.horizon"].value() == 60
     with bench_load.WireClient(fresh.url) as late:  # the sender shows what it typed
-        assert late.values[uuid(late, control_label(SPEC_BY_KEY["mpc.horizon"]))] == 60
+        assert late.values[uuid(late, control_label(SPEC_BY_KEY["mpc.horizon"]))] == "60"
 
 
 def test_a_conflicting_value_says_what_to_change_first(fresh: Dashboard, client: Any) -> None:
@@ -212,14 +234,14 @@ def test_a_conflicting_value_says_what_to_change_first(fresh: Dashboard, client:
     message = fresh.panel.messages.line.content
     assert "refused" in message and "N_p stays 30" in message
     assert "N_c is 10" in message and "change N_c first" in message
-    assert client.pump(lambda c: c.values[target] == 30, 5.0)
+    assert client.pump(lambda c: c.values[target] == "30", 5.0)
 
 
 def test_a_conflict_with_a_staged_value_names_it_staged(fresh: Dashboard,
                                                         client: Any) -> None:
     runner = fresh.runner
     runner.set_param("mpc.control_horizon", 20, source="test")  # staged for Reset
-    assert fresh.controls.controls["mpc.control_horizon"].handles[0].value == 20
+    assert fresh.controls.controls["mpc.control_horizon"].value() == 20
     type_into(client, uuid(client, control_label(SPEC_BY_KEY["mpc.horizon"])), "15")
     settle(fresh)
     assert runner.params["mpc.horizon"] == 30
@@ -234,12 +256,12 @@ def test_a_refused_value_restores_the_value_in_use_not_a_prefix(fresh: Dashboard
     type_into(client, target, "2000")  # 2, 20, 200 are valid; 2000 is not
     settle(fresh)
     assert runner.params["limits.p_max"] == 80.0
-    assert fresh.controls.controls["limits.p_max"].shown() == (80.0, 80.0)
-    assert client.pump(lambda c: c.values[target] == 80.0, 5.0)
+    assert numbers(fresh.controls.controls["limits.p_max"]) == (80.0, 80.0)
+    assert client.pump(lambda c: c.values[target] == "80", 5.0)
     message = fresh.panel.messages.line.content
     assert "refused" in message and "p_max stays 80" in message
     with bench_load.WireClient(fresh.url) as late:
-        assert late.values[uuid(late, control_label(SPEC_BY_KEY["limits.p_max"]))] == 80.0
+        assert late.values[uuid(late, control_label(SPEC_BY_KEY["limits.p_max"]))] == "80"
 
 
 def test_enter_applies_at_once(timed: tuple[Any, ...]) -> None:
@@ -274,7 +296,7 @@ def test_a_refused_value_by_the_simulation_is_shown_back(fresh: Dashboard) -> No
     fresh.controls.submit("adaptive.gamma_w")
     runner._staging.refused({"adaptive.gamma_w": 7.0}, runner.sim_params)  # as _apply_live
     runner.notices.publish(_refusal_event())
-    assert wait_for(lambda: control.handles[0].value == runner.params["adaptive.gamma_w"])
+    assert wait_for(lambda: control.value() == runner.params["adaptive.gamma_w"])
 
 
 def _refusal_event() -> Any:
@@ -323,13 +345,13 @@ def test_after_any_sequence_of_edits_every_widget_shows_the_value_in_use(
     expected = {uuid(client, str(h.label)): v for k in keys for h, v in zip(
         fresh.controls.controls[k].handles,
         fresh.controls.controls[k].widget_values(params[k]), strict=True)}
-    assert client.pump(lambda c: all(math.isclose(c.values[u], v) for u, v in
+    assert client.pump(lambda c: all(same(c.values[u], v) for u, v in
                                      expected.items()), 5.0)
     with bench_load.WireClient(fresh.url) as late:
         for u_label, v in ((str(h.label), v) for k in keys for h, v in zip(
                 fresh.controls.controls[k].handles,
                 fresh.controls.controls[k].widget_values(params[k]), strict=True)):
-            assert math.isclose(late.values[uuid(late, u_label)], v), u_label
+            assert same(late.values[uuid(late, u_label)], v), u_label
 
 
 # ---------------------------------------------------------------- practical slider ranges
@@ -359,9 +381,9 @@ def test_a_ranged_number_has_a_box_for_any_valid_value_and_a_practical_slider(
             continue
         box, slider = control.handles
         assert not uses_slider(spec)
-        assert isinstance(box, viser.GuiNumberHandle) and isinstance(slider,
-                                                                     viser.GuiSliderHandle)
-        assert box.min == spec.lo and box.max == spec.hi
+        assert isinstance(box, viser.GuiTextHandle) and isinstance(slider,
+                                                                   viser.GuiSliderHandle)
+        assert control.value() == dash.runner.params[key]      # a strict number box
         assert slider.label == slider_label(spec)
         lo, hi = spec.slider
         if spec.log:
@@ -391,7 +413,7 @@ def test_log_slider_maps_decades_and_clips() -> None:
         control.last = 1
         d.controls.submit("switch.eps_tol")
         assert runner.params["switch.eps_tol"] == pytest.approx(0.1)
-        assert control.handles[0].value == pytest.approx(0.1)
+        assert control.value() == pytest.approx(0.1)
         # a valid value outside the slider range is accepted through the box
         control.handles[0].value = 0.4
         control.last = 0
@@ -502,12 +524,12 @@ def test_a_parameter_of_one_controller_says_so_while_comparing(fresh: Dashboard,
     runner.set_compared(["mrac"])
     try:
         assert runner.wait_applied()
-        send(client, uuid(client, control_label(SPEC_BY_KEY["mpc.q_phi"])), 7.0)
+        send(client, uuid(client, control_label(SPEC_BY_KEY["mpc.q_phi"])), "7")
         settle(fresh)
         assert runner.params["mpc.q_phi"] == 7.0
         assert wait_for(lambda: "means nothing for mrac" in fresh.panel.messages.line.content)
         fresh.panel.messages.line.content = ""
-        send(client, uuid(client, control_label(SPEC_BY_KEY["limits.p_max"])), 70.0)
+        send(client, uuid(client, control_label(SPEC_BY_KEY["limits.p_max"])), "70")
         settle(fresh)
         assert runner.params["limits.p_max"] == 70.0   # committed: its message is set
         assert "means nothing" not in fresh.panel.messages.line.content   # reaches every run

@@ -174,7 +174,7 @@ def test_modified_mark_appears_after_a_change_and_goes_after_revert(fresh: Dashb
     assert panel.presets.revert("limits.p_max")
     assert runner.params["limits.p_max"] == 80.0
     assert "reverted limits.p_max 40 → 80" in panel.messages.line.content
-    assert fresh.controls.controls["limits.p_max"].handles[0].value == 80.0  # widget synced
+    assert fresh.controls.controls["limits.p_max"].value() == 80.0  # widget synced
     assert "as loaded" in panel.presets.modified_mark.content
     assert not panel.presets.revert_one.visible
     assert runner.wait_applied()
