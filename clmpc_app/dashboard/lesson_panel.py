@@ -47,6 +47,13 @@ _UNTIL = {
     "switch_back": "the switch back to adaptive",
     "plant_change": "the plant change",
 }
+#: Where a step paused, after "paused at" (a noun, so that the line reads as a sentence).
+_AT = {
+    "full_rank": "full rank of the history stack",
+    "switch_to_mpc": "the switch to MPC",
+    "switch_back": "the switch back to adaptive",
+    "plant_change": "the plant change",
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,12 +104,13 @@ def progress_text(view: LessonView) -> str:
         return ""
     head = f"**Step {view.number} of {view.n}**"
     if view.status == "reached":
-        timed = step.until is not None and step.until.kind == "time"
-        where = f" at t = {view.t_reached:.2f} s" if view.t_reached is not None and not \
+        timed = step.until is None or step.until.kind == "time"
+        where = f" (t = {view.t_reached:.2f} s)" if view.t_reached is not None and not \
             timed else ""
+        at = until_text(step) if timed or step.until is None else _AT[step.until.kind]
         last = view.number == view.n
         then = "end of the lesson" if last else "press **Next** for the next step"
-        return f"{head} · paused at {until_text(step)}{where}: {then}"
+        return f"{head} · paused at {at}{where}: {then}"
     if view.status == "ended":
         return f"{head} · the run ended before {until_text(step)}; Back replays the step"
     if view.status == "seeking":
@@ -240,8 +248,14 @@ class LessonPlayer:
             self._speed = None
 
     def _on_rebuild(self, rebuilt: Rebuilt) -> None:
+        """A new run at t = 0. After a Reset at a checkpoint (or after the run ended) the
+        step plays again: Play pauses at its checkpoint once more (issue 22, item 4). The
+        lesson's own rebuilds set the step they enter right after this."""
         # Called with the runner's lock held: no lock of ours here.
         self._gen = rebuilt.generation
+        view = self._view
+        if view.lesson is not None and view.status in ("reached", "ended"):
+            self._set(LessonView(view.lesson, view.number, "playing"))
 
     def _on_record(self, rec: StepRecord) -> None:
         if self._gen < self._wait_gen or self._view.status not in ("playing", "seeking"):

@@ -6,6 +6,7 @@ is missing, except in CI.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator
 from typing import Any
 
@@ -13,6 +14,7 @@ import helpers
 import pytest
 from helpers import wait_for
 
+from clmpc_app.config import lessons
 from clmpc_app.core.params import SPEC_BY_KEY
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard
@@ -125,3 +127,35 @@ def test_3_number_boxes_read_scientific_notation_and_refuse_the_malformed(
     for key in ("mpc.eps", "plant.noise"):
         runner.set_param(key, SPEC_BY_KEY[key].default, source="test")
     assert dash.controls.settled()
+
+
+# ---------------------------------------------------------------------- 4. Reset in a lesson
+def test_4_reset_at_a_checkpoint_plays_the_step_again_and_15_the_line_reads(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    runner, dash, _ = served
+    runner.set_speed(SPEED_FASTEST)
+    try:
+        dash.lesson.open(lessons.load("lesson_1_excitation"))
+        dash.lesson.goto(3)                 # plays until full rank
+        page.get_by_text(re.compile(r"paused at full rank of the history stack "
+                                    r"\(t = \d+\.\d\d s\): press Next")).first.wait_for(
+            timeout=30_000)
+        assert page.get_by_text("paused at the history stack", exact=False).count() == 0
+        page.get_by_role("button", name="Next", exact=True).click()   # step 4: until 10 s
+        page.get_by_text("paused at t = 10.00 s", exact=False).first.wait_for(timeout=30_000)
+        assert dash.lesson.view.t_reached == pytest.approx(10.0)
+        page.get_by_role("button", name="Reset", exact=True).click()
+        page.get_by_text("Step 4 of 5 · plays until t = 10.00 s", exact=False).first.wait_for(
+            timeout=10_000)
+        assert dash.lesson.view.status == "playing"
+        page.get_by_role("button", name="Play", exact=True).click()
+        assert wait_for(lambda: dash.lesson.view.status == "reached", 30.0)
+        assert dash.lesson.view.t_reached == pytest.approx(10.0)   # paused at 10 s again
+        assert wait_for(lambda: not runner.snapshot().playing, 5.0)
+        assert runner.snapshot().t < 10.1
+    finally:
+        runner.pause()
+        runner.set_speed(1.0)
+        dash.session.load_preset("paper")
+        assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
+        assert runner.wait_applied()
