@@ -22,7 +22,8 @@ from clmpc_app.runner import Runner
 #: its place after these.
 EARLY = (
     "test_compiled.py", "test_limits.py", "test_outputs.py", "test_figures.py",
-    "test_browser.py", "test_browser_timeline.py", "test_load.py", "test_cli.py",
+    "test_browser.py", "test_browser_timeline.py", "test_browser_polish.py", "test_load.py",
+    "test_cli.py",
     "test_sweep.py", "test_sweep_exec.py", "test_lesson_browser.py",
     "test_browser_inspector.py", "test_browser_panel.py", "test_browser_trust.py",
     "test_recording_leaks.py", "test_inspector_view.py", "test_recording_atomic.py",

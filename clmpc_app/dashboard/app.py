@@ -28,6 +28,7 @@ from ..core.text import printable
 from ..runner import ComparedRecord, ParamsChanged, Rebuilt, Runner
 from ..support.clock import MONOTONIC, Clock
 from . import recorder_link
+from .commands import Commands
 from .compare_view import ComparePanel, table_limits
 from .controls import Controls
 from .figures_button import FiguresButton
@@ -156,6 +157,7 @@ class Dashboard:
                                      runner.params["sim.duration"])
             self.timeline.set_span(window_s)
             gui.add_markdown(SCENE_LEGEND, order=115.0)
+        self.commands = Commands(gui, self.panel.transport, self.timeline, self.lesson)
         with charts_panel.add_tab("Stack"):
             self.inspector = InspectorView(gui, runner.params)
         charts_panel.dock_left()

@@ -3,11 +3,12 @@
 viser 1.1.1 acts on every message type it knows, whatever the dashboard uses: a
 ``FileTransferStartUpload`` that names an ordinary widget stores an ``UploadedFile`` as that
 widget's value and fires its callbacks; ``FileTransferPart`` buffers upload data;
-``ShareUrlRequest`` opens a public tunnel. The dashboard's page sends four types only
+``ShareUrlRequest`` opens a public tunnel. The dashboard's page sends five types only
 (measured with a real page, docs/dashboard-security.md): ``GuiUpdateMessage`` (a widget value
 or a button press), ``ViewerCameraMessage`` (the 3D view's camera), and, from the forms that
 hold the typed number and text boxes, ``GuiFormSubmitMessage`` (Enter: the typed value is
-committed at once) and ``GuiFormDirtyMessage`` (the form's "edited" mark).
+committed at once) and ``GuiFormDirtyMessage`` (the form's "edited" mark); and
+``CommandTriggerMessage`` (a keyboard command or the command palette, :mod:`.commands`).
 :class:`CheckedConnection` sits between the websocket and viser's frame decoder (installed by
 :func:`~clmpc_app.dashboard.guard.start_server` around viser's connection handler), so it sees
 every frame before viser does:
@@ -41,7 +42,7 @@ from viser import _messages
 
 #: The message types the dashboard's page sends (every other type is refused).
 ALLOWED = frozenset({"GuiUpdateMessage", "ViewerCameraMessage", "GuiFormSubmitMessage",
-                     "GuiFormDirtyMessage"})
+                     "GuiFormDirtyMessage", "CommandTriggerMessage"})
 #: Longest frame read (bytes): a text box's longest value (``guard.MAX_TEXT`` = 100 000
 #: characters of up to 4 UTF-8 bytes each, measured 400 086 bytes as the page sends it) and
 #: the message around it, rounded up. A longer frame closes its connection with 1009.

@@ -89,6 +89,7 @@ class Timeline:
         self._pause = pause
         self._lock = threading.Lock()
         self._span: float | None = 20.0
+        self._window = 20.0
         self._t_view: float | None = None
         self._marks: tuple[Mark, ...] = ()
         self._calls = 0
@@ -118,6 +119,14 @@ class Timeline:
         """Show the last ``span`` seconds, or the whole run (None)."""
         with self._lock:
             self._span = span
+            if span is not None:
+                self._window = span
+
+    def toggle_span(self) -> float | None:
+        """Whole run, or back to the live window (the W command); returns the new span."""
+        with self._lock:
+            self._span = None if self._span is not None else self._window
+            return self._span
 
     def scrub(self, t: float) -> None:
         """Pause and show time ``t`` (s; clipped to the samples so far)."""

@@ -159,3 +159,69 @@ def test_4_reset_at_a_checkpoint_plays_the_step_again_and_15_the_line_reads(
         dash.session.load_preset("paper")
         assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
         assert runner.wait_applied()
+
+
+# ---------------------------------------------------------------------- 5. keyboard commands
+def press(page: Any, key: str) -> None:
+    """A key press on the page, not in a box (the status line has the focus)."""
+    page.get_by_text(re.compile(r"^t = \d+\.\d{2} s")).first.click()
+    page.keyboard.press(key)
+
+
+def test_5_keyboard_commands_drive_the_run(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    runner, dash, _ = served
+    runner.pause()
+    runner.reset()
+    assert runner.wait_applied()
+    press(page, "s")                                        # Step
+    assert wait_for(lambda: runner.snapshot().step == 1, 5.0)
+    press(page, "Space")                                    # Play
+    assert wait_for(lambda: runner.snapshot().playing, 5.0)
+    press(page, "Space")                                    # Pause
+    assert wait_for(lambda: not runner.snapshot().playing, 5.0)
+    press(page, "e")                                        # Run to next event: full rank
+    assert wait_for(lambda: not runner.snapshot().playing and runner.snapshot().t > 1.0, 20.0)
+    press(page, "w")
+    assert wait_for(lambda: dash.timeline.view.span is None, 5.0)
+    press(page, "w")
+    assert wait_for(lambda: dash.timeline.view.span == 20.0, 5.0)
+    generation = runner.snapshot().generation
+    press(page, "r")                                        # Reset
+    assert wait_for(lambda: runner.snapshot().generation > generation, 5.0)
+    assert runner.snapshot().t == 0.0
+    # typing in a box is not a command
+    box = number_box(page, "mpc.eps", "MPC")
+    box.click()
+    box.press("r")
+    box.press("Space")
+    assert not runner.snapshot().playing and runner.snapshot().generation == generation + 1
+    box.press("Control+a")
+    box.press_sequentially("1e-05")
+    box.press("Enter")
+    assert dash.controls.settled()
+    # the palette lists them with their keys
+    press(page, "Control+k")
+    page.get_by_text("Run to next event", exact=True).last.wait_for(timeout=5_000)
+    assert page.get_by_text("Previous step", exact=True).count() >= 1
+    page.keyboard.press("Escape")
+    # Next and Back only in a lesson
+    assert dash.commands.handles["Next step"].disabled
+    press(page, "ArrowRight")
+    assert dash.lesson.view.lesson is None
+    runner.set_speed(SPEED_FASTEST)
+    try:
+        dash.lesson.open(lessons.load("lesson_1_excitation"))
+        assert wait_for(lambda: not dash.commands.handles["Next step"].disabled, 5.0)
+        runner.play()
+        assert wait_for(lambda: dash.lesson.view.status == "reached", 30.0)
+        press(page, "ArrowRight")
+        assert wait_for(lambda: dash.lesson.view.number == 2, 5.0)
+        press(page, "ArrowLeft")
+        assert wait_for(lambda: dash.lesson.view.number == 1, 5.0)
+    finally:
+        runner.pause()
+        runner.set_speed(1.0)
+        dash.session.load_preset("paper")
+        assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
+        assert runner.wait_applied()

@@ -75,7 +75,6 @@ UNUSED = {
     "GuiButtonHoldMessage": dict(uuid="{uuid}", frequency=10),
     "ScenePointerMessage": dict(event_type="click", ray_origin=(0, 0, 0),
                                 ray_direction=(0, 0, 1), screen_pos=((0.5, 0.5),)),
-    "CommandTriggerMessage": dict(uuid="{uuid}"),
     "LocalStorageGetItemResponseMessage": dict(value="x", error=None, request_uuid="r"),
 }
 
@@ -83,9 +82,10 @@ UNUSED = {
 def test_the_allow_list_is_what_the_page_sends() -> None:
     # measured by bench/bench_page_messages.py with a real page (values, buttons, the camera),
     # plus the forms' two messages: Enter in a typed box commits it at once
-    # (test_dashboard_trust.py::test_enter_applies_at_once, which fails without them)
+    # (test_dashboard_trust.py::test_enter_applies_at_once, which fails without them), and
+    # the keyboard commands' trigger (test_browser_polish.py::test_5_…, which fails without)
     assert {"GuiUpdateMessage", "ViewerCameraMessage", "GuiFormSubmitMessage",
-            "GuiFormDirtyMessage"} == ALLOWED
+            "GuiFormDirtyMessage", "CommandTriggerMessage"} == ALLOWED
     assert known_types() > ALLOWED and set(UNUSED) <= known_types()
 
 
