@@ -107,17 +107,48 @@ def slider_label(spec: ParamSpec) -> str:
             + ("" if spec.live else ON_RESET))
 
 
-def log_marks(lo: float, hi: float) -> tuple[tuple[float, str], ...]:
-    """Marks of a log-scaled slider over ``lo … hi``: the ends and the powers of ten between,
-    at their log₁₀ positions, labelled with the values."""
-    values = [lo, *(10.0 ** k for k in range(math.ceil(math.log10(lo)),
-                                             math.floor(math.log10(hi)) + 1)), hi]
-    marks: dict[float, str] = {}
-    for v in values:
-        u = round(math.log10(v), 6)
-        if all(abs(u - other) > 0.15 for other in marks) or v in (lo, hi):
-            marks[u] = f"{v:g}"
+#: Least distance between two labelled marks of a log slider, as a fraction of its range
+#: (a label is about 30 px wide; the slider about 200 px at 1280 px, its box hidden).
+LOG_LABEL_GAP = 0.2
+
+
+def tick_label(v: float) -> str:
+    """A slider mark's label: ``0.005``, ``100``, ``1e5`` (a short power of ten)."""
+    k = math.log10(v) if v > 0 else 0.0
+    if v > 0 and k == round(k) and abs(k) >= 4:
+        return f"1e{int(round(k))}"
+    return f"{v:g}"
+
+
+def log_marks(lo: float, hi: float) -> tuple[tuple[float, str | None], ...]:
+    """Marks of a log-scaled slider over ``lo … hi``, at their log₁₀ positions: the ends,
+    labelled with their values, and the powers of ten between, labelled where the label
+    keeps :data:`LOG_LABEL_GAP` of the range from every other label (else a bare tick)."""
+    a, b = round(math.log10(lo), 6), round(math.log10(hi), 6)
+    gap = max(0.15, LOG_LABEL_GAP * (b - a))
+    marks: dict[float, str | None] = {a: tick_label(lo), b: tick_label(hi)}
+    for k in range(math.ceil(a), math.floor(b) + 1):
+        u = float(k)
+        if u in marks:
+            continue
+        labelled = [other for other, text in marks.items() if text is not None]
+        far = all(abs(u - other) >= gap for other in labelled)
+        marks[u] = tick_label(10.0 ** k) if far else None
     return tuple(sorted(marks.items()))
+
+
+def hidden_boxes_css(sliders: list[viser.GuiSliderHandle]) -> str:
+    """A ``<style>`` that hides the value box of each of ``sliders`` (the log sliders).
+
+    viser 1.1.1 draws a box beside every slider showing the slider's own value, which for a
+    log slider is the exponent (−1.52 for ε_tol = 0.03) and cannot be formatted. The number
+    box above the slider shows the value, so the exponent box is hidden. The rule names the
+    slider by the id viser gives its element (the handle's uuid, viser's private state:
+    there is no public accessor); the text is built here from uuids only, never from a file.
+    """
+    rules = "".join(f'[id="{h._impl.uuid}"] ~ .mantine-NumberInput-root{{display:none}}'
+                    for h in sliders)
+    return f"<style>{rules}</style>" if rules else ""
 
 
 def _round_sig(x: float, digits: int = LOG_DIGITS) -> float:
@@ -451,6 +482,9 @@ class Controls:
                         if expect is not None and spec.kind in ("segments", "changes"):
                             expect(control.handles[0], _list_check(spec))
                         self.controls[spec.key] = control
+            self.style = gui.add_html(hidden_boxes_css(
+                [c.handles[1] for c in self.controls.values()
+                 if practical_slider(c.spec) and c.spec.log]))
 
     def _callback(self, control: _Control, index: int) -> Callable[[viser.GuiEvent], None]:
         immediate = control.spec.kind in ("bool", "choice")

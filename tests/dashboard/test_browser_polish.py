@@ -6,6 +6,7 @@ is missing, except in CI.
 
 from __future__ import annotations
 
+import itertools
 import re
 from collections.abc import Iterator
 from typing import Any
@@ -225,3 +226,44 @@ def test_5_keyboard_commands_drive_the_run(
         dash.session.load_preset("paper")
         assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
         assert runner.wait_applied()
+
+
+# ---------------------------------------------------------------------- 6. log sliders
+def open_folder(page: Any, name: str) -> None:
+    folder = page.locator("form").get_by_text(name, exact=True).first
+    folder.scroll_into_view_if_needed()
+    folder.click()
+
+
+def test_6_log_sliders_show_no_exponent_box_and_their_labels_do_not_overlap(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    _, dash, _ = served
+    logs = [c for c in dash.controls.controls.values() if c.spec.log and c.spec.slider]
+    assert {c.spec.key for c in logs} >= {"switch.eps_tol", "adaptive.kappa"}
+    for viewport in (LAPTOP, {"width": 1280, "height": 720}):
+        page.set_viewport_size(viewport)
+        for group in sorted({c.spec.group for c in logs}):
+            first = next(c for c in logs if c.spec.group == group)
+            if not helpers.labelled_input(page, control_label(first.spec)).is_visible():
+                open_folder(page, group)
+        for control in logs:
+            label = str(control.handles[1].label)
+            found = page.evaluate("""(label) => {
+                const l = [...document.querySelectorAll('label')]
+                    .find(e => e.textContent.trim() === label);
+                const root = document.getElementById(l.getAttribute('for'));
+                const box = root.parentElement.querySelector('.mantine-NumberInput-root');
+                const labels = [...root.querySelectorAll('.mantine-Slider-markLabel')]
+                    .map(e => e.getBoundingClientRect())
+                    .map(r => [r.left, r.right, r.width]);
+                return {box: box ? box.getBoundingClientRect().width : 0, labels};
+            }""", label)
+            assert found["box"] == 0, label            # the exponent box is not shown
+            spans = sorted(found["labels"])
+            assert len(spans) >= 2 and all(w > 0 for _, _, w in spans), (label, spans)
+            for (_, right, _), (left, _, _) in itertools.pairwise(spans):
+                assert right <= left + 1, (label, viewport, spans)
+        # the value is in the number box above the slider
+        eps = helpers.labelled_input(page, control_label(SPEC_BY_KEY["switch.eps_tol"]))
+        assert eps.input_value() == "0.03"
+    page.set_viewport_size(LAPTOP)

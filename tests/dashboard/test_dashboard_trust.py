@@ -406,8 +406,10 @@ def test_log_slider_maps_decades_and_clips() -> None:
         assert control.from_slider(control.slider_value(0.03)) == pytest.approx(0.03, rel=0.03)
         assert control.slider_value(5.0) == control.handles[1].max  # outside: at the end
         assert control.slider_value(0.0) == control.handles[1].min
-        marks = dict(log_marks(0.005, 0.2))
-        assert set(marks.values()) >= {"0.005", "0.01", "0.1", "0.2"}
+        # the decades between are bare ticks: their labels would overlap (issue 22)
+        assert list(log_marks(0.005, 0.2)) == [(pytest.approx(-2.30103), "0.005"),
+                                                (-2.0, None), (-1.0, None),
+                                                (pytest.approx(-0.69897), "0.2")]
         # a value set with the slider is applied and shown in the box
         control.handles[1].value = -1.0
         control.last = 1
