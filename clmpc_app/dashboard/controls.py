@@ -60,7 +60,7 @@ from ..support.clock import MONOTONIC, Clock
 from .commit import SETTLE_S, SLIDER_SETTLE_S, Settler
 from .guard import ValueCheck
 from .number_text import format_number, format_pair, parse_number, parse_pair
-from .session import shorten
+from .session import key_name, shorten
 
 #: A slider is used only when its range has at most this many steps.
 SLIDER_MAX_STEPS = 2000
@@ -533,7 +533,7 @@ class Controls:
                 return None
             control.write(runner.params[key])
         if result.on_reset:
-            self._on_message("on_reset", f"{key} is applied on Reset", client)
+            self._on_message("on_reset", f"{key_name(key)} is applied on Reset", client)
         ignored = runner.ignored_by(key) if runner.compared else ()
         if ignored:
             self._on_message("info", f"{key} means nothing for {', '.join(ignored)}: it "

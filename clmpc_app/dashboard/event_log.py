@@ -11,7 +11,7 @@ import viser
 
 from ..core.records import Event
 from .messages import LEVEL_COLORS, Messages, colored
-from .session import plant_change_text
+from .session import key_name, plant_change_text
 
 _TOASTS = {
     "switch_to_mpc": ("Switch to MPC", "orange"),
@@ -19,11 +19,19 @@ _TOASTS = {
     "plant_change": ("Plant change", "grape"),
 }
 _W_CHANGE = re.compile(r"^plant\.W: \[([^\]]*)\] -> \[([^\]]*)\](.*)$")
+_PARAM_CHANGE = re.compile(r"^([a-z_]+\.[a-z_0-9]+): (.*)$", re.S)
 
 
 def event_text(event: Event) -> str:
-    """The text an event is listed with: a change of W* names the elements that changed
-    (``"plant.W: W*₀ 0.8 → −0.8 (plant change)"``), not two raw 6-vectors."""
+    """The text an event is listed with, the symbol first: a parameter change reads
+    ``"p_max (limits.p_max): 80 → 40 (dashboard)"``, a change of W* names the elements that
+    changed (``"W* (plant.W): W*₀ 0.8 → −0.8 (plant change)"``), not two raw 6-vectors. The
+    event itself (the recording's text) keeps the key only (docs/contracts.md)."""
+    if event.kind == "param_change":
+        match = _PARAM_CHANGE.match(event.text)
+        if match is None:
+            return event.text
+        return f"{key_name(match.group(1))}: {match.group(2).replace(' -> ', ' → ')}"
     if event.kind != "plant_change":
         return event.text
     match = _W_CHANGE.match(event.text)
@@ -35,7 +43,7 @@ def event_text(event: Event) -> str:
         return event.text
     if len(old) != len(new):
         return event.text
-    return f"plant.W: {plant_change_text(old, new)}{match.group(3)}"
+    return f"{key_name('plant.W')}: {plant_change_text(old, new)}{match.group(3)}"
 
 
 class EventLog:

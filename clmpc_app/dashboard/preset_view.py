@@ -18,7 +18,7 @@ from ..config import presets
 from ..core.params import ParamError
 from ..runner import Runner, Snapshot
 from .messages import LEVEL_COLORS, Messages
-from .session import Session, change_text
+from .session import Session, change_text, key_name
 
 CURRENT = "(current)"
 #: Diff lines shown under the Preset dropdown (the rest are counted).
@@ -90,7 +90,7 @@ class PresetView:
             "marked 'on Reset' is applied on Reset).")
         self.revert_all = gui.add_button(
             "Revert all", visible=False, hint="Set every modified value back to the preset's.")
-        self.revert_one.on_click(lambda e: self.revert(self.revert_key.value, e.client))
+        self.revert_one.on_click(lambda e: self.revert(self.chosen_key(), e.client))
         self.revert_all.on_click(lambda e: self.revert(None, e.client))
 
         @self.preset.on_update
@@ -185,13 +185,22 @@ class PresetView:
             shown["modified"] = keys
             if keys:
                 chosen = self.revert_key.value
-                self.revert_key.options = keys
-                self.revert_key.value = chosen if chosen in keys else keys[0]
+                names = tuple(key_name(k) for k in keys)
+                self.revert_key.options = names
+                self.revert_key.value = chosen if chosen in names else names[0]
             else:
                 self.revert_key.options = (NONE_MODIFIED,)
                 self.revert_key.value = NONE_MODIFIED
             for handle in (self.revert_key, self.revert_one, self.revert_all):
                 handle.visible = bool(keys)
+
+    def chosen_key(self) -> str:
+        """The key the Modified dropdown shows (its options read ``"N_p (mpc.horizon)"``)."""
+        chosen = str(self.revert_key.value)
+        for key in self._shown["modified"]:
+            if key_name(key) == chosen:
+                return key
+        return chosen
 
     def modified_keys(self) -> tuple[str, ...]:
         """The keys the Revert dropdown offers (empty when nothing is modified)."""

@@ -108,26 +108,43 @@ def _same(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
+def key_name(key: str, index: int | None = None) -> str:
+    """How a person reads a parameter: its symbol first, the key after it —
+    ``"p_max (limits.p_max)"``, ``"W*₀ (plant.W[0])"``. A key that is no parameter is
+    returned as it is."""
+    spec = SPEC_BY_KEY.get(key)
+    if spec is None:
+        return key
+    if index is None:
+        return f"{spec.symbol} ({key})"
+    sub = _SUB[index] if index < len(_SUB) else f"[{index}]"
+    return f"{spec.symbol}{sub} ({key}[{index}])"
+
+
 def change_text(key: str, old: Any, new: Any) -> str:
-    """One diff line: ``"limits.p_max 80 → 40"``, ``"plant.W[0] 0.8 → −0.8"``, …
+    """One diff line, the symbol first: ``"p_max (limits.p_max) 80 → 40"``,
+    ``"W*₀ (plant.W[0]) 0.8 → −0.8"``, …
 
     A vector lists its changed elements (at most :data:`MAX_ELEMENTS`), a list of segments
     or plant changes its lengths.
     """
     kind = SPEC_BY_KEY[key].kind
+    symbol = SPEC_BY_KEY[key].symbol
     if kind == "vector":
-        parts = [f"[{i}] {number(a)} → {number(b)}"
-                 for i, (a, b) in enumerate(zip(old, new, strict=True)) if a != b]
-        if len(parts) == 1:
-            return key + parts[0]
+        changed = [(i, a, b) for i, (a, b) in enumerate(zip(old, new, strict=True)) if a != b]
+        if len(changed) == 1:
+            i, a, b = changed[0]
+            return f"{key_name(key, i)} {number(a)} → {number(b)}"
+        parts = [f"{symbol}{_SUB[i] if i < len(_SUB) else i} {number(a)} → {number(b)}"
+                 for i, a, b in changed]
         more = f", … ({len(parts)} of {len(new)} elements)" if len(parts) > MAX_ELEMENTS else ""
-        return f"{key}: " + ", ".join(parts[:MAX_ELEMENTS]) + more
+        return f"{key_name(key)}: " + ", ".join(parts[:MAX_ELEMENTS]) + more
     if kind in ("segments", "changes"):
         what = "segments" if kind == "segments" else "plant changes"
         if len(old) != len(new):
-            return f"{key} {len(old)} → {len(new)} {what}"
-        return f"{key}: {len(new)} {what}, edited"
-    return f"{key} {number(old)} → {number(new)}"
+            return f"{key_name(key)} {len(old)} → {len(new)} {what}"
+        return f"{key_name(key)}: {len(new)} {what}, edited"
+    return f"{key_name(key)} {number(old)} → {number(new)}"
 
 
 def plant_change_text(old: tuple[float, ...], new: tuple[float, ...]) -> str:

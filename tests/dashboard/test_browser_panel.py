@@ -68,12 +68,13 @@ def test_a_typed_change_is_marked_and_revert_all_puts_it_back(
     box.press_sequentially("40", delay=80)
     box.press("Enter")
     assert wait_for(lambda: runner.params["limits.p_max"] == 40.0, 5.0)
-    page.get_by_text("limits.p_max 80 → 40").wait_for(timeout=5_000)
+    page.get_by_text("p_max (limits.p_max) 80 → 40").wait_for(timeout=5_000)
     page.get_by_text("modified: 1").wait_for(timeout=5_000)
     button(page, "Revert all").click()
     assert wait_for(lambda: runner.params["limits.p_max"] == 80.0, 5.0)
     assert wait_for(lambda: box.input_value() == "80", 5.0), box.input_value()
-    page.get_by_text("limits.p_max 80 → 40").wait_for(state="detached", timeout=5_000)
+    page.get_by_text("p_max (limits.p_max) 80 → 40").wait_for(state="detached",
+                                                              timeout=5_000)
     assert page.get_by_text("modified:").count() == 0
     page.get_by_text(re.compile(r"paper · as loaded")).wait_for(timeout=5_000)
     assert button(page, "Revert all").count() == 0  # hidden when nothing is modified

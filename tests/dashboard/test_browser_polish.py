@@ -267,3 +267,29 @@ def test_6_log_sliders_show_no_exponent_box_and_their_labels_do_not_overlap(
         eps = helpers.labelled_input(page, control_label(SPEC_BY_KEY["switch.eps_tol"]))
         assert eps.input_value() == "0.03"
     page.set_viewport_size(LAPTOP)
+
+
+# ---------------------------------------------------------------------- 9. one vocabulary
+def test_9_the_modified_line_revert_and_events_name_the_symbol_first(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    runner, _, seen = served
+    runner.pause()
+    runner.reset()
+    assert runner.wait_applied()
+    box = number_box(page, "limits.p_max", "Limits")
+    type_enter(box, "40")
+    assert wait_for(lambda: runner.params["limits.p_max"] == 40.0, 5.0)
+    page.get_by_text("p_max (limits.p_max) 80 → 40", exact=True).wait_for(timeout=5_000)
+    runner.step()
+    assert runner.wait_applied()
+    page.get_by_text("p_max (limits.p_max): 80 → 40 (dashboard)", exact=False).first.wait_for(
+        timeout=5_000)
+    # the recording's event text keeps its contract: the key only
+    assert "limits.p_max: 80 -> 40 (dashboard)" in [e.text for r in seen for e in r.events]
+    modified = helpers.labelled_input(page, "Modified")
+    assert modified.input_value() == "p_max (limits.p_max)"
+    assert page.get_by_text("limits.p_max 80 → 40", exact=True).count() == 0
+    page.get_by_role("button", name="Revert", exact=True).click()
+    assert wait_for(lambda: runner.params["limits.p_max"] == 80.0, 5.0)
+    page.get_by_text("reverted p_max (limits.p_max) 40 → 80", exact=False).first.wait_for(
+        timeout=5_000)

@@ -168,12 +168,13 @@ def test_modified_mark_appears_after_a_change_and_goes_after_revert(fresh: Dashb
     panel.presets.refresh_modified()
     mark = panel.presets.modified_mark.content
     assert "<b>paper</b> · " in mark and "modified: 1" in mark
-    assert "limits.p_max 80 → 40" in mark
-    assert panel.presets.revert_key.options == ("limits.p_max",)
+    assert "p_max (limits.p_max) 80 → 40" in mark        # the symbol first (issue 22)
+    assert panel.presets.revert_key.options == ("p_max (limits.p_max)",)
+    assert panel.presets.chosen_key() == "limits.p_max"
     assert panel.presets.revert_one.visible and panel.presets.revert_all.visible
     assert panel.presets.revert("limits.p_max")
     assert runner.params["limits.p_max"] == 80.0
-    assert "reverted limits.p_max 40 → 80" in panel.messages.line.content
+    assert "reverted p_max (limits.p_max) 40 → 80" in panel.messages.line.content
     assert fresh.controls.controls["limits.p_max"].value() == 80.0  # widget synced
     assert "as loaded" in panel.presets.modified_mark.content
     assert not panel.presets.revert_one.visible
@@ -186,7 +187,7 @@ def test_revert_all_and_names_and_vectors_in_the_diff(fresh: Dashboard) -> None:
     runner.set_params({"adaptive.gamma_w": 2.0, "adaptive.K": (4.0, 3.0)}, source="dashboard")
     panel.presets.refresh_modified()
     assert panel.presets.modified_keys() == ("adaptive.K", "adaptive.gamma_w")
-    assert "adaptive.K[1] 2 → 3" in panel.presets.modified_mark.content
+    assert "K₁ (adaptive.K[1]) 2 → 3" in panel.presets.modified_mark.content
     assert "modified: 2" in panel.presets.modified_mark.content
     assert panel.presets.revert(None)
     assert modified(fresh.session.base, runner.params) == {}
@@ -201,7 +202,7 @@ def test_reverting_a_rebuild_only_key_waits_for_reset(fresh: Dashboard) -> None:
     panel.transport.reset_run()  # the run now uses N_p = 60
     assert runner.wait_applied() and runner.sim_params["mpc.horizon"] == 60
     panel.presets.refresh_modified()
-    assert "mpc.horizon 30 → 60" in panel.presets.modified_mark.content
+    assert "N_p (mpc.horizon) 30 → 60" in panel.presets.modified_mark.content
     assert panel.presets.revert("mpc.horizon")
     assert runner.params["mpc.horizon"] == 30
     snap = runner.snapshot()
@@ -313,10 +314,14 @@ def test_plant_change_events_name_the_elements_not_a_vector() -> None:
     raw = "plant.W: [0.8, 6.2314, 2.1918, -0.6245, 0.0095, 0.0214] -> " \
           "[-0.8, 6.2314, 2.1918, -0.6245, 0.0095, 0.0214] (plant change)"
     assert event_text(Event(30.0, 3000, "plant_change", raw)) == \
-        "plant.W: W*₀ 0.8 → −0.8 (plant change)"
+        "W* (plant.W): W*₀ 0.8 → −0.8 (plant change)"
     scheduled = "plant change: W* -> [1, 2] (scheduled)"
     assert event_text(Event(1.0, 100, "plant_change", scheduled)) == scheduled
-    assert change_text("plant.W", old, new) == "plant.W[0] 0.8 → −0.8"
+    assert change_text("plant.W", old, new) == "W*₀ (plant.W[0]) 0.8 → −0.8"
+    assert change_text("adaptive.K", (1.0, 2.0), (3.0, 4.0)) == \
+        "K (adaptive.K): K₀ 1 → 3, K₁ 2 → 4"
+    assert event_text(Event(2.0, 200, "param_change", "limits.p_max: 80 -> 40 (dashboard)")) \
+        == "p_max (limits.p_max): 80 → 40 (dashboard)"
 
 
 def test_a_plant_change_in_the_event_list_is_readable(fresh: Dashboard) -> None:
