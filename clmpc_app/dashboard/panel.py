@@ -85,3 +85,4 @@ class Panel:
     def close(self) -> None:
         """Stop following the run (the dashboard is stopping)."""
         self.status_view.close()
+        self.recording.close()

@@ -10,11 +10,12 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import viser
 
 from ..core.params import ParamError
-from ..runner import Runner
+from ..runner import Rebuilt, Runner
 from .messages import Messages
 from .recorder_link import RecorderFactory, RunRecorder, rerun_file_recorder
 from .session import DEFAULT_RECORDINGS, recording_target
@@ -80,6 +81,9 @@ class RecordView:
         #: Why the last recording failed (a full disk), or None: ``clmpc serve`` exits with
         #: status 2 and this line when it is set.
         self.failure: str | None = None
+        #: Record was ticked after the run had ended: the file to start with the next run.
+        self._armed: Path | None = None
+        self._unsubscribe = runner.rebuilds.subscribe(self._on_rebuild)
 
         @self.record.on_update
         def _(event: viser.GuiEvent) -> None:
@@ -99,10 +103,19 @@ class RecordView:
         leaves the recording as the checkbox shows it.
         """
         with self._record_lock:
-            if self.record.value and self._recorder is None:
+            if self.record.value and self._recorder is None and self._armed is None:
                 self.start_recording(self.record_file.value, client)
+            elif not self.record.value and self._armed is not None:
+                self._armed = None
+                self.messages.show("info", "not recording (the next run is not recorded)",
+                                   client)
             elif not self.record.value and self._recorder is not None:
                 self.stop_recording(uncheck=False)  # a later "on" may have come meanwhile
+
+    @property
+    def armed(self) -> Path | None:
+        """The file the next run is recorded to (Record ticked after the run ended)."""
+        return self._armed
 
     def start_recording(self, path: Path | str,
                         client: viser.ClientHandle | None = None) -> bool:
@@ -111,6 +124,11 @@ class RecordView:
         ``path`` must be a ``NAME.rrd`` in :attr:`record_dir` (see
         :func:`~clmpc_app.dashboard.session.recording_target`). An existing file is never
         overwritten: a numbered sibling is used instead.
+
+        After the run has ended nothing would be recorded until the next run, which would go
+        to ``NAME-run2.rrd`` and leave ``NAME.rrd`` empty (issue 22, item 13): the file is
+        then opened when the next run starts (Play restarts it, or Reset, or a preset load),
+        and the message says so.
         """
         with self._record_lock:
             if self._recorder is not None:
@@ -123,8 +141,38 @@ class RecordView:
                 self.messages.show("refused", f"{exc}", client)
                 self.record.value = False
                 return False
+            snap = self.runner.snapshot()
+            if snap.finished and not snap.playing:
+                self._armed = target
+                self.messages.show("info", f"the run has ended: recording to {path.name} "
+                                   "starts with the next run (Play restarts it at t = 0; "
+                                   "Reset too)", client)
+                return True
+            return self._open(target, path, self.runner.params, client)
+
+    def _on_rebuild(self, rebuilt: Rebuilt) -> None:
+        """A new run: start the recording that waits for it (the runner's thread, before
+        the run's first sample)."""
+        if self._armed is None:
+            return
+        with self._record_lock:
+            target, self._armed = self._armed, None
+            if target is None or self._recorder is not None or not self.record.value:
+                return
             try:
-                rec = self.recorder_factory(path, self.runner.params)
+                path = unused_path(target)
+            except OSError as exc:
+                self.messages.show("refused", f"{exc}", None)
+                self.record.value = False
+                return
+            self._open(target, path, rebuilt.params, None)
+
+    def _open(self, target: Path, path: Path, params: Any,
+              client: viser.ClientHandle | None) -> bool:
+        """Start the recorder writing ``path`` (asked for as ``target``)."""
+        with self._record_lock:
+            try:
+                rec = self.recorder_factory(path, params)
             except Exception as exc:  # missing module, rerun or disk errors
                 self.messages.show("refused", f"cannot record: {type(exc).__name__}: {exc}",
                                    client)
@@ -161,11 +209,17 @@ class RecordView:
                                f"preset load starts a new file next to "
                                f"{self._record_base.name})", None)
 
+    def close(self) -> None:
+        """Stop waiting for the next run (the dashboard is stopping)."""
+        self._unsubscribe()
+        self._armed = None
+
     def stop_recording(self, uncheck: bool = True) -> None:
         """Close the Record toggle's recording (every file gets its footer).
 
         ``uncheck``: also clear the Record checkbox (not when the checkbox asked for it).
         """
+        self._armed = None
         with self._record_lock:
             rec, self._recorder = self._recorder, None
             if self._detach is not None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import re
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import helpers
@@ -28,8 +29,14 @@ LAPTOP = {"width": 1366, "height": 768}
 
 
 @pytest.fixture(scope="module")
-def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
-    with helpers.served_dashboard("paper", playing=False) as (runner, dash):
+def record_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("recordings")
+
+
+@pytest.fixture(scope="module")
+def served(record_dir: Path) -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
+    with helpers.served_dashboard("paper", {"record_dir": record_dir},
+                                  playing=False) as (runner, dash):
         seen: list[StepRecord] = []
 
         def keep(rec: StepRecord) -> None:
@@ -293,3 +300,33 @@ def test_9_the_modified_line_revert_and_events_name_the_symbol_first(
     assert wait_for(lambda: runner.params["limits.p_max"] == 80.0, 5.0)
     page.get_by_text("reverted p_max (limits.p_max) 40 → 80", exact=False).first.wait_for(
         timeout=5_000)
+
+
+# ---------------------------------------------------------------------- 13. Record after the end
+def test_13_record_ticked_after_the_end_records_the_next_run_to_the_named_file(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any,
+        record_dir: Path) -> None:
+    from clmpc_app.outputs.recording.reader import load_recording
+
+    runner, dash, _ = served
+    run_to_end(runner)
+    target = record_dir / "after-end.rrd"
+    name = helpers.labelled_input(page, "Recording file")
+    if not name.is_visible():
+        page.get_by_text("Save & record", exact=True).first.click()
+    name.fill(str(target))
+    assert wait_for(lambda: dash.panel.recording.record_file.value == str(target), 5.0)
+    page.get_by_text("Record", exact=True).last.click()            # the checkbox
+    page.get_by_text("starts with the next run", exact=False).first.wait_for(timeout=5_000)
+    assert dash.panel.recording.armed == target
+    assert not target.exists()                # nothing is written for the ended run
+    press(page, "Space")                      # Play restarts the run at t = 0
+    assert wait_for(lambda: runner.snapshot().playing and runner.snapshot().t > 0.5, 10.0)
+    runner.pause()
+    page.get_by_text("Record", exact=True).last.click()            # stop
+    page.get_by_text(f"recording saved to {target}", exact=False).first.wait_for(
+        timeout=10_000)
+    assert sorted(p.name for p in record_dir.iterdir()) == ["after-end.rrd"]
+    loaded = load_recording(target)
+    assert loaded.scalar_entities                     # the run's samples are in it
+    assert min(e.t for e in loaded.events()) == 0.0   # from t = 0
