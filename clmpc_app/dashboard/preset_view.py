@@ -17,6 +17,7 @@ import viser
 from ..config import presets
 from ..core.params import ParamError
 from ..runner import Runner, Snapshot
+from . import safe_text
 from .messages import LEVEL_COLORS, Messages
 from .session import Session, change_text, key_name
 
@@ -68,6 +69,7 @@ class PresetView:
 
     #: The preset name and the Save preset button (from :meth:`add_save_controls`).
     save_name: viser.GuiTextHandle
+    save_description: viser.GuiTextHandle
     overwrite: viser.GuiCheckboxHandle
     save: viser.GuiButtonHandle
 
@@ -93,23 +95,78 @@ class PresetView:
         self.revert_one.on_click(lambda e: self.revert(self.chosen_key(), e.client))
         self.revert_all.on_click(lambda e: self.revert(None, e.client))
 
+        self.asking: dict[int, viser.GuiModalHandle] = {}
+
         @self.preset.on_update
         def _(event: viser.GuiEvent) -> None:
             if event.client is not None and self.preset.value != CURRENT:
-                self.load_preset(self.preset.value, event.client)
+                self.choose_preset(self.preset.value, event.client)
+
+    def choose_preset(self, name: str, client: viser.ClientHandle) -> bool:
+        """A preset chosen in the dropdown: loaded at once, or, with values changed since
+        the last load (which the load would drop), only after the user confirms in a
+        dialog of their own browser (issue 22, item 14). Returns True if loaded now."""
+        changes = self.session.modified()
+        if not changes:
+            return self.load_preset(name, client)
+        self.sync_preset(self.runner.params["name"])     # nothing chosen until confirmed
+        self._ask(name, changes, client)
+        return False
+
+    def _ask(self, name: str, changes: dict[str, tuple[Any, Any]],
+             client: viser.ClientHandle) -> None:
+        old = self.asking.pop(client.client_id, None)
+        if old is not None:
+            old.close()
+        lines = [change_text(k, a, b) for k, (a, b) in changes.items()]
+        listed = "\n".join(f"- {safe_text.plain(line)}" for line in lines[:MAX_DIFF_LINES])
+        more = f"\n- … and {len(lines) - MAX_DIFF_LINES} more" \
+            if len(lines) > MAX_DIFF_LINES else ""
+        with client.gui.add_modal(f"Load preset '{name}'?") as modal:
+            self.asking[client.client_id] = modal
+            client.gui.add_markdown(
+                f"Loading **{safe_text.plain(name)}** restarts at t = 0 and drops "
+                f"{len(lines)} value{'s' if len(lines) != 1 else ''} changed since "
+                f"**{safe_text.plain(self.session.base['name'])}** was loaded:\n\n"
+                f"{listed}{more}\n\nSave them first (Save & record → Save preset) to "
+                "keep them.")
+            load = client.gui.add_button(f"Load {name}", color="orange")
+            keep = client.gui.add_button("Keep my changes")
+
+        def close() -> None:
+            if self.asking.get(client.client_id) is modal:
+                del self.asking[client.client_id]
+            modal.close()
+
+        def do_load(event: viser.GuiEvent) -> None:
+            close()
+            self.load_preset(name, client)
+
+        def do_keep(event: viser.GuiEvent) -> None:
+            close()
+            self.messages.show("info", f"kept your changes; preset '{name}' not loaded",
+                               client)
+
+        load.on_click(do_load)
+        keep.on_click(do_keep)
 
     def add_save_controls(self, gui: viser.GuiApi) -> None:
         """Add the preset name and the Save preset button to ``gui``'s current container."""
         self.save_name = gui.add_text("Preset name", initial_value="",
                                       hint="Letters, digits, '-' or '_'; not a built-in.")
+        self.save_description = gui.add_text(
+            "Description", initial_value="",
+            hint="What the saved preset is for (empty: which preset it comes from and what "
+                 "was changed).")
         self.overwrite = gui.add_checkbox(
             "Overwrite a saved preset", initial_value=False,
             hint="Allow Save preset to replace a user preset of the same name (otherwise a "
                  "saved preset is never overwritten).")
         self.save = gui.add_button("Save preset", hint="Save the current values as a user "
                                    f"preset in {presets.user_dir()}.")
-        self.save.on_click(lambda e: self.save_preset(self.save_name.value.strip(), e.client,
-                                                      overwrite=bool(self.overwrite.value)))
+        self.save.on_click(lambda e: self.save_preset(
+            self.save_name.value.strip(), e.client, overwrite=bool(self.overwrite.value),
+            description=self.save_description.value))
 
     def load_preset(self, name: str, client: viser.ClientHandle | None = None) -> bool:
         """Load the listed preset ``name`` (the Preset dropdown); False if refused."""
@@ -125,11 +182,14 @@ class PresetView:
         return True
 
     def save_preset(self, name: str, client: viser.ClientHandle | None = None,
-                    overwrite: bool = False) -> Path | None:
+                    overwrite: bool = False, description: str | None = None) -> Path | None:
         """Save the accepted values as user preset ``name`` (the Save button); a saved user
-        preset of that name is replaced only with ``overwrite`` (the Overwrite box)."""
+        preset of that name is replaced only with ``overwrite`` (the Overwrite box).
+        ``description``: the Description box (empty: one saying where the values come
+        from)."""
         try:
-            path = self.session.save_preset(name, overwrite=overwrite)
+            path = self.session.save_preset(name, overwrite=overwrite,
+                                            description=description)
         except (ParamError, OSError) as exc:
             self.messages.show("refused", f"preset not saved: {exc}", client)
             return None

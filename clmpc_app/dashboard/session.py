@@ -147,6 +147,16 @@ def change_text(key: str, old: Any, new: Any) -> str:
     return f"{key_name(key)} {number(old)} → {number(new)}"
 
 
+def saved_description(base: Mapping[str, Any], params: Mapping[str, Any]) -> str:
+    """The description of a preset saved from the dashboard without one: which preset it
+    started from and what differs (at most three lines of the diff)."""
+    changes = modified(base, params)
+    lines = [change_text(k, old, new) for k, (old, new) in changes.items()]
+    shown = "; ".join(lines[:3]) + (f"; … ({len(lines)} changes)" if len(lines) > 3 else "")
+    what = f"with {shown}" if lines else "unchanged"
+    return f"Saved in the dashboard from preset '{base['name']}', {what}."
+
+
 def plant_change_text(old: tuple[float, ...], new: tuple[float, ...]) -> str:
     """The elements of W* that changed: ``"W*₀ 0.8 → −0.8"`` (``"W* unchanged"`` if none)."""
     parts = [f"W*{_SUB[i] if i < len(_SUB) else i} {number(a)} → {number(b)}"
@@ -313,10 +323,15 @@ class Session:
         self.restore_plant()
         return changed
 
-    def save_preset(self, name: str, overwrite: bool = False) -> Path:
+    def save_preset(self, name: str, overwrite: bool = False,
+                    description: str | None = None) -> Path:
         """Save the accepted parameters as user preset ``name``; return the file. The saved
         set becomes the base (the panel shows it unmodified). A saved user preset of that
         name is replaced only with ``overwrite``.
+
+        ``description`` is the preset's description; empty or None: one that says where it
+        comes from (:func:`saved_description`), not the loaded preset's, which described
+        other values.
 
         Raises
         ------
@@ -329,6 +344,8 @@ class Session:
             raise ParamError(f"preset name {shorten(str(name))} is not allowed; use 1-64 "
                              "letters, digits, '-' or '_', starting with a letter or digit")
         params = self.runner.params
+        text = (description or "").strip() or saved_description(self._base, params)
+        params = params.replace({"description": text})
         path = presets.save_user(params, name, overwrite=bool(overwrite))
         with self._lock:
             self._base = params.replace({"name": name})

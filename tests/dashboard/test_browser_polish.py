@@ -16,7 +16,7 @@ import helpers
 import pytest
 from helpers import wait_for
 
-from clmpc_app.config import lessons
+from clmpc_app.config import lessons, presets
 from clmpc_app.core.params import SPEC_BY_KEY
 from clmpc_app.core.records import StepRecord
 from clmpc_app.dashboard import Dashboard
@@ -330,3 +330,47 @@ def test_13_record_ticked_after_the_end_records_the_next_run_to_the_named_file(
     loaded = load_recording(target)
     assert loaded.scalar_entities                     # the run's samples are in it
     assert min(e.t for e in loaded.events()) == 0.0   # from t = 0
+
+
+# ---------------------------------------------------------------------- 14. presets
+def choose(page: Any, dropdown: str, option: str) -> None:
+    helpers.labelled_input(page, dropdown).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def test_14_a_preset_load_over_unsaved_edits_asks_and_a_saved_preset_describes_itself(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    runner, dash, _ = served
+    runner.pause()
+    box = number_box(page, "limits.p_max", "Limits")
+    type_enter(box, "40")
+    assert wait_for(lambda: runner.params["limits.p_max"] == 40.0, 5.0)
+    choose(page, "Preset", "chirp")
+    dialog = page.get_by_role("dialog")
+    dialog.get_by_text("p_max (limits.p_max) 80 → 40", exact=False).wait_for(timeout=5_000)
+    assert runner.params["name"] == "paper" and runner.params["limits.p_max"] == 40.0
+    dialog.get_by_role("button", name="Keep my changes").click()
+    page.get_by_text("kept your changes; preset 'chirp' not loaded", exact=False).first \
+        .wait_for(timeout=5_000)
+    assert runner.params["limits.p_max"] == 40.0
+    assert helpers.labelled_input(page, "Preset").input_value() == "paper"
+    choose(page, "Preset", "chirp")
+    page.get_by_role("dialog").get_by_role("button", name="Load chirp").click()
+    assert wait_for(lambda: runner.params["name"] == "chirp", 10.0)
+    assert runner.params["limits.p_max"] == 80.0
+    assert wait_for(lambda: page.get_by_role("dialog").count() == 0, 5.0)
+    choose(page, "Preset", "paper")                   # nothing modified: no question
+    assert wait_for(lambda: runner.params["name"] == "paper", 10.0)
+    # a saved preset describes its own values, not the preset it came from
+    type_enter(box, "45")
+    assert wait_for(lambda: runner.params["limits.p_max"] == 45.0, 5.0)
+    path = dash.panel.presets.save_preset("polish-22")
+    assert path is not None
+    saved = presets.load("polish-22")
+    assert saved["description"] == ("Saved in the dashboard from preset 'paper', with "
+                                    "p_max (limits.p_max) 80 → 45.")
+    path = dash.panel.presets.save_preset("polish-22b", description="My faster bound")
+    assert path is not None and presets.load("polish-22b")["description"] == \
+        "My faster bound"
+    dash.session.load_preset("paper")
+    assert runner.wait_applied()
