@@ -149,13 +149,16 @@ class StatusView:
         text = status_text(snap)
         if text != shown["status"]:
             self.status.content = shown["status"] = text
-        if snap.mode != shown["mode"]:
+        mode_changed = snap.mode != shown["mode"]
+        if mode_changed:
             shown["mode"] = snap.mode
             self.mode.content = mode_badge(snap.mode)
         # While playing, the info and summary lines (their numbers change every sample)
         # refresh at most every SLOW_TEXT_S: every browser re-renders a markdown update.
         now = time.monotonic()
-        due = not snap.playing or snap.playing != shown["playing"] or \
+        # A switch refreshes them with the badge: the summary's "switches" line must not
+        # lag the badge that says MPC (issue 22, item 15).
+        due = not snap.playing or snap.playing != shown["playing"] or mode_changed or \
             now - shown.get("text_at", -math.inf) >= SLOW_TEXT_S
         shown["playing"] = snap.playing
         if due:

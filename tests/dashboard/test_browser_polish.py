@@ -374,3 +374,35 @@ def test_14_a_preset_load_over_unsaved_edits_asks_and_a_saved_preset_describes_i
         "My faster bound"
     dash.session.load_preset("paper")
     assert runner.wait_applied()
+
+
+# ---------------------------------------------------------------------- 15. texts
+def test_15_the_badge_and_the_summary_say_the_switch_together(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    """The browser watches itself (a MutationObserver): never "● MPC" beside "switches:
+    none yet"."""
+    runner, _, _ = served
+    runner.pause()
+    runner.reset()
+    assert runner.wait_applied()
+    page.evaluate("""() => {
+        window.__lag = 0; window.__mpc = false;
+        const check = () => {
+            const text = document.body.innerText;
+            if (text.includes('● MPC')) {
+                window.__mpc = true;
+                if (text.includes('switches: none yet')) window.__lag += 1;
+            }
+        };
+        new MutationObserver(check).observe(document.body,
+            {subtree: true, childList: true, characterData: true});
+    }""")
+    runner.set_speed(10.0)
+    runner.play()
+    try:
+        assert wait_for(lambda: page.evaluate("window.__mpc"), 30.0)
+        runner.pause()
+        assert page.evaluate("window.__lag") == 0
+    finally:
+        runner.pause()
+        runner.set_speed(1.0)
