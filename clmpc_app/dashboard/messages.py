@@ -7,12 +7,20 @@ rate-limited notifications in every connected browser.
 
 from __future__ import annotations
 
+import contextlib
 import html
 import math
+import threading
 import time
 import warnings
 
 import viser
+
+#: Notifications a browser shows at once (older ones are taken down); a new one replaces a
+#: shown one with the same title (issue 22, item 11: five switch toasts piled up at 5×).
+MAX_TOASTS = 3
+#: Seconds a notification stays up.
+TOAST_S = 6.0
 
 #: Text colors of the message line and the event list, by level.
 LEVEL_COLORS = {"ERROR": "#c92a2a", "WARN": "#e67700", "INFO": "#495057"}
@@ -51,6 +59,9 @@ class Messages:
         self.server = server
         self.line = server.gui.add_html("")
         self._last_toast: dict[str, float] = {}
+        #: Per browser: the notifications it may still show, oldest first (shown at, title).
+        self._toasts: dict[int, list[tuple[float, str, viser.NotificationHandle]]] = {}
+        self._toast_lock = threading.Lock()
 
     def show(self, kind: str, text: str, client: viser.ClientHandle | None) -> None:
         """Show ``text`` in the message line; a refusal also pops up for ``client``.
@@ -63,7 +74,30 @@ class Messages:
         self.line.content = colored(("⚠ " if kind in ("refused", "error") else "") + text,
                                     color)
         if kind == "refused" and client is not None:
-            client.add_notification("Value refused", text, auto_close_seconds=8.0, color="red")
+            self._toast(client, "Value refused", text, "red", 8.0)
+
+    def _toast(self, client: viser.ClientHandle, title: str, body: str, color: str,
+               seconds: float = TOAST_S) -> None:
+        """Show a notification in ``client``: it replaces a shown one with the same title,
+        and at most :data:`MAX_TOASTS` are up at once (the oldest go first)."""
+        now = time.monotonic()
+        with self._toast_lock:
+            shown = self._toasts.get(client.client_id, [])
+            live = [t for t in shown if now - t[0] < TOAST_S + 2.0 and t[1] != title]
+            gone = [t for t in shown if t not in live]
+            while len(live) >= MAX_TOASTS:
+                gone.append(live.pop(0))
+            for shown_at, _, handle in gone:
+                if now - shown_at < TOAST_S + 2.0:      # still up in that browser
+                    with contextlib.suppress(Exception):
+                        handle.remove()
+            handle = client.add_notification(title, body, auto_close_seconds=seconds,
+                                             color=color)  # type: ignore[arg-type]
+            live.append((now, title, handle))
+            self._toasts[client.client_id] = live
+            known = set(self.server.get_clients())
+            for cid in [c for c in self._toasts if c not in known]:
+                del self._toasts[cid]
 
     def clear(self) -> None:
         """Empty the message line (a new run, a preset loaded)."""
@@ -76,5 +110,4 @@ class Messages:
             return
         self._last_toast[title] = now
         for client in self.server.get_clients().values():
-            client.add_notification(title, body, auto_close_seconds=6.0,
-                                    color=color)  # type: ignore[arg-type]
+            self._toast(client, title, body, color)

@@ -406,3 +406,21 @@ def test_15_the_badge_and_the_summary_say_the_switch_together(
     finally:
         runner.pause()
         runner.set_speed(1.0)
+
+
+# ---------------------------------------------------------------------- 11. toasts
+def test_11_notifications_do_not_pile_up(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    _, dash, _ = served
+    # viser's own "Software WebGL" warning is the browser's, not ours
+    toasts = page.locator(".mantine-Notification-root").filter(has_not_text="WebGL")
+    for i in range(5):            # five switches at 5×, each past the per-title rate limit
+        dash.panel.messages.notify_all("Switch to MPC", f"switch number {i}", "orange",
+                                       min_interval=0.0)
+    page.get_by_text("switch number 4", exact=True).wait_for(timeout=5_000)
+    assert wait_for(lambda: page.get_by_text("Switch to MPC", exact=True).count() == 1, 5.0)
+    for title in ("Switch back to adaptive", "Plant change", "End of the run"):
+        dash.panel.messages.notify_all(title, f"{title} body", "blue", min_interval=0.0)
+    page.get_by_text("End of the run body", exact=True).wait_for(timeout=5_000)
+    assert wait_for(lambda: toasts.count() <= 3, 5.0), toasts.count()
+    assert page.get_by_text("switch number 4", exact=True).count() == 0   # the oldest went
