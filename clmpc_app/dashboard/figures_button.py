@@ -16,9 +16,9 @@ from typing import Any
 
 import viser
 
-from ..analysis import figures
+from ..analysis import compare, figures
 from ..core.records import Event, StepRecord, Trace
-from ..runner import Rebuilt, Runner
+from ..runner import ComparedRecord, Rebuilt, Runner
 
 #: Samples kept for the figures (3600 s at Δt = 0.01 s; about 87 MB); later ones are dropped.
 MAX_SAMPLES = 360_001
@@ -40,8 +40,10 @@ class RunCollector:
         self.max_samples = max_samples
         self._lock = threading.Lock()
         self._trace = Trace(chunk_rows=1024)
+        self._compared: dict[str, Trace] = {}
         self.dropped = 0
         self._unsubscribe = (runner.records.subscribe(self._on_record),
+                             runner.compared_records.subscribe(self._on_compared),
                              runner.rebuilds.subscribe(self._on_rebuild))
 
     def _on_record(self, rec: StepRecord) -> None:
@@ -51,9 +53,17 @@ class RunCollector:
                 return
             self._trace.append(rec)
 
+    def _on_compared(self, message: ComparedRecord) -> None:
+        """A sample of a compared run (issue 22, item 12: the figures draw them too)."""
+        with self._lock:
+            trace = self._compared.setdefault(message.controller, Trace(chunk_rows=1024))
+            if len(trace) < self.max_samples:
+                trace.append(message.record)
+
     def _on_rebuild(self, _rebuilt: Rebuilt) -> None:
         with self._lock:
             self._trace = Trace(chunk_rows=1024)
+            self._compared = {}
             self.dropped = 0
 
     def snapshot(self) -> tuple[dict[str, Any], list[Event]]:
@@ -61,6 +71,14 @@ class RunCollector:
         with self._lock:
             cols = self._trace.columns()
             return dict(cols), list(self._trace.events)
+
+    def compared(self, controllers: tuple[str, ...]) -> dict[str, tuple[dict[str, Any],
+                                                                   list[Event]]]:
+        """The columns and events of each of ``controllers``' compared runs that has samples
+        (a run compared from a later time on has its samples from then)."""
+        with self._lock:
+            return {c: (dict(self._compared[c].columns()), list(self._compared[c].events))
+                    for c in controllers if c in self._compared and len(self._compared[c])}
 
     def close(self) -> None:
         for unsubscribe in self._unsubscribe:
@@ -81,11 +99,17 @@ def current_figures(collector: RunCollector) -> tuple[str, bytes] | None:
     params = collector.runner.sim_params
     t_end = float(cols["t"][-1])
     run = figures.from_columns(cols, params, params["name"], params["controller"], events)
+    others = []
+    for ctrl, (c_cols, c_events) in collector.compared(collector.runner.compared).items():
+        others.append(figures.from_columns(c_cols, compare.variant(params, ctrl), ctrl, ctrl,
+                                           c_events))
     note = f"The dashboard's run from t = 0 to t = {t_end:.2f} s."
+    if others:
+        note += f" Compared: {', '.join(o.label for o in others)}."
     if collector.dropped:
         note += f" Only the first {collector.max_samples:,} samples are drawn."
     name = download_name(params["name"], t_end)
-    return name, figures.zip_bytes(figures.render(run, (), note), name[:-len(".zip")])
+    return name, figures.zip_bytes(figures.render(run, others, note), name[:-len(".zip")])
 
 
 class FiguresButton:

@@ -424,3 +424,33 @@ def test_11_notifications_do_not_pile_up(
     page.get_by_text("End of the run body", exact=True).wait_for(timeout=5_000)
     assert wait_for(lambda: toasts.count() <= 3, 5.0), toasts.count()
     assert page.get_by_text("switch number 4", exact=True).count() == 0   # the oldest went
+
+
+# ---------------------------------------------------------------------- 12. figures
+def test_12_the_figures_include_the_compared_runs(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any, tmp_path: Path) -> None:
+    import zipfile
+
+    runner, _, _ = served
+    runner.pause()
+    runner.set_compared(["clmrac"])
+    try:
+        runner.reset()
+        assert runner.wait_applied()
+        runner.set_speed(SPEED_FASTEST)
+        runner.play()
+        assert wait_for(lambda: runner.snapshot().t > 8.0, 30.0)
+        runner.pause()
+        runner.set_speed(1.0)
+        with page.expect_download(timeout=60_000) as info:
+            page.get_by_role("button", name="Figures").click()
+        path = tmp_path / info.value.suggested_filename
+        info.value.save_as(path)
+        with zipfile.ZipFile(path) as z:
+            index = next(n for n in z.namelist() if n.endswith("index.html"))
+            text = z.read(index).decode()
+        assert "clmrac" in text and "Compared: clmrac" in text
+    finally:
+        runner.set_compared([])
+        runner.pause()
+        runner.set_speed(1.0)
