@@ -75,7 +75,7 @@ class RunCollector:
     def compared(self, controllers: tuple[str, ...]) -> dict[str, tuple[dict[str, Any],
                                                                    list[Event]]]:
         """The columns and events of each of ``controllers``' compared runs that has samples
-        (a run compared from a later time on has its samples from then)."""
+        (a comparison restarts every run at t = 0: they cover the main run's times)."""
         with self._lock:
             return {c: (dict(self._compared[c].columns()), list(self._compared[c].events))
                     for c in controllers if c in self._compared and len(self._compared[c])}
