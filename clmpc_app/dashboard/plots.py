@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
@@ -198,6 +198,7 @@ class Charts:
         self.plan: PlanOverlay | None = None
         self._plan_version = 0
         self._fresh = True
+        self._retired: list[tuple[viser.GuiUplotHandle, int]] = []
         with container:
             self.fast = [self._add(spec, self.height, order=100.0 + i, ranged=True)
                          for i, spec in enumerate(_fast_specs(main, ()))]
@@ -205,11 +206,14 @@ class Charts:
                          for i, spec in enumerate(_slow_specs())]
 
     def _add(self, spec: tuple, height: int, order: float, ranged: bool = False,
-             ranges: dict[str, tuple[float, float]] | None = None) -> _Chart:
-        """One chart. ``ranged``: its auto scales get fixed ranges from here (``ranges``, or
-        ±1 until the first data; see :meth:`_fit_ranges`), because its series have gaps."""
+             ranges: dict[str, tuple[float, float]] | None = None,
+             data: tuple[np.ndarray, ...] | None = None) -> _Chart:
+        """One chart, holding ``data`` (default: none yet). ``ranged``: its auto scales get
+        fixed ranges from here (``ranges``, or ±1 until the first data; see
+        :meth:`_fit_ranges`), because its series have gaps."""
         title, columns, series, scales, axes, plan = spec
-        empty = tuple(np.zeros(0) for _ in range(len(columns) + len(plan) + 1))
+        empty = data if data is not None else \
+            tuple(np.zeros(0) for _ in range(len(columns) + len(plan) + 1))
         members: dict[str, tuple[int, ...]] = {}
         if ranged:
             for i, ser in enumerate(series, start=1):
@@ -217,22 +221,45 @@ class Charts:
                 if "range" not in scales.get(name, {}):
                     members[name] = (*members.get(name, ()), i)
             ranges = {n: (ranges or {}).get(n, (-1.0, 1.0)) for n in members}
-            scales = {**scales, **{n: {**scales.get(n, {}), "range": r}
-                                   for n, r in ranges.items()}}
+            scales = _ranged_scales(scales, ranges)
         handle = self.gui.add_uplot(empty, (_X, *series), title=title, scales=scales,
                                     axes=axes, height=height, order=order,
                                     legend={"live": False}, padding=(14, 8, 0, 0),
                                     cursor={"drag": {"x": False, "y": False}})
         return _Chart(handle, columns, plan, order, spec, members, dict(ranges or {}))
 
-    def _rebuild(self, i: int, ranges: dict[str, tuple[float, float]]) -> _Chart:
-        """Replace fast chart ``i`` by one with the scale ``ranges`` (UI thread)."""
+    def _rebuild(self, i: int, ranges: dict[str, tuple[float, float]],
+                 data: tuple[np.ndarray, ...]) -> _Chart:
+        """Replace fast chart ``i`` by one with the scale ``ranges``, created with ``data``
+        (UI thread). The old chart is retired, not removed at once (:meth:`_retire`).
+
+        A new chart, not a ``scales`` update of the old one: viser 1.1.1's browser recreates
+        a chart whose scales change and then keeps its x range "relative" to the previous
+        data, which drew a time axis of −103 … −101 s with no curve (issue 22, item 2)."""
         old = self.fast[i]
         with self.container:
-            new = self._add(old.spec, self.height, old.order, ranged=True, ranges=ranges)
-        old.handle.remove()
+            new = self._add(old.spec, self.height, old.order, ranged=True, ranges=ranges,
+                            data=data)
+        self._retire([old])
         self.fast[i] = new
         return new
+
+    def _retire(self, charts: Sequence[_Chart]) -> None:
+        """Hide ``charts`` now and remove them :data:`RETIRE_TICKS` updates later, when no
+        data update sent to them can still be on its way (the browser applies a batch's
+        removals before its updates)."""
+        for chart in charts:
+            chart.handle.visible = False
+            self._retired.append((chart.handle, self._tick + RETIRE_TICKS))
+
+    def _remove_retired(self) -> None:
+        keep = []
+        for handle, due in self._retired:
+            if self._tick >= due:
+                handle.remove()
+            else:
+                keep.append((handle, due))
+        self._retired = keep
 
     def new_run(self) -> None:
         """A new run: the fast charts' ranges are fitted again from its data."""
@@ -248,8 +275,7 @@ class Charts:
         with self.container:
             self.fast = [self._add(spec, self.height, order=chart.order, ranged=True)
                          for spec, chart in zip(_fast_specs(main, compared), old, strict=True)]
-        for chart in old:
-            chart.handle.remove()
+        self._retire(old)
         self._fast_key = None
 
     def set_plan(self, plan: PlanOverlay | None) -> None:
@@ -271,6 +297,8 @@ class Charts:
         """
         key = (self.history.version, view, self._plan_version)
         self._tick += 1
+        if self._retired:
+            self._remove_retired()
         fast = key != self._fast_key
         slow = key != self._slow_key and (self._tick % slow_every == 0 or not fast)
         if not (fast or slow):
@@ -311,8 +339,9 @@ class Charts:
         arrays = (t.copy(), *cols)
         ranges = _fit_ranges(chart, arrays, grow=not fresh)
         if ranges != chart.ranges:
-            chart = self._rebuild(i, ranges)
-        chart.handle.data = arrays
+            self._rebuild(i, ranges, arrays)         # created with the data
+        else:
+            chart.handle.data = arrays
         return sum(a.nbytes for a in arrays)
 
     @staticmethod
@@ -320,6 +349,18 @@ class Charts:
         arrays = (data[:, 0].copy(), *(_column(data, c) for c in chart.columns))
         chart.handle.data = arrays
         return sum(a.nbytes for a in arrays)
+
+
+#: Chart updates between hiding a replaced chart and removing it: the browser applies a
+#: batch's removals before its updates, so a chart removed right after a data update logged
+#: "Tried to update non-existent component" (issue 22, item 8).
+RETIRE_TICKS = 10
+
+
+def _ranged_scales(scales: dict[str, Any],
+                   ranges: dict[str, tuple[float, float]]) -> dict[str, Any]:
+    """``scales`` with the fixed ``ranges`` of the auto-ranged ones."""
+    return {**scales, **{n: {**scales.get(n, {}), "range": r} for n, r in ranges.items()}}
 
 
 def _fit_ranges(chart: _Chart, arrays: tuple[np.ndarray, ...],
@@ -330,8 +371,8 @@ def _fit_ranges(chart: _Chart, arrays: tuple[np.ndarray, ...],
     compared run that stopped, the marks). uPlot skips NaN when it draws, but one NaN in an
     auto-ranged scale's series makes its range NaN and nothing is drawn; viser sends chart
     data as float64, so NaN cannot become uPlot's null, and a chart whose scales change
-    is rebuilt by the browser anyway. So those scales get fixed ranges, chosen here on a
-    1-2-5 grid: with ``grow`` (during a run) a range only widens, so a chart is rebuilt a
+    is redrawn by the browser anyway. So those scales get fixed ranges, chosen here on a
+    1-2-5 grid: with ``grow`` (during a run) a range only widens, so a chart is redrawn a
     few times per run at most; otherwise (a new run) it fits the data again.
     """
     out = dict(chart.ranges)

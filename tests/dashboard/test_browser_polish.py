@@ -7,6 +7,7 @@ is missing, except in CI.
 from __future__ import annotations
 
 import itertools
+import time
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -454,3 +455,44 @@ def test_12_the_figures_include_the_compared_runs(
         runner.set_compared([])
         runner.pause()
         runner.set_speed(1.0)
+
+
+# ---------------------------------------------------------------------- 8. console errors
+def test_8_no_update_reaches_a_removed_component(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    """Resets, lesson steps, preset loads and compare changes while playing: the browser
+    never logs "Tried to update non-existent component"."""
+    runner, dash, _ = served
+    logged: list[str] = []
+    page.on("console", lambda msg: logged.append(msg.text))
+    runner.set_speed(5.0)
+    runner.play()
+    try:
+        for round_ in range(2):
+            time.sleep(0.6)
+            page.get_by_role("button", name="Reset", exact=True).click()
+            time.sleep(0.6)
+            runner.set_compared(["clmrac"] if round_ == 0 else ["mrac", "clmrac"])
+            time.sleep(0.6)
+            dash.session.load_preset("chirp")
+            time.sleep(0.6)
+            runner.set_compared([])
+            time.sleep(0.6)
+            dash.lesson.open(lessons.load("lesson_3_switch"))
+            runner.play()
+            time.sleep(0.6)
+            dash.lesson.next()
+            time.sleep(0.6)
+            dash.lesson.back()
+            time.sleep(0.6)
+            dash.session.load_preset("paper")
+            runner.play()
+        time.sleep(1.5)
+    finally:
+        runner.pause()
+        runner.set_speed(1.0)
+        runner.set_compared([])
+        dash.session.load_preset("paper")
+        assert runner.wait_applied()
+    bad = [m for m in logged if "Tried to update non-existent" in m]
+    assert not bad, (len(bad), bad[:3])
