@@ -158,8 +158,9 @@ class Dashboard:
             self.timeline.set_span(window_s)
             gui.add_markdown(SCENE_LEGEND, order=115.0)
         self.commands = Commands(gui, self.panel.transport, self.timeline, self.lesson)
-        with charts_panel.add_tab("Stack"):
-            self.inspector = InspectorView(gui, runner.params)
+        stack_tab = charts_panel.add_tab("Stack")
+        with stack_tab:
+            self.inspector = InspectorView(gui, runner.params, container=stack_tab)
         charts_panel.dock_left()
         charts_panel.set_width(560)
         self.scene = Scene(server)

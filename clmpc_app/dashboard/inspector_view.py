@@ -23,10 +23,12 @@ they change) and x spans two anchor samples at ±X, where only the bound lines h
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 from collections import deque
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 import viser
@@ -36,6 +38,9 @@ from ..analysis.inspector import ObservedRate, predicted_rate
 from ..core.adaptive_law import STACK_CONTROLLERS
 from ..core.params import Params
 from ..core.records import StackView, StepRecord
+
+#: Updates between hiding a replaced chart and removing it.
+RETIRE_UPDATES = 10
 
 #: Basis dimension m: full rank means rank m.
 RANK_FULL = 6
@@ -132,12 +137,19 @@ class InspectorView:
         The rate chart shows the last ``rate_window_s`` seconds, ``rate_points`` rows.
     fit_s
         Length of the observed-rate fit (least-squares slope of ln‖W − W*‖), s.
+    container
+        The tab or folder the view is in (where a chart whose range changes is replaced;
+        None: the GUI's root).
     """
 
     def __init__(self, gui: viser.GuiApi, params: Params, *, height: int = 260,
                  trajectory_s: float = 6.0, trajectory_points: int = 120,
                  rate_window_s: float = 20.0, rate_points: int = 200,
-                 fit_s: float = 1.0) -> None:
+                 fit_s: float = 1.0, container: Any = None) -> None:
+        self._gui, self._container = gui, container
+        self._retired: list[tuple[viser.GuiUplotHandle, int]] = []
+        self._updates = 0
+        self._runs = 0
         self.trajectory_s = trajectory_s
         self.rate_window_s = rate_window_s
         self.fit_s = fit_s
@@ -150,6 +162,7 @@ class InspectorView:
         self._reset(params)
 
         cursor: up.Cursor = {"drag": {"x": False, "y": False}}
+        self._cursor, self._height = cursor, height
         self.markdown = gui.add_markdown(self._status())
         phase_series: tuple[up.Series, ...] = (
             {"label": "φ [deg]"},
@@ -170,20 +183,44 @@ class InspectorView:
             height=height, cursor=cursor, padding=_PADDING)
         rate_data, rate_y = self._rate_data()
         self._rate_y = rate_y
-        self.rate = gui.add_uplot(
-            rate_data, ({"label": "t [s]"}, _line("predicted Γλ_min/p", "#2ca02c", width=2),
-                        _line("observed −d/dt ln‖W−W*‖", "#1f77b4")),
-            title="Convergence rate: predicted vs observed",
-            scales={"x": {"time": False}, "y": {"range": rate_y}},
-            axes=({}, {"label": "1/s", "size": 50}), height=height, cursor=cursor,
-            padding=_PADDING)
+        self._rate_run = self._runs
+        self.rate = self._rate_chart(rate_data, rate_y, None, enter=False)
         self._text = self.markdown.content
         self._sent_phase, self._sent_rate, self._sent_text = (
             self._v_phase, self._v_rate, self._v_text)
 
+    def _rate_chart(self, data: tuple[np.ndarray, ...], y_range: tuple[float, float],
+                    order: float | None, enter: bool = True) -> viser.GuiUplotHandle:
+        """The rate chart, created with ``data`` and the y range (``enter``: in
+        :attr:`_container`; not while the caller is in it already)."""
+        inside = self._container is not None and enter
+        with self._container if inside else contextlib.nullcontext():
+            return self._gui.add_uplot(
+                data, ({"label": "t [s]"}, _line("predicted Γλ_min/p", "#2ca02c", width=2),
+                       _line("observed −d/dt ln‖W−W*‖", "#1f77b4")),
+                title="Convergence rate: predicted vs observed",
+                scales={"x": {"time": False}, "y": {"range": y_range}},
+                axes=({}, {"label": "1/s", "size": 50}), height=self._height,
+                cursor=self._cursor, padding=_PADDING, order=order)
+
+    def _replace_rate(self, data: tuple[np.ndarray, ...],
+                      y_range: tuple[float, float]) -> None:
+        """A new rate chart for a new y range or a new run (UI thread).
+
+        Not a ``scales`` update: viser 1.1.1's browser recreates a chart whose scales change
+        and keeps its x range "relative" to the data it had, so after a Reset the chart
+        showed 138–177 s at t = 10 s with no curve (issue 22, item 2). The old chart is
+        hidden and removed :data:`RETIRE_UPDATES` updates later, when no update sent to it
+        can still be on its way (issue 22, item 8)."""
+        old = self.rate
+        self.rate = self._rate_chart(data, y_range, old.order)
+        old.visible = False
+        self._retired.append((old, self._updates + RETIRE_UPDATES))
+
     # ------------------------------------------------------------------ runner thread
     def _reset(self, params: Params) -> None:
         """Forget the run; adopt ``params`` (call with the lock held or before threads)."""
+        self._runs = getattr(self, "_runs", 0) + 1
         self.controller: str = params["controller"]
         self.has_stack = self.controller in STACK_CONTROLLERS
         self.capacity: int = params["adaptive.stack_size"]
@@ -336,7 +373,17 @@ class InspectorView:
 
     def update(self) -> bool:
         """Send what changed since the last call; True if anything was sent."""
+        self._updates += 1
+        if self._retired:
+            keep = []
+            for handle, due in self._retired:
+                if self._updates >= due:
+                    handle.remove()
+                else:
+                    keep.append((handle, due))
+            self._retired = keep
         with self._lock:
+            runs = self._runs
             v_phase, v_rate, v_text = self._v_phase, self._v_rate, self._v_text
             phase = self._phase_data() if v_phase != self._sent_phase else None
             rate = self._rate_data() if v_rate != self._sent_rate else None
@@ -353,10 +400,11 @@ class InspectorView:
             sent = True
         if rate is not None:
             data, y_range = rate
-            if y_range != self._rate_y:
-                self._rate_y = y_range
-                self.rate.scales = {"x": {"time": False}, "y": {"range": y_range}}
-            self.rate.data = data
+            if y_range != self._rate_y or runs != self._rate_run:
+                self._rate_y, self._rate_run = y_range, runs
+                self._replace_rate(data, y_range)       # created with the data
+            else:
+                self.rate.data = data
             self.bytes_sent += sum(a.nbytes for a in data)
             self._sent_rate = v_rate
             sent = True
@@ -376,8 +424,10 @@ class InspectorView:
 
     def close(self) -> None:
         """Remove the elements from the GUI."""
-        for handle in (self.markdown, self.phase, self.rate):
+        for handle in (self.markdown, self.phase, self.rate,
+                       *(h for h, _ in self._retired)):
             handle.remove()
+        self._retired = []
 
 
 def _absmax(values: Iterable[float]) -> float:

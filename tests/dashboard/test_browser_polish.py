@@ -496,3 +496,48 @@ def test_8_no_update_reaches_a_removed_component(
         assert runner.wait_applied()
     bad = [m for m in logged if "Tried to update non-existent" in m]
     assert not bad, (len(bad), bad[:3])
+
+
+# ---------------------------------------------------------------------- 2. the Stack tab's chart
+def x_range(page: Any, handle: Any) -> tuple[float, float] | None:
+    """The x range the browser's uPlot draws for the chart of ``handle``."""
+    got = page.evaluate("""(uuid) => {
+        const tp = window.__viserTestpoints?.uplots?.[uuid];
+        if (!tp) return null;
+        const x = tp.chart.scales.x;
+        return [x.min, x.max];
+    }""", handle._impl.uuid)
+    return None if got is None or got[0] is None else (float(got[0]), float(got[1]))
+
+
+def test_2_the_stack_rate_chart_shows_the_run_after_a_reset_while_hidden(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    runner, dash, _ = served
+    page.get_by_role("tab", name="Stack").click()
+    runner.set_speed(10.0)
+    try:
+        runner.play()                          # the rate chart rescales while it is shown
+        assert wait_for(lambda: runner.snapshot().t > 40.0, 30.0)
+        page.get_by_role("tab", name="Plots").click()
+        runner.set_speed(5.0)
+        page.get_by_role("button", name="Reset", exact=True).click()   # Stack tab hidden
+        assert wait_for(lambda: 10.0 < runner.snapshot().t, 30.0)
+        runner.pause()
+        t = runner.snapshot().t
+        page.get_by_role("tab", name="Stack").click()
+        time.sleep(1.0)
+
+        def right() -> bool:
+            got = x_range(page, dash.inspector.rate)
+            return got is not None and -0.5 <= got[0] and got[1] <= t + 0.5 and \
+                got[1] - got[0] >= 0.8 * min(t, dash.inspector.rate_window_s)
+
+        assert wait_for(right, 10.0), (x_range(page, dash.inspector.rate), t)
+        page.get_by_role("tab", name="Plots").click()
+        for chart in dash.charts.fast:                 # and the Plots tab's charts
+            assert wait_for(lambda chart=chart: (r := x_range(page, chart.handle)) is not None
+                            and r[1] <= t + 1.0 and r[1] - r[0] >= 0.8 * min(t, 20.0),
+                            10.0), (chart.spec[0], x_range(page, chart.handle), t)
+    finally:
+        runner.pause()
+        runner.set_speed(1.0)
