@@ -105,9 +105,12 @@ def number_box(page: Any, key: str, folder: str) -> Any:
 
 
 def type_enter(box: Any, text: str) -> None:
+    """Type ``text`` into ``box`` as a user does, then Enter."""
+    box.scroll_into_view_if_needed()
     box.click()
     box.press("Control+a")
     box.press_sequentially(text, delay=30)
+    assert wait_for(lambda: box.input_value() == text, 5.0), (text, box.input_value())
     box.press("Enter")
 
 
