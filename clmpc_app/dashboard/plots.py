@@ -98,6 +98,20 @@ _SCALES: dict[str, up.Scale] = {"x": {"time": False}, "mode": {"range": (0.0, 1.
 _X: up.Series = {"label": "t [s]"}
 
 
+#: Least pixels between two y ticks: uPlot's default (30) left a 150 px chart with the tick
+#: "0" only for ±800 (issue 22, item 7).
+_TICK_SPACE = 14
+#: Width of the right axis: the Input chart's ν axis; the two charts above it get an
+#: unlabelled one of the same width, so that the three time axes line up.
+_RIGHT_SIZE = 50
+_RIGHT: up.Axis = {"scale": "y", "side": 1, "grid": {"show": False}, "size": _RIGHT_SIZE,
+                   "space": _TICK_SPACE, "label": " "}   # a label's room, as the ν axis has
+
+
+def _y_axis(label: str) -> up.Axis:
+    return {"label": label, "size": 50, "space": _TICK_SPACE}
+
+
 def _fast_specs(main: str, compared: Sequence[str]) -> list[tuple]:
     """(title, columns, series, scales, axes, plan columns) of the three fast charts."""
     tag = f" · {main}" if compared else ""
@@ -109,7 +123,7 @@ def _fast_specs(main: str, compared: Sequence[str]) -> list[tuple]:
     phi_c, phi_s = cmp("phi", "φ")
     p_c, p_s = cmp("p", "p")
     d_c, d_s = cmp("delta", "δ")
-    deg = ({}, {"label": "deg", "size": 50})
+    deg = ({}, _y_axis("deg"), _RIGHT)
     nu_scales: dict[str, up.Scale] = {**_SCALES, "nu": {}}
     return [
         ("Roll angle", ("phi", "phi_rm", "r", *phi_c, "mpc", *_MARK_COLUMNS), (
@@ -121,7 +135,7 @@ def _fast_specs(main: str, compared: Sequence[str]) -> list[tuple]:
             _line("+p_max", "#d62728", (3, 3), width=1),
             _line("−p_max", "#d62728", (3, 3), width=1), *p_s, _mpc_band(), *_marks(),
             _line("p plan", _PLAN_COLOR, (5, 3), width=2), _dots("p bound active", "#c92a2a")),
-            _SCALES, ({}, {"label": "deg/s", "size": 50}), ("plan_p", "plan_p_active")),
+            _SCALES, ({}, _y_axis("deg/s"), _RIGHT), ("plan_p", "plan_p_active")),
         ("Input δ", ("delta", "delta_cmd", "delta_min", "delta_max", *d_c, "mpc",
                      *_MARK_COLUMNS), (
             _line(f"δ{tag}", MAIN_COLOR, width=2), _line("δ_cmd", "#17becf", (2, 2), width=1),
@@ -132,9 +146,9 @@ def _fast_specs(main: str, compared: Sequence[str]) -> list[tuple]:
             _line("ν_max (14)", "#fa5252", (1, 3), scale="nu", width=1),
             _dots("ν bound active", "#c92a2a", scale="nu")),
             nu_scales,
-            ({}, {"label": "deg/s²", "size": 50},
-             {"label": "ν plan [deg]", "scale": "nu", "side": 1, "grid": {"show": False},
-              "size": 45}),
+            ({}, _y_axis("deg/s²"),
+             {"label": "ν plan [deg/s²]", "scale": "nu", "side": 1, "grid": {"show": False},
+              "size": _RIGHT_SIZE, "space": _TICK_SPACE}),
             ("plan_nu", "plan_nu_lo", "plan_nu_hi", "plan_nu_active")),
     ]
 

@@ -7,8 +7,8 @@ is missing, except in CI.
 from __future__ import annotations
 
 import itertools
-import time
 import re
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -524,7 +524,7 @@ def test_2_the_stack_rate_chart_shows_the_run_after_a_reset_while_hidden(
         page.get_by_role("tab", name="Plots").click()
         runner.set_speed(5.0)
         page.get_by_role("button", name="Reset", exact=True).click()   # Stack tab hidden
-        assert wait_for(lambda: 10.0 < runner.snapshot().t, 30.0)
+        assert wait_for(lambda: runner.snapshot().t > 10.0, 30.0)
         runner.pause()
         t = runner.snapshot().t
         page.get_by_role("tab", name="Stack").click()
@@ -532,7 +532,7 @@ def test_2_the_stack_rate_chart_shows_the_run_after_a_reset_while_hidden(
 
         def right() -> bool:
             got = x_range(page, dash.inspector.rate)
-            return got is not None and -0.5 <= got[0] and got[1] <= t + 0.5 and \
+            return got is not None and got[0] >= -0.5 and got[1] <= t + 0.5 and \
                 got[1] - got[0] >= 0.8 * min(t, dash.inspector.rate_window_s)
 
         assert wait_for(right, 10.0), (x_range(page, dash.inspector.rate), t)
@@ -544,3 +544,36 @@ def test_2_the_stack_rate_chart_shows_the_run_after_a_reset_while_hidden(
     finally:
         runner.pause()
         runner.set_speed(1.0)
+
+
+# ---------------------------------------------------------------------- 7. axes
+def chart_geometry(page: Any, handle: Any) -> dict[str, Any] | None:
+    """What uPlot drew for ``handle``: the plot area and each axis' label and tick values."""
+    return page.evaluate("""(uuid) => {
+        const tp = window.__viserTestpoints?.uplots?.[uuid];
+        if (!tp) return null;
+        const u = tp.chart;
+        return {left: u.bbox.left, width: u.bbox.width,
+                axes: u.axes.map(a => ({label: a.label ?? null,
+                                        values: (a._values ?? []).filter(v => v !== null)
+                                                                  .map(String)}))};
+    }""", handle._impl.uuid)
+
+
+def test_7_the_axes_have_scales_units_and_line_up(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    runner, dash, _ = served
+    page.get_by_role("tab", name="Plots").click()
+    for viewport in (LAPTOP, {"width": 1280, "height": 720}, {"width": 1920, "height": 1080}):
+        page.set_viewport_size(viewport)
+        run_to_end(runner)                       # the Input chart's range: ±800 deg/s²
+        time.sleep(1.0)
+        geo = [chart_geometry(page, c.handle) for c in dash.charts.fast]
+        assert all(g is not None for g in geo)
+        for chart, g in zip(dash.charts.fast, geo, strict=True):
+            left = g["axes"][1]
+            assert len(left["values"]) >= 3, (chart.spec[0], viewport, left)
+        assert geo[2]["axes"][2]["label"] == "ν plan [deg/s²]"
+        assert len({round(g["left"]) for g in geo}) == 1, geo         # the time axes
+        assert len({round(g["width"]) for g in geo}) == 1, geo        # line up
+    page.set_viewport_size(LAPTOP)
