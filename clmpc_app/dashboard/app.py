@@ -143,7 +143,10 @@ class Dashboard:
         self.panel = Panel(server, runner, self.session, self.attach_recorder, record_path,
                            record_dir, recorder_factory)
         self.lesson = LessonPlayer(runner)
-        self.lesson_panel = LessonPanel(gui, self.lesson)   # at the top of the side panel
+        # under the transport buttons: with a lesson open, the status line and Play stay
+        # above the fold of a 768 px screen (issue 22, item 10)
+        self.lesson_panel = LessonPanel(gui, self.lesson,
+                                        order=self.panel.transport.speed.order + 0.01)
         self.figures = FiguresButton(gui, runner, self.panel.messages.show)
         self.compare = ComparePanel(gui, runner, self.panel.messages.show)
         self.controls = Controls(gui, runner, self.panel.messages.show, self.guard.expect,

@@ -13,7 +13,7 @@ the dashboard shows the samples of the headless run.
   t = 0 and fast-forwarded (as fast as possible, every earlier step of that run applied at
   its checkpoint) to where the step begins, then plays at the speed set before.
 
-:class:`LessonPanel` shows the state in a folder at the top of the side panel: the title,
+:class:`LessonPanel` shows the state in a folder under the transport buttons: the title,
 "Step k of n" with what the step waits for, the step's markdown, and Back / Next.
 A lesson opens when the dashboard starts on one (``clmpc serve lesson_…``) or when one is
 chosen in the Preset dropdown; any other preset closes it.
@@ -38,7 +38,8 @@ from . import safe_text
 #: Source of the parameter changes a lesson makes (the runner's ``param_changes``).
 SOURCE = "lesson"
 
-#: Display order of the Lesson folder: before everything else in the side panel.
+#: Display order of the Lesson folder when built alone (the dashboard puts it under the
+#: transport buttons).
 ORDER = -1000.0
 
 _UNTIL = {
@@ -319,7 +320,7 @@ def lesson_named(name: str) -> Lesson | None:
 
 
 class LessonPanel:
-    """The Lesson folder at the top of the side panel (hidden while no lesson is open).
+    """The Lesson folder under the transport buttons (hidden while no lesson is open).
 
     Parameters
     ----------

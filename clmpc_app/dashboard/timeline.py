@@ -21,6 +21,11 @@ from .history import COL, Mark, RunHistory
 from .plots import View
 
 VIEWS = ("Last 20 s", "Whole run")
+
+
+def view_label(span: float | None) -> str:
+    """The View buttons' label, naming the view shown (viser's button group marks none)."""
+    return "View: whole" if span is None else f"View: {span:g} s"
 _MARK_LABELS = {"switch_to_mpc": "MPC", "switch_back": "back", "full_rank": "rank",
                 "plant_change": "W*"}
 
@@ -94,7 +99,7 @@ class Timeline:
         self._marks: tuple[Mark, ...] = ()
         self._calls = 0
         self.live_every = 5
-        self.mode = gui.add_button_group("View", VIEWS, order=order,
+        self.mode = gui.add_button_group(view_label(self._span), VIEWS, order=order,
                                          hint="Last 20 s follows the run; Whole run shows it "
                                               "all, decimated to the chart's width.")
         self.slider = gui.add_slider("Time [s]", min=0.0, max=max(duration, 0.01), step=0.01,
@@ -121,12 +126,20 @@ class Timeline:
             self._span = span
             if span is not None:
                 self._window = span
+        self._show_span()
+
+    def _show_span(self) -> None:
+        label = view_label(self._span)
+        if self.mode.label != label:
+            self.mode.label = label
 
     def toggle_span(self) -> float | None:
         """Whole run, or back to the live window (the W command); returns the new span."""
         with self._lock:
             self._span = None if self._span is not None else self._window
-            return self._span
+            span = self._span
+        self._show_span()
+        return span
 
     def scrub(self, t: float) -> None:
         """Pause and show time ``t`` (s; clipped to the samples so far)."""

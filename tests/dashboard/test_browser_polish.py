@@ -577,3 +577,27 @@ def test_7_the_axes_have_scales_units_and_line_up(
         assert len({round(g["left"]) for g in geo}) == 1, geo         # the time axes
         assert len({round(g["width"]) for g in geo}) == 1, geo        # line up
     page.set_viewport_size(LAPTOP)
+
+
+# ---------------------------------------------------------------------- 10. layout
+def test_10_a_lesson_keeps_play_above_the_fold_and_the_view_is_named(
+        served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
+    runner, dash, _ = served
+    page.set_viewport_size(LAPTOP)
+    try:
+        dash.lesson.open(lessons.load("lesson_1_excitation"))
+        page.get_by_text("Step 1 of 5", exact=False).first.wait_for(timeout=10_000)
+        for name in ("Play", "Reset"):
+            box = page.get_by_role("button", name=name, exact=True).bounding_box()
+            assert box is not None and box["y"] + box["height"] <= LAPTOP["height"], name
+        status = page.get_by_text(re.compile(r"^t = \d+\.\d{2} s")).first.bounding_box()
+        assert status is not None and status["y"] >= 0
+    finally:
+        dash.session.load_preset("paper")
+        assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
+    page.get_by_role("tab", name="Plots").click()
+    page.get_by_role("button", name="Whole run").click()
+    page.get_by_text("View: whole", exact=True).wait_for(timeout=5_000)
+    page.get_by_role("button", name="Last 20 s").click()
+    page.get_by_text("View: 20 s", exact=True).wait_for(timeout=5_000)
+    assert runner.snapshot().t >= 0.0

@@ -159,7 +159,7 @@ def test_only_a_value_may_be_set_and_buttons_only_pressed(dash: Dashboard, clien
 
 
 def test_a_button_group_takes_only_one_of_its_buttons(dash: Dashboard, client: Any) -> None:
-    view = uuid(client, "View")
+    view = uuid(client, "View: 20 s")
     before = dash.guard.refused
     for value in ("Everything", True, None, ["Whole run"]):
         send(client, view, value)

@@ -193,7 +193,8 @@ def test_walk_a_lesson_with_next_in_two_browsers(browser, served, headless):
                 tab.page.locator("h4", has_text=head).first.wait_for(timeout=30_000)
                 assert tab.page.locator("strong", has_text="Question:").count() >= 1
                 tab.progress(f"Step {cp.step} of {n}").wait_for(timeout=30_000)
-                tab.progress(f"at t = {cp.t:.2f} s").wait_for(timeout=60_000)
+                # "paused at t = 10.00 s" or "paused at the switch to MPC (t = 22.78 s)"
+                tab.progress(f"t = {cp.t:.2f} s").wait_for(timeout=60_000)
             assert not runner.snapshot().playing
             assert a.button("Play").count() == 1 and b.button("Play").count() == 1
             assert runner.snapshot().step == cp.record.step + 1
@@ -204,7 +205,7 @@ def test_walk_a_lesson_with_next_in_two_browsers(browser, served, headless):
         b.button("Back").click()
         for tab in (a, b):
             tab.progress(f"Step {n - 1} of {n}").wait_for(timeout=30_000)
-            tab.progress(f"at t = {headless.checkpoints[n - 2].t:.2f} s").wait_for(
+            tab.progress(f"t = {headless.checkpoints[n - 2].t:.2f} s").wait_for(
                 timeout=60_000)
     finally:
         a.close()
