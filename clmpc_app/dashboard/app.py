@@ -33,6 +33,7 @@ from .compare_view import ComparePanel, table_limits
 from .controls import Controls
 from .figures_button import FiguresButton
 from .frames import MalformedFrames
+from .glossary import GLOSSARY_FOLDER, glossary_markdown
 from .guard import OriginPolicy, ServerGuards, UpdateGuard, parse_origin, start_server
 from .history import COL, RunHistory
 from .inspector_view import InspectorView
@@ -164,6 +165,8 @@ class Dashboard:
         stack_tab = charts_panel.add_tab("Stack")
         with stack_tab:
             self.inspector = InspectorView(gui, runner.params, container=stack_tab)
+            with gui.add_folder(GLOSSARY_FOLDER, expand_by_default=False):
+                gui.add_markdown(glossary_markdown())
         charts_panel.dock_left()
         charts_panel.set_width(560)
         self.scene = Scene(server)

@@ -14,6 +14,7 @@ import viser
 
 from ..core.records import MODE_NAMES
 from ..runner import SEEK_KINDS, Runner, Snapshot
+from .glossary import GLOSSARY_FOLDER, glossary_markdown
 from .session import Session
 from .summary import LearningSummary
 
@@ -113,6 +114,8 @@ class StatusView:
         self.info = gui.add_markdown(info_text(snap))
         self.summary = LearningSummary(runner.params)
         self.learning = gui.add_markdown(self.summary.text())
+        with gui.add_folder(GLOSSARY_FOLDER, expand_by_default=False):
+            self.glossary = gui.add_markdown(glossary_markdown())
         self._waiting = False
         self._shown: dict[str, Any] = {"status": status_text(snap), "mode": snap.mode,
                                        "info": info_text(snap), "playing": snap.playing,

@@ -595,6 +595,14 @@ def test_10_a_lesson_keeps_play_above_the_fold_and_the_view_is_named(
     finally:
         dash.session.load_preset("paper")
         assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
+    # the glossary under the learning summary and on the Stack tab
+    page.get_by_text("What these mean", exact=True).first.click()
+    page.get_by_text("Smallest singular value of Z", exact=False).first.wait_for(
+        timeout=5_000)
+    page.get_by_role("tab", name="Stack").click()
+    page.get_by_text("What these mean", exact=True).last.click()
+    page.get_by_text("Convergence rate the theory predicts", exact=False).last.wait_for(
+        timeout=5_000)
     page.get_by_role("tab", name="Plots").click()
     page.get_by_role("button", name="Whole run").click()
     page.get_by_text("View: whole", exact=True).wait_for(timeout=5_000)

@@ -70,3 +70,15 @@ def test_the_readme_lists_every_keyboard_command() -> None:
         assert f"| {command.key_name} |" in readme or f"{command.key_name} /" in readme or \
             f"/ {command.key_name} |" in readme, command
     assert "does not pass key presses" not in readme
+
+
+def test_the_glossary_page_is_the_table_the_dashboard_shows() -> None:
+    from clmpc_app.dashboard.glossary import GLOSSARY, glossary_markdown, glossary_page
+
+    page = (helpers.ROOT / "docs" / "glossary.md").read_text(encoding="utf-8")
+    assert page == glossary_page(), "run: python -m clmpc_app.dashboard.glossary > " \
+        "docs/glossary.md"
+    terms = {t.term for t in GLOSSARY}
+    assert terms >= {"rank", "σ_min(Z)", "residual", "ε_tol", "ε_back", "Γλ_min/p"}
+    assert all(t.meaning and t.source for t in GLOSSARY)
+    assert glossary_markdown() in page
