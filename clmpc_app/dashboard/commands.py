@@ -2,7 +2,8 @@
 
 viser 1.1.1 registers commands with ``gui.add_command(label, description=, hotkey=,
 modifier=, icon=)``: they are listed in its command palette and triggered by their hotkey
-anywhere on the page except while typing in a box (the browser sends a
+anywhere on the page except while typing in a box (not the arrow keys: they move a
+focused slider; the browser sends a
 ``CommandTriggerMessage``, on the inbound allow-list). Each command does what its button
 does, for every browser (the run is shared):
 
@@ -17,8 +18,8 @@ Reset                R        the Reset button
 Whole run / Last 20  W        the View buttons: whole run, or back to the last
                               20 s
 Now                  L        the Now button (the live view)
-Next step            →        the Lesson panel's Next (only with a lesson open)
-Previous step        ←        the Lesson panel's Back (only with a lesson open)
+Next step            N        the Lesson panel's Next (only with a lesson open)
+Previous step        B        the Lesson panel's Back (only with a lesson open)
 ===================  =======  ===============================================
 """
 
@@ -57,8 +58,8 @@ COMMANDS = (
     Command("Whole run / Last 20 s", "Show the whole run in the charts, or the last 20 s "
             "again.", "W", "W"),
     Command("Now", "Back to the newest sample (the live view).", "L", "L"),
-    Command("Next step", "The Lesson panel's Next.", "arrowright", "→"),
-    Command("Previous step", "The Lesson panel's Back.", "arrowleft", "←"),
+    Command("Next step", "The Lesson panel's Next.", "N", "N"),
+    Command("Previous step", "The Lesson panel's Back.", "B", "B"),
 )
 _LESSON = ("Next step", "Previous step")
 

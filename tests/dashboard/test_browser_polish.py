@@ -217,9 +217,16 @@ def test_5_keyboard_commands_drive_the_run(
     page.get_by_text("Run to next event", exact=True).last.wait_for(timeout=5_000)
     assert page.get_by_text("Previous step", exact=True).count() >= 1
     page.keyboard.press("Escape")
+    # Space on a focused button (Pause, just clicked) is the command only, not a 2nd click
+    page.get_by_role("button", name="Play", exact=True).click()
+    assert wait_for(lambda: runner.snapshot().playing, 5.0)
+    page.keyboard.press("Space")
+    assert wait_for(lambda: not runner.snapshot().playing, 5.0)
+    time.sleep(0.5)
+    assert not runner.snapshot().playing
     # Next and Back only in a lesson
     assert dash.commands.handles["Next step"].disabled
-    press(page, "ArrowRight")
+    press(page, "n")
     assert dash.lesson.view.lesson is None
     runner.set_speed(SPEED_FASTEST)
     try:
@@ -227,9 +234,9 @@ def test_5_keyboard_commands_drive_the_run(
         assert wait_for(lambda: not dash.commands.handles["Next step"].disabled, 5.0)
         runner.play()
         assert wait_for(lambda: dash.lesson.view.status == "reached", 30.0)
-        press(page, "ArrowRight")
+        press(page, "n")
         assert wait_for(lambda: dash.lesson.view.number == 2, 5.0)
-        press(page, "ArrowLeft")
+        press(page, "b")
         assert wait_for(lambda: dash.lesson.view.number == 1, 5.0)
     finally:
         runner.pause()
