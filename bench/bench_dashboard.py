@@ -46,7 +46,7 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-component-update", "--disable-sync", "--no-first-run",
                  "--disable-quic"]
 VIEWPORT = {"width": 1280, "height": 800}
-SLIDER_LABEL = "p_max [deg/s]"
+SLIDER_LABEL = "p_max slider"
 
 
 @dataclass
