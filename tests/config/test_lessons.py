@@ -226,6 +226,8 @@ QUOTES: tuple[Quote, ...] = (
           lambda r: max_abs(r, 4, "p", 50, 61), 90.0, 110.0),
     # 5: plant change
     Quote(L5, 1, "about **23 s**", "first switch", lambda r: t_at(r, 1), 21.0, 25.0),
+    Quote(L5, 1, "‖W − W*‖ ≈ **1.1**", "weight error at the first switch",
+          lambda r: w_err(r, 1), 0.95, 1.25),
     Quote(L5, 3, "within about **0.3 s**", "switch back after the change",
           lambda r: t_at(r, 3) - t_at(r, 2), 0.0, 0.6),
     Quote(L5, 3, "at most **1**", "rank after the purge", lambda r: at(r, 3, "rank"), 0, 1),
