@@ -127,7 +127,8 @@ def test_3_number_boxes_read_scientific_notation_and_refuse_the_malformed(
         page.get_by_text("ε_OSQP stays 2e-06", exact=False).first.wait_for(timeout=5_000)
         assert runner.params["mpc.eps"] == 2e-6, typed
     type_enter(eps, "0.2e-1")                  # valid, but above 0.01: the range is named
-    page.get_by_text("0.02", exact=False).first.wait_for(timeout=5_000)
+    page.locator(':text("refused: mpc.eps"):visible', has_text="0.02").first.wait_for(
+        timeout=5_000)
     assert wait_for(lambda: eps.input_value() == "2e-06", 5.0)
     noise = number_box(page, "plant.noise", "Plant & command")
     type_enter(noise, "0.1, 0.2")
@@ -603,12 +604,13 @@ def test_10_a_lesson_keeps_play_above_the_fold_and_the_view_is_named(
         dash.session.load_preset("paper")
         assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
     # the glossary under the learning summary and on the Stack tab
-    page.get_by_text("What these mean", exact=True).first.click()
-    page.get_by_text("Smallest singular value of Z", exact=False).first.wait_for(
+    shown_folder = ':text-is("What these mean"):visible'
+    page.locator(shown_folder).first.click()           # under the learning summary
+    page.locator(':text("Smallest singular value of Z"):visible').first.wait_for(
         timeout=5_000)
     page.get_by_role("tab", name="Stack").click()
-    page.get_by_text("What these mean", exact=True).last.click()
-    page.get_by_text("Convergence rate the theory predicts", exact=False).last.wait_for(
+    page.locator(shown_folder).first.click()           # on the Stack tab
+    page.locator(':text("Convergence rate the theory predicts"):visible').first.wait_for(
         timeout=5_000)
     page.get_by_role("tab", name="Plots").click()
     page.get_by_role("button", name="Whole run").click()
