@@ -60,7 +60,7 @@ from ..runner import Runner, UpdateResult
 from ..support.clock import MONOTONIC, Clock
 from .commit import SETTLE_S, SLIDER_SETTLE_S, Settler
 from .guard import ValueCheck
-from .number_text import format_number, format_pair, parse_number, parse_pair
+from .number_text import format_number, format_pair, is_partial, parse_number, parse_pair
 from .session import key_name, shorten
 
 #: A slider is used only when its range has at most this many steps.
@@ -363,6 +363,19 @@ class _Control:
             return (box, self.slider_value(value))
         return (box,)
 
+    def partial(self) -> bool:
+        """True if a number box holds a number still being typed (:func:`is_partial`)."""
+        pair = self.spec.kind == "vector" and len(self.handles) == 1
+        boxes = [h for h in self.handles if not isinstance(h, viser.GuiSliderHandle)]
+        return any(is_partial(h.value, pair) for h in boxes) and self.value_or_none() is None
+
+    def value_or_none(self) -> Any:
+        """The parameter value the widgets hold, or None if they hold no valid one."""
+        try:
+            return self._read()
+        except (ParamError, TypeError, ValueError, OverflowError):
+            return None
+
     def value(self, index: int = 0) -> Any:
         """What widget ``index`` holds, as a number where it is a number box (None where its
         text is not one): for tests and diagnostics."""
@@ -468,7 +481,11 @@ class Controls:
         self.settler = Settler(self._commit, settle_s=settle_s, clock=clock)
         params = runner.params
         self.form = gui.add_form(None)
-        self.form.on_submit(lambda event: self.settler.flush())
+        #: Keys whose typed value Enter asked for (a half-typed number is then refused too).
+        self._entered: set[str] = set()
+        #: Number boxes left half-typed after a pause (Enter refuses them).
+        self._half_typed: set[str] = set()
+        self.form.on_submit(lambda event: self._enter(event.client))
         with self.form:
             for group in GROUPS:
                 specs = [s for s in SPECS if s.group == group and s.kind != "text"]
@@ -527,7 +544,33 @@ class Controls:
 
         return changed
 
+    def _enter(self, client: Any = None) -> None:
+        """Enter in a box of the form: apply every waiting value now, and refuse a number
+        left half-typed."""
+        with self._lock:
+            waiting = self.settler.waiting()
+            self._entered |= waiting
+            half, self._half_typed = self._half_typed - waiting, set()
+        self.settler.flush()
+        for key in sorted(half):
+            self.submit(key, client)
+
     def _commit(self, key: str, client: Any) -> None:
+        """The settler's commit. A number box whose text is a number still being typed
+        ("1e" on the way to "1e-5") is not refused after a pause, only after Enter: it waits
+        for the next keystroke or Enter, and the message line says so."""
+        control = self.controls[key]
+        with self._lock:
+            entered = key in self._entered
+            self._entered.discard(key)
+        if not entered and control.boxes and control.partial():
+            with self._lock:
+                self._half_typed.add(key)
+            self._on_message("info", f"{control.spec.symbol}: finish the number, then press "
+                             "Enter", client)
+            return
+        with self._lock:
+            self._half_typed.discard(key)
         self.submit(key, client)
 
     def submit(self, key: str, client: viser.ClientHandle | None = None) -> UpdateResult | None:

@@ -94,6 +94,24 @@ def parse_pair(text: Any, spec: ParamSpec) -> tuple[float, float]:
     return a, b
 
 
+#: The start of a number that typing may still complete: "", "-", "1.", "1e", "1e-", ".".
+_PARTIAL = re.compile(r"[+-]?(?:\d*\.?\d*)(?:[eE][+-]?\d*)?")
+
+
+def is_partial(text: Any, pair: bool = False) -> bool:
+    """True if ``text`` is not a number (two for a ``pair``) yet but typing on could make it
+    one: "1e" on the way to "1e-5", "0.1," on the way to "0.1, 0.2"."""
+    if not isinstance(text, str):
+        return False
+    parts = text.replace("\u2212", "-").strip().lstrip("[(").split(",")
+    if len(parts) > (2 if pair else 1):
+        return False
+    parts = [p.strip().rstrip("])") for p in parts]
+    if all(NUMBER.fullmatch(p) for p in parts) and len(parts) == (2 if pair else 1):
+        return False                # complete: read it (and refuse it if it is no value)
+    return all(_PARTIAL.fullmatch(p) for p in parts)
+
+
 def format_number(value: float | int, kind: str = "float") -> str:
     """The text a number box shows for ``value``: short, and read back exactly."""
     if kind == "int":

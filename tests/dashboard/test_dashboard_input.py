@@ -123,12 +123,33 @@ def test_malformed_number_text_is_refused_and_the_value_in_use_comes_back(
     target = uuid(client, control_label(dash, "mpc.eps"))
     before = dash.runner.params["mpc.eps"]
     send(client, target, typed)
+    enter(client)
     line = lambda: html.unescape(dash.panel.messages.line.content)  # noqa: E731
     assert wait_for(lambda: why in line(), 5.0), line()
     assert "ε_OSQP stays 1e-05" in line()
     assert dash.runner.params["mpc.eps"] == before
     assert wait_for(lambda: control.value() == before)
     assert client.pump(lambda c: c.values[target] == control.handles[0].value, 5.0)
+
+
+def enter(client: Any) -> None:
+    """What Enter in a box sends: the controls' form is submitted."""
+    form = next(u for u, t in client.types.items() if t == "GuiFormMessage")
+    client.send("GuiFormSubmitMessage", uuid=form)
+
+
+def test_a_number_still_being_typed_waits_for_enter(dash: Dashboard, client: Any) -> None:
+    """"1e" on the way to "1e-5", after a pause longer than the quiet time, is kept in the
+    box and not refused; Enter refuses it and puts the value in use back."""
+    control = dash.controls.controls["mpc.eps"]
+    target = uuid(client, control_label(dash, "mpc.eps"))
+    send(client, target, "1e")
+    assert wait_for(lambda: "finish the number" in dash.panel.messages.line.content, 5.0)
+    assert control.handles[0].value == "1e" and dash.runner.params["mpc.eps"] == 1e-5
+    enter(client)
+    assert wait_for(lambda: "cannot read '1e'" in html.unescape(
+        dash.panel.messages.line.content), 5.0)
+    assert wait_for(lambda: control.handles[0].value == "1e-05", 5.0)
 
 
 def test_scientific_notation_and_a_pair_are_read_exactly(dash: Dashboard, client: Any) -> None:

@@ -82,3 +82,15 @@ def test_the_glossary_page_is_the_table_the_dashboard_shows() -> None:
     assert terms >= {"rank", "σ_min(Z)", "residual", "ε_tol", "ε_back", "Γλ_min/p"}
     assert all(t.meaning and t.source for t in GLOSSARY)
     assert glossary_markdown() in page
+
+
+@pytest.mark.parametrize(("text", "pair", "partial"), [
+    ("1e", False, True), ("1e-", False, True), ("-", False, True), ("", False, True),
+    (".", False, True), ("0.1,", True, True), ("abc", False, False), ("0.0.1", False, False),
+    ("1e999", False, False), ("nan", False, False), ("5", False, False), ("0.1,", False, False),
+])
+def test_a_number_still_being_typed_is_told_from_a_malformed_one(text: str, pair: bool,
+                                                                 partial: bool) -> None:
+    from clmpc_app.dashboard.number_text import is_partial
+
+    assert is_partial(text, pair) is partial
