@@ -623,9 +623,10 @@ class Controls:
         """Show ``params`` in every widget (after a preset load or a plant change).
 
         A widget whose typed value is still waiting to be applied is left alone: it is
-        applied (or refused and restored) when it settles.
+        applied (or refused and restored) when it settles; so is a number box left
+        half-typed (Enter applies or refuses it).
         """
-        waiting = self.settler.waiting()
+        waiting = self.settler.waiting() | self._half_typed
         with self._lock:
             if params.plant is not self._plant:
                 self._replant(params)

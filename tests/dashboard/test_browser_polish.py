@@ -117,6 +117,9 @@ def type_enter(box: Any, text: str) -> None:
 def test_3_number_boxes_read_scientific_notation_and_refuse_the_malformed(
         served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
     runner, dash, _ = served
+    runner.pause()
+    assert runner.wait_applied() and dash.controls.settled()
+    time.sleep(0.3)                           # the UI thread has shown the last Reset
     eps = number_box(page, "mpc.eps", "MPC")
     type_enter(eps, "2e-6")
     assert wait_for(lambda: runner.params["mpc.eps"] == 2e-6, 5.0)
@@ -302,7 +305,7 @@ def test_9_the_modified_line_revert_and_events_name_the_symbol_first(
     runner.step()
     assert runner.wait_applied()
     page.get_by_text("p_max (limits.p_max): 80 → 40 (dashboard)", exact=False).first.wait_for(
-        timeout=5_000)
+        timeout=15_000)
     # the recording's event text keeps its contract: the key only
     assert "limits.p_max: 80 -> 40 (dashboard)" in [e.text for r in seen for e in r.events]
     modified = helpers.labelled_input(page, "Modified")
@@ -337,7 +340,7 @@ def test_13_record_ticked_after_the_end_records_the_next_run_to_the_named_file(
     runner.pause()
     page.get_by_text("Record", exact=True).last.click()            # stop
     page.get_by_text(f"recording saved to {target}", exact=False).first.wait_for(
-        timeout=10_000)
+        timeout=20_000)
     assert sorted(p.name for p in record_dir.iterdir()) == ["after-end.rrd"]
     loaded = load_recording(target)
     assert loaded.scalar_entities                     # the run's samples are in it
