@@ -126,7 +126,7 @@ def test_choose_start_watch_apply_revert_and_stop_in_chromium(tmp_path: Path) ->
                 assert helpers.wait_for(
                     lambda: runner.params["adaptive.gamma_w"] == want["adaptive.gamma_w"], 5.0)
                 page.get_by_text(re.compile(r"modified: 2")).first.wait_for(timeout=5_000)
-                page.get_by_text(re.compile(r"adaptive\.gamma_w 6 → ")).first.wait_for(
+                page.get_by_text(re.compile(r"Γ_W \(adaptive\.gamma_w\) 6 → ")).first.wait_for(
                     timeout=5_000)
                 _button(page, "Revert all").click()
                 assert helpers.wait_for(lambda: runner.params == before, 5.0)
