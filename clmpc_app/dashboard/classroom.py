@@ -181,6 +181,7 @@ class Classroom:
         self._unfollow = runner.param_changes.subscribe(self._follow_params)
         self._mirror_controls()
         self.disable_student_controls()
+        self.students.commands.close()      # the students' page has no keyboard commands
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="clmpc-classroom", daemon=True)
         self._thread.start()

@@ -91,6 +91,7 @@ class Commands:
             "Previous step": lambda client: lesson.back(),
         }
         self.handles: dict[str, viser.CommandHandle] = {}
+        self._closed = False
         for c in COMMANDS:
             handle = gui.add_command(c.label, description=c.description,
                                      hotkey=c.hotkey,  # type: ignore[arg-type]
@@ -107,9 +108,17 @@ class Commands:
 
         return run
 
+    def close(self) -> None:
+        """Take every command off the page (a page that steers nothing: the classroom's
+        students' page)."""
+        self._closed = True
+        for handle in self.handles.values():
+            handle.remove()
+        self.handles = {}
+
     def _lesson_changed(self, view: LessonView) -> None:
         """Next and Back are offered only where the Lesson panel's buttons are enabled."""
-        if not self.handles:
+        if self._closed or not self.handles:
             return
         can_next = view.lesson is not None and view.number < view.n and \
             view.status != "seeking"

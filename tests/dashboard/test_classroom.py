@@ -179,6 +179,21 @@ def test_the_student_page_follows_with_every_control_disabled(
         assert c.status() is not None and c.status_time() is not None
 
 
+def test_the_student_page_has_no_keyboard_commands(room: tuple[Classroom, list[str]]) -> None:
+    """The teacher's page has the keyboard commands (issue 22); the students' page none, and
+    a crafted command trigger from a student is refused unread."""
+    room_, _ = room
+    assert "Reset" in room_.teacher.commands.handles
+    assert room_.students.commands.handles == {}
+    runner = room_.runner
+    generation = runner.snapshot().generation
+    refused = room_.students.guards.messages.refused
+    with student(room_) as c:
+        c.send("CommandTriggerMessage", uuid=room_.teacher.commands.handles["Reset"]._impl.uuid)
+        assert wait_for(lambda: room_.students.guards.messages.refused > refused)
+    assert runner.snapshot().generation == generation
+
+
 def test_every_crafted_student_message_is_refused_and_the_run_unchanged(
         room: tuple[Classroom, list[str]]) -> None:
     room_, lines = room
@@ -220,15 +235,17 @@ def test_a_teacher_change_reaches_the_students(room: tuple[Classroom, list[str]]
     room_, _ = room
     label = control_label(SPEC_BY_KEY["limits.p_max"])
     with teacher(room_) as t, student(room_) as s:
-        ut, us = t.find("GuiNumberMessage", label), s.find("GuiNumberMessage", label)
+        # a number box is a text box since issue 22 (read strictly on the server)
+        ut, us = t.find("GuiTextMessage", label), s.find("GuiTextMessage", label)
         old = room_.runner.params["limits.p_max"]
         for new in (old / 2, old):
-            t.send("GuiUpdateMessage", uuid=ut, updates={"value": new})
+            text = f"{new:g}"
+            t.send("GuiUpdateMessage", uuid=ut, updates={"value": text})
             t.send("GuiFormSubmitMessage", uuid=t.containers[ut])   # Enter
-            assert s.pump(lambda c, new=new: c.values.get(us) == new, 10.0)
+            assert s.pump(lambda c, text=text: c.values.get(us) == text, 10.0)
             assert wait_for(lambda new=new: room_.runner.params["limits.p_max"] == new)
             s.pump(lambda _c: False, 0.3)
-            assert s.values[us] == new
+            assert s.values[us] == text
 
 
 def test_the_teacher_sees_the_class_and_can_lock_it(room: tuple[Classroom, list[str]]) -> None:
