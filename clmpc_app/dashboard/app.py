@@ -29,10 +29,12 @@ from ..core.text import printable
 from ..runner import ComparedRecord, ParamsChanged, Rebuilt, Runner
 from ..support.clock import MONOTONIC, Clock
 from . import recorder_link
+from .commands import Commands
 from .compare_view import ComparePanel, table_limits
 from .controls import Controls
 from .figures_button import FiguresButton
 from .frames import MalformedFrames
+from .glossary import GLOSSARY_FOLDER, glossary_markdown
 from .guard import OriginPolicy, ServerGuards, UpdateGuard, parse_origin, start_server
 from .history import COL, RunHistory
 from .inspector_view import InspectorView
@@ -162,7 +164,10 @@ class Dashboard:
         self.panel = Panel(server, runner, self.session, self.attach_recorder, record_path,
                            record_dir, recorder_factory)
         self.lesson = self._shared_lesson or LessonPlayer(runner)
-        self.lesson_panel = LessonPanel(gui, self.lesson)   # at the top of the side panel
+        # under the transport buttons: with a lesson open, the status line and Play stay
+        # above the fold of a 768 px screen (issue 22, item 10)
+        self.lesson_panel = LessonPanel(gui, self.lesson,
+                                        order=self.panel.transport.speed.order + 0.01)
         self.figures = FiguresButton(gui, runner, self.panel.messages.show)
         self.compare = ComparePanel(gui, runner, self.panel.messages.show)
         self.controls = Controls(gui, runner, self.panel.messages.show, self.guard.expect,
@@ -177,8 +182,12 @@ class Dashboard:
             self.timeline.set_span(window_s)
             self.scene_legend = gui.add_markdown(scene_legend(runner.params.plant),
                                                  order=115.0)
-        with charts_panel.add_tab("Stack"):
-            self.inspector = InspectorView(gui, runner.params)
+        self.commands = Commands(gui, self.panel.transport, self.timeline, self.lesson)
+        stack_tab = charts_panel.add_tab("Stack")
+        with stack_tab:
+            self.inspector = InspectorView(gui, runner.params, container=stack_tab)
+            with gui.add_folder(GLOSSARY_FOLDER, expand_by_default=False):
+                gui.add_markdown(glossary_markdown())
         charts_panel.dock_left()
         charts_panel.set_width(560)
         self.scene = Scene(server)

@@ -7,18 +7,24 @@ first, then those applied on Reset (labelled "(on Reset)"). The widget follows t
 kind                      widget
 ========================  ====================================================
 float, int                with a practical range (``ParamSpec.slider``): a number
-                          input for any valid value and a slider over the
+                          box for any valid value and a slider over the
                           practical range (on log₁₀ of the value for
                           ``ParamSpec.log``); else a slider (lo … hi by step), or
-                          a number input when the range has more than
+                          a number box when the range has more than
                           :data:`SLIDER_MAX_STEPS` steps
 bool                      checkbox
 choice                    dropdown
-vector of 2               vector input
-other vectors             one number input per element
+vector of 2               one number box holding "a, b"
+other vectors             one number box per element
 segments, changes         text input holding a TOML list
 text                      (not shown: name and description belong to presets)
 ========================  ====================================================
+
+A number box is a text input read strictly on the server (:mod:`.number_text`): viser's
+number input parses in the browser and misreads or silently drops what it cannot read
+("0.0.1" became 0.01, "1e-5" could not be typed). A box that does not hold one number (two
+for a 2-vector) is refused like any other bad value: the message says why and the box shows
+the value in use again.
 
 Commit, not keystrokes: viser sends a number, vector or text widget's value on every
 keystroke, so those values go through a :class:`~clmpc_app.dashboard.commit.Settler` and are
@@ -54,7 +60,8 @@ from ..runner import Runner, UpdateResult
 from ..support.clock import MONOTONIC, Clock
 from .commit import SETTLE_S, SLIDER_SETTLE_S, Settler
 from .guard import ValueCheck
-from .session import shorten
+from .number_text import format_number, format_pair, is_partial, parse_number, parse_pair
+from .session import key_name, shorten
 
 #: A slider is used only when its range has at most this many steps.
 SLIDER_MAX_STEPS = 2000
@@ -100,17 +107,48 @@ def slider_label(spec: ParamSpec) -> str:
             + ("" if spec.live else ON_RESET))
 
 
-def log_marks(lo: float, hi: float) -> tuple[tuple[float, str], ...]:
-    """Marks of a log-scaled slider over ``lo … hi``: the ends and the powers of ten between,
-    at their log₁₀ positions, labelled with the values."""
-    values = [lo, *(10.0 ** k for k in range(math.ceil(math.log10(lo)),
-                                             math.floor(math.log10(hi)) + 1)), hi]
-    marks: dict[float, str] = {}
-    for v in values:
-        u = round(math.log10(v), 6)
-        if all(abs(u - other) > 0.15 for other in marks) or v in (lo, hi):
-            marks[u] = f"{v:g}"
+#: Least distance between two labelled marks of a log slider, as a fraction of its range
+#: (a label is about 30 px wide; the slider about 200 px at 1280 px, its box hidden).
+LOG_LABEL_GAP = 0.2
+
+
+def tick_label(v: float) -> str:
+    """A slider mark's label: ``0.005``, ``100``, ``1e5`` (a short power of ten)."""
+    k = math.log10(v) if v > 0 else 0.0
+    if v > 0 and k == round(k) and abs(k) >= 4:
+        return f"1e{int(round(k))}"
+    return f"{v:g}"
+
+
+def log_marks(lo: float, hi: float) -> tuple[tuple[float, str | None], ...]:
+    """Marks of a log-scaled slider over ``lo … hi``, at their log₁₀ positions: the ends,
+    labelled with their values, and the powers of ten between, labelled where the label
+    keeps :data:`LOG_LABEL_GAP` of the range from every other label (else a bare tick)."""
+    a, b = round(math.log10(lo), 6), round(math.log10(hi), 6)
+    gap = max(0.15, LOG_LABEL_GAP * (b - a))
+    marks: dict[float, str | None] = {a: tick_label(lo), b: tick_label(hi)}
+    for k in range(math.ceil(a), math.floor(b) + 1):
+        u = float(k)
+        if u in marks:
+            continue
+        labelled = [other for other, text in marks.items() if text is not None]
+        far = all(abs(u - other) >= gap for other in labelled)
+        marks[u] = tick_label(10.0 ** k) if far else None
     return tuple(sorted(marks.items()))
+
+
+def hidden_boxes_css(sliders: list[viser.GuiSliderHandle]) -> str:
+    """A ``<style>`` that hides the value box of each of ``sliders`` (the log sliders).
+
+    viser 1.1.1 draws a box beside every slider showing the slider's own value, which for a
+    log slider is the exponent (−1.52 for ε_tol = 0.03) and cannot be formatted. The number
+    box above the slider shows the value, so the exponent box is hidden. The rule names the
+    slider by the id viser gives its element (the handle's uuid, viser's private state:
+    there is no public accessor); the text is built here from uuids only, never from a file.
+    """
+    rules = "".join(f'[id="{h._impl.uuid}"] ~ .mantine-NumberInput-root{{display:none}}'
+                    for h in sliders)
+    return f"<style>{rules}</style>" if rules else ""
 
 
 def _round_sig(x: float, digits: int = LOG_DIGITS) -> float:
@@ -195,6 +233,8 @@ class _Control:
         self.spec = spec
         self.terms = terms
         self.last = 0
+        #: The number widgets are text boxes read by :mod:`.number_text` (strictly).
+        self.boxes = False
         label, hint = control_label(spec), spec.help
         k = spec.kind
         if k in ("float", "int"):
@@ -205,10 +245,8 @@ class _Control:
                                         hint=hint)
                 self.handles = (h,)
             else:
-                h = gui.add_number(label, initial_value=cast(value), min=_finite(spec.lo),
-                                   max=_finite(spec.hi), step=spec.step, hint=hint)
-                if k == "float":
-                    h.precision = 8
+                self.boxes = True
+                h = gui.add_text(label, initial_value=format_number(value, k), hint=hint)
                 self.handles = (h,)
                 if practical_slider(spec):
                     self.handles = (h, self._add_practical_slider(gui, value))
@@ -218,20 +256,18 @@ class _Control:
             self.handles = (gui.add_dropdown(label, options=list(spec.choices or ()),
                                              initial_value=value, hint=hint),)
         elif k == "vector" and spec.length == 2:
-            lo = float(spec.lo) if spec.lo is not None else -1e9
-            hi = float(spec.hi) if spec.hi is not None else 1e9
-            self.handles = (gui.add_vector2(label, initial_value=tuple(value), min=(lo, lo),
-                                            max=(hi, hi), step=spec.step, hint=hint),)
+            self.boxes = True
+            self.handles = (gui.add_text(label, initial_value=format_pair(value),
+                                         hint=hint),)
         elif k == "vector":
+            self.boxes = True
             hs = []
             for i, v in enumerate(value):
                 basis = f" · {terms[i]}" if i < len(terms) else ""
                 elem = f"{spec.symbol}{subscript(i)}{basis}" + ("" if spec.live else ON_RESET)
-                h = gui.add_number(elem, initial_value=float(v), min=_finite(spec.lo),
-                                   max=_finite(spec.hi), step=spec.step, hint=hint,
-                                   order=None if order is None else order + 1e-3 * i)
-                h.precision = 6
-                hs.append(h)
+                hs.append(gui.add_text(elem, initial_value=format_number(float(v)),
+                                       hint=hint,
+                                       order=None if order is None else order + 1e-3 * i))
             self.handles = tuple(hs)
         else:
             self.handles = (gui.add_text(label, initial_value=format_list(spec, value),
@@ -282,6 +318,8 @@ class _Control:
         """
         try:
             return self._read()
+        except ParamError:
+            raise
         except (TypeError, ValueError, OverflowError) as exc:
             raise ParamError(f"{self.spec.key}: cannot read the widget value "
                              f"({type(exc).__name__}: {exc}); allowed: "
@@ -291,13 +329,16 @@ class _Control:
         k = self.spec.kind
         if k == "vector":
             if len(self.handles) == 1:
-                return tuple(float(x) for x in self.handles[0].value)
-            return tuple(float(h.value) for h in self.handles)
+                return parse_pair(self.handles[0].value, self.spec)
+            return tuple(float(parse_number(h.value, self.spec, "float"))
+                         for h in self.handles)
         if practical_slider(self.spec) and self.last == 1:
             return self.from_slider(self.handles[1].value)
         value = self.handles[0].value
         if k in ("segments", "changes"):
             return parse_list(self.spec, value)
+        if self.boxes:
+            return parse_number(value, self.spec)
         if k == "int":
             return int(round(value))
         if k == "float":
@@ -313,13 +354,41 @@ class _Control:
         k = self.spec.kind
         if k == "vector":
             if len(self.handles) == 1:
-                return (tuple(float(x) for x in value),)
-            return tuple(float(v) for v in value)
+                return (format_pair(value),)
+            return tuple(format_number(float(v)) for v in value)
         if k in ("segments", "changes"):
             return (format_list(self.spec, value),)
+        box = format_number(value, k) if self.boxes else value
         if practical_slider(self.spec):
-            return (value, self.slider_value(value))
-        return (value,)
+            return (box, self.slider_value(value))
+        return (box,)
+
+    def partial(self) -> bool:
+        """True if a number box holds a number still being typed (:func:`is_partial`)."""
+        pair = self.spec.kind == "vector" and len(self.handles) == 1
+        boxes = [h for h in self.handles if not isinstance(h, viser.GuiSliderHandle)]
+        return any(is_partial(h.value, pair) for h in boxes) and self.value_or_none() is None
+
+    def value_or_none(self) -> Any:
+        """The parameter value the widgets hold, or None if they hold no valid one."""
+        try:
+            return self._read()
+        except (ParamError, TypeError, ValueError, OverflowError):
+            return None
+
+    def value(self, index: int = 0) -> Any:
+        """What widget ``index`` holds, as a number where it is a number box (None where its
+        text is not one): for tests and diagnostics."""
+        h = self.handles[index]
+        if not self.boxes or isinstance(h, viser.GuiSliderHandle):
+            return h.value
+        try:
+            if self.spec.kind == "vector" and len(self.handles) == 1:
+                return parse_pair(h.value, self.spec)
+            return parse_number(h.value, self.spec,
+                                "float" if self.spec.kind == "vector" else None)
+        except ParamError:
+            return None
 
     def write(self, value: Any) -> None:
         """Show the parameter ``value`` in every widget (only those that differ are sent)."""
@@ -329,8 +398,19 @@ class _Control:
 
     def agrees(self, value: Any) -> bool:
         """True if every widget shows the parameter ``value``."""
-        return all(_same(h.value, v) for h, v in
-                   zip(self.handles, self.widget_values(value), strict=True))
+        return all(_same(self.value(i), v) for i, v in
+                   enumerate(self.numbers(value)))
+
+    def numbers(self, value: Any) -> tuple[Any, ...]:
+        """What :meth:`value` gives for each widget when it shows the parameter ``value``."""
+        k = self.spec.kind
+        if k == "vector":
+            return (tuple(value),) if len(self.handles) == 1 else tuple(value)
+        if k in ("segments", "changes"):
+            return (format_list(self.spec, value),)
+        if practical_slider(self.spec):
+            return (value, self.slider_value(value))
+        return (value,)
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -401,7 +481,11 @@ class Controls:
         self.settler = Settler(self._commit, settle_s=settle_s, clock=clock)
         params = runner.params
         self.form = gui.add_form(None)
-        self.form.on_submit(lambda event: self.settler.flush())
+        #: Keys whose typed value Enter asked for (a half-typed number is then refused too).
+        self._entered: set[str] = set()
+        #: Number boxes left half-typed after a pause (Enter refuses them).
+        self._half_typed: set[str] = set()
+        self.form.on_submit(lambda event: self._enter(event.client))
         with self.form:
             for group in GROUPS:
                 specs = [s for s in SPECS if s.group == group and s.kind != "text"]
@@ -415,6 +499,9 @@ class Controls:
                         self._add(gui, spec.key, params)
                         if expect is not None and spec.kind in ("segments", "changes"):
                             expect(self.controls[spec.key].handles[0], _list_check(spec))
+            self.style = gui.add_html(hidden_boxes_css(
+                [c.handles[1] for c in self.controls.values()
+                 if practical_slider(c.spec) and c.spec.log]))
         self._gui = gui
         self._plant = params.plant
 
@@ -457,7 +544,33 @@ class Controls:
 
         return changed
 
+    def _enter(self, client: Any = None) -> None:
+        """Enter in a box of the form: apply every waiting value now, and refuse a number
+        left half-typed."""
+        with self._lock:
+            waiting = self.settler.waiting()
+            self._entered |= waiting
+            half, self._half_typed = self._half_typed - waiting, set()
+        self.settler.flush()
+        for key in sorted(half):
+            self.submit(key, client)
+
     def _commit(self, key: str, client: Any) -> None:
+        """The settler's commit. A number box whose text is a number still being typed
+        ("1e" on the way to "1e-5") is not refused after a pause, only after Enter: it waits
+        for the next keystroke or Enter, and the message line says so."""
+        control = self.controls[key]
+        with self._lock:
+            entered = key in self._entered
+            self._entered.discard(key)
+        if not entered and control.boxes and control.partial():
+            with self._lock:
+                self._half_typed.add(key)
+            self._on_message("info", f"{control.spec.symbol}: finish the number, then press "
+                             "Enter", client)
+            return
+        with self._lock:
+            self._half_typed.discard(key)
         self.submit(key, client)
 
     def submit(self, key: str, client: viser.ClientHandle | None = None) -> UpdateResult | None:
@@ -488,7 +601,7 @@ class Controls:
                 return None
             control.write(runner.params[key])
         if result.on_reset:
-            self._on_message("on_reset", f"{key} is applied on Reset", client)
+            self._on_message("on_reset", f"{key_name(key)} is applied on Reset", client)
         ignored = runner.ignored_by(key) if runner.compared else ()
         if ignored:
             self._on_message("info", f"{key} means nothing for {', '.join(ignored)}: it "
@@ -510,9 +623,10 @@ class Controls:
         """Show ``params`` in every widget (after a preset load or a plant change).
 
         A widget whose typed value is still waiting to be applied is left alone: it is
-        applied (or refused and restored) when it settles.
+        applied (or refused and restored) when it settles; so is a number box left
+        half-typed (Enter applies or refuses it).
         """
-        waiting = self.settler.waiting()
+        waiting = self.settler.waiting() | self._half_typed
         with self._lock:
             if params.plant is not self._plant:
                 self._replant(params)

@@ -13,7 +13,7 @@ the dashboard shows the samples of the headless run.
   t = 0 and fast-forwarded (as fast as possible, every earlier step of that run applied at
   its checkpoint) to where the step begins, then plays at the speed set before.
 
-:class:`LessonPanel` shows the state in a folder at the top of the side panel: the title,
+:class:`LessonPanel` shows the state in a folder under the transport buttons: the title,
 "Step k of n" with what the step waits for, the step's markdown, and Back / Next.
 A lesson opens when the dashboard starts on one (``clmpc serve lesson_…``) or when one is
 chosen in the Preset dropdown; any other preset closes it.
@@ -38,11 +38,19 @@ from . import safe_text
 #: Source of the parameter changes a lesson makes (the runner's ``param_changes``).
 SOURCE = "lesson"
 
-#: Display order of the Lesson folder: before everything else in the side panel.
+#: Display order of the Lesson folder when built alone (the dashboard puts it under the
+#: transport buttons).
 ORDER = -1000.0
 
 _UNTIL = {
     "full_rank": "the history stack reaches full rank",
+    "switch_to_mpc": "the switch to MPC",
+    "switch_back": "the switch back to adaptive",
+    "plant_change": "the plant change",
+}
+#: Where a step paused, after "paused at" (a noun, so that the line reads as a sentence).
+_AT = {
+    "full_rank": "full rank of the history stack",
     "switch_to_mpc": "the switch to MPC",
     "switch_back": "the switch back to adaptive",
     "plant_change": "the plant change",
@@ -97,12 +105,13 @@ def progress_text(view: LessonView) -> str:
         return ""
     head = f"**Step {view.number} of {view.n}**"
     if view.status == "reached":
-        timed = step.until is not None and step.until.kind == "time"
-        where = f" at t = {view.t_reached:.2f} s" if view.t_reached is not None and not \
+        timed = step.until is None or step.until.kind == "time"
+        where = f" (t = {view.t_reached:.2f} s)" if view.t_reached is not None and not \
             timed else ""
+        at = until_text(step) if timed or step.until is None else _AT[step.until.kind]
         last = view.number == view.n
         then = "end of the lesson" if last else "press **Next** for the next step"
-        return f"{head} · paused at {until_text(step)}{where}: {then}"
+        return f"{head} · paused at {at}{where}: {then}"
     if view.status == "ended":
         return f"{head} · the run ended before {until_text(step)}; Back replays the step"
     if view.status == "seeking":
@@ -240,8 +249,14 @@ class LessonPlayer:
             self._speed = None
 
     def _on_rebuild(self, rebuilt: Rebuilt) -> None:
+        """A new run at t = 0. After a Reset at a checkpoint (or after the run ended) the
+        step plays again: Play pauses at its checkpoint once more (issue 22, item 4). The
+        lesson's own rebuilds set the step they enter right after this."""
         # Called with the runner's lock held: no lock of ours here.
         self._gen = rebuilt.generation
+        view = self._view
+        if view.lesson is not None and view.status in ("reached", "ended"):
+            self._set(LessonView(view.lesson, view.number, "playing"))
 
     def _on_record(self, rec: StepRecord) -> None:
         if self._gen < self._wait_gen or self._view.status not in ("playing", "seeking"):
@@ -305,7 +320,7 @@ def lesson_named(name: str) -> Lesson | None:
 
 
 class LessonPanel:
-    """The Lesson folder at the top of the side panel (hidden while no lesson is open).
+    """The Lesson folder under the transport buttons (hidden while no lesson is open).
 
     Parameters
     ----------

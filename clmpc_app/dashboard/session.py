@@ -108,26 +108,53 @@ def _same(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
+def key_name(key: str, index: int | None = None) -> str:
+    """How a person reads a parameter: its symbol first, the key after it —
+    ``"p_max (limits.p_max)"``, ``"W*₀ (plant.W[0])"``. A key that is no parameter is
+    returned as it is."""
+    spec = SPEC_BY_KEY.get(key)
+    if spec is None:
+        return key
+    if index is None:
+        return f"{spec.symbol} ({key})"
+    sub = _SUB[index] if index < len(_SUB) else f"[{index}]"
+    return f"{spec.symbol}{sub} ({key}[{index}])"
+
+
 def change_text(key: str, old: Any, new: Any) -> str:
-    """One diff line: ``"limits.p_max 80 → 40"``, ``"plant.W[0] 0.8 → −0.8"``, …
+    """One diff line, the symbol first: ``"p_max (limits.p_max) 80 → 40"``,
+    ``"W*₀ (plant.W[0]) 0.8 → −0.8"``, …
 
     A vector lists its changed elements (at most :data:`MAX_ELEMENTS`), a list of segments
     or plant changes its lengths.
     """
     kind = SPEC_BY_KEY[key].kind
+    symbol = SPEC_BY_KEY[key].symbol
     if kind == "vector":
-        parts = [f"[{i}] {number(a)} → {number(b)}"
-                 for i, (a, b) in enumerate(zip(old, new, strict=True)) if a != b]
-        if len(parts) == 1:
-            return key + parts[0]
+        changed = [(i, a, b) for i, (a, b) in enumerate(zip(old, new, strict=True)) if a != b]
+        if len(changed) == 1:
+            i, a, b = changed[0]
+            return f"{key_name(key, i)} {number(a)} → {number(b)}"
+        parts = [f"{symbol}{_SUB[i] if i < len(_SUB) else i} {number(a)} → {number(b)}"
+                 for i, a, b in changed]
         more = f", … ({len(parts)} of {len(new)} elements)" if len(parts) > MAX_ELEMENTS else ""
-        return f"{key}: " + ", ".join(parts[:MAX_ELEMENTS]) + more
+        return f"{key_name(key)}: " + ", ".join(parts[:MAX_ELEMENTS]) + more
     if kind in ("segments", "changes"):
         what = "segments" if kind == "segments" else "plant changes"
         if len(old) != len(new):
-            return f"{key} {len(old)} → {len(new)} {what}"
-        return f"{key}: {len(new)} {what}, edited"
-    return f"{key} {number(old)} → {number(new)}"
+            return f"{key_name(key)} {len(old)} → {len(new)} {what}"
+        return f"{key_name(key)}: {len(new)} {what}, edited"
+    return f"{key_name(key)} {number(old)} → {number(new)}"
+
+
+def saved_description(base: Mapping[str, Any], params: Mapping[str, Any]) -> str:
+    """The description of a preset saved from the dashboard without one: which preset it
+    started from and what differs (at most three lines of the diff)."""
+    changes = modified(base, params)
+    lines = [change_text(k, old, new) for k, (old, new) in changes.items()]
+    shown = "; ".join(lines[:3]) + (f"; … ({len(lines)} changes)" if len(lines) > 3 else "")
+    what = f"with {shown}" if lines else "unchanged"
+    return f"Saved in the dashboard from preset '{base['name']}', {what}."
 
 
 def plant_change_text(old: tuple[float, ...], new: tuple[float, ...]) -> str:
@@ -296,10 +323,15 @@ class Session:
         self.restore_plant()
         return changed
 
-    def save_preset(self, name: str, overwrite: bool = False) -> Path:
+    def save_preset(self, name: str, overwrite: bool = False,
+                    description: str | None = None) -> Path:
         """Save the accepted parameters as user preset ``name``; return the file. The saved
         set becomes the base (the panel shows it unmodified). A saved user preset of that
         name is replaced only with ``overwrite``.
+
+        ``description`` is the preset's description; empty or None: one that says where it
+        comes from (:func:`saved_description`), not the loaded preset's, which described
+        other values.
 
         Raises
         ------
@@ -312,6 +344,8 @@ class Session:
             raise ParamError(f"preset name {shorten(str(name))} is not allowed; use 1-64 "
                              "letters, digits, '-' or '_', starting with a letter or digit")
         params = self.runner.params
+        text = (description or "").strip() or saved_description(self._base, params)
+        params = params.replace({"description": text})
         path = presets.save_user(params, name, overwrite=bool(overwrite))
         with self._lock:
             self._base = params.replace({"name": name})

@@ -14,6 +14,7 @@ import viser
 
 from ..core.records import MODE_NAMES
 from ..runner import SEEK_KINDS, Runner, Snapshot
+from .glossary import GLOSSARY_FOLDER, glossary_markdown
 from .session import Session
 from .summary import LearningSummary
 
@@ -113,6 +114,8 @@ class StatusView:
         self.info = gui.add_markdown(info_text(snap))
         self.summary = LearningSummary(runner.params)
         self.learning = gui.add_markdown(self.summary.text())
+        with gui.add_folder(GLOSSARY_FOLDER, expand_by_default=False):
+            self.glossary = gui.add_markdown(glossary_markdown())
         self._waiting = False
         self._shown: dict[str, Any] = {"status": status_text(snap), "mode": snap.mode,
                                        "info": info_text(snap), "playing": snap.playing,
@@ -149,13 +152,16 @@ class StatusView:
         text = status_text(snap)
         if text != shown["status"]:
             self.status.content = shown["status"] = text
-        if snap.mode != shown["mode"]:
+        mode_changed = snap.mode != shown["mode"]
+        if mode_changed:
             shown["mode"] = snap.mode
             self.mode.content = mode_badge(snap.mode)
         # While playing, the info and summary lines (their numbers change every sample)
         # refresh at most every SLOW_TEXT_S: every browser re-renders a markdown update.
         now = time.monotonic()
-        due = not snap.playing or snap.playing != shown["playing"] or \
+        # A switch refreshes them with the badge: the summary's "switches" line must not
+        # lag the badge that says MPC (issue 22, item 15).
+        due = not snap.playing or snap.playing != shown["playing"] or mode_changed or \
             now - shown.get("text_at", -math.inf) >= SLOW_TEXT_S
         shown["playing"] = snap.playing
         if due:
