@@ -6,6 +6,7 @@ fresh interpreter whose ``clmpc_app`` is the compiled one.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -32,15 +33,16 @@ CORE_TESTS = ["core/test_plant.py", "core/test_history_stack.py", "core/test_est
               "outputs/test_recording.py"]
 
 PROBE = """
-import json, sys
+import hashlib, json, sys
+import numpy as np
 import clmpc_app.core.closed_loop as simulation
 from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import run
 out = {"module": simulation.__file__, "runs": {}}
 for name in presets.builtin_names():
-    result = run(presets.load(name))
-    cols = result.columns
-    out["runs"][name] = {k: cols[k].tolist() for k in cols if k != "qp_us"}
+    cols = run(presets.load(name)).columns
+    out["runs"][name] = {k: hashlib.sha256(np.ascontiguousarray(cols[k]).tobytes()).hexdigest()
+                         for k in cols if k != "qp_us"}
 json.dump(out, sys.stdout)
 """
 
@@ -65,10 +67,12 @@ def test_compiled_build_gives_the_same_records_as_the_sources(compiled_site: Pat
     out = json.loads(proc.stdout)
     assert out["module"].endswith(".so"), "the probe must have run the compiled core"
     assert sorted(out["runs"]) == sorted(presets.builtin_names())
-    for name, compiled in out["runs"].items():
+    for name, compiled in out["runs"].items():   # bit for bit: sha256 of each column's bytes
         cols = run(presets.load(name)).columns
-        for key, values in compiled.items():
-            np.testing.assert_array_equal(np.array(values), cols[key], err_msg=f"{name}.{key}")
+        sources = {k: hashlib.sha256(np.ascontiguousarray(cols[k]).tobytes()).hexdigest()
+                   for k in cols if k != "qp_us"}
+        differ = sorted(k for k in sources if compiled.get(k) != sources[k])
+        assert not differ and compiled.keys() == sources.keys(), f"{name}: {differ}"
 
 
 def test_core_tests_pass_against_the_compiled_build(compiled_site: Path,
