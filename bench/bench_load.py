@@ -625,23 +625,31 @@ def _spawn_clients(url: str, clients: int, seconds: float, seed: int,
         preexec_fn=(lambda: os.nice(nice)) if nice else None)
 
 
-CONNECTION_MODULES = ("viser", "websockets")
+#: The objects every connection has of its own: viser's handle, camera, connection state and
+#: outgoing buffer, and everything of the websockets package.
+CONNECTION_CLASSES = frozenset({"ClientHandle", "CameraHandle", "_CameraHandleState",
+                                "WebsockClientConnection", "_ClientHandleState",
+                                "AsyncMessageBuffer"})
+
+
+def _per_connection(o: object) -> bool:
+    cls = type(o)
+    module = str(getattr(cls, "__module__", ""))
+    return module.split(".", 1)[0] == "websockets" or (
+        module.startswith("viser") and cls.__name__ in CONNECTION_CLASSES)
 
 
 def _py_objects() -> tuple[int, int]:
-    """gc-tracked objects: all of them, and those of viser's and websockets' own classes.
+    """gc-tracked objects: all of them, and those every connection has of its own.
 
-    A connection the server forgot leaves its client handle, its websocket protocol and their
-    buffers behind (about eight objects of these modules each); the total also moves with
-    caches and the chart's rolling history, so a leak is judged on the second figure. Wire
-    messages are left out of it: the replay buffer holds a bounded, varying number of them.
+    A connection the server forgot leaves its client handle, camera, connection state and
+    buffer behind (about eight objects, :data:`CONNECTION_CLASSES`); the total also moves with
+    caches, the chart's rolling history and the GUI elements a running dashboard replaces, so
+    a leak is judged on the second figure.
     """
     gc.collect()
     objects = gc.get_objects()
-    per_connection = sum(
-        1 for o in objects
-        if str(getattr(type(o), "__module__", "")).split(".", 1)[0] in CONNECTION_MODULES
-        and not type(o).__name__.endswith("Message"))
+    per_connection = sum(1 for o in objects if _per_connection(o))
     return len(objects), per_connection
 
 
@@ -822,7 +830,7 @@ def table(r: LoadResult) -> str:
         ("RSS during the load", _quarters(r.rss_timeline_mb)),
         ("Python objects", f"{r.py_objects_before} before, {r.py_objects_after} after "
                            f"({r.py_objects_after - r.py_objects_before:+d}, gc-tracked); "
-                           f"of viser/websockets classes {r.connection_objects_before} → "
+                           f"of the connections' own classes {r.connection_objects_before} → "
                            f"{r.connection_objects_after}"),
         ("bounded buffers", f"run history ≤ {r.trace_rows_max} rows; viser replay buffer "
                             f"{r.broadcast_before} → max {r.broadcast_max} → "

@@ -62,6 +62,12 @@ class Messages:
         #: Per browser: the notifications it may still show, oldest first (shown at, title).
         self._toasts: dict[int, list[tuple[float, str, viser.NotificationHandle]]] = {}
         self._toast_lock = threading.Lock()
+        server.on_client_disconnect(self._forget)
+
+    def _forget(self, client: viser.ClientHandle) -> None:
+        """A browser left: its notification handles (and with them its client) are dropped."""
+        with self._toast_lock:
+            self._toasts.pop(client.client_id, None)
 
     def show(self, kind: str, text: str, client: viser.ClientHandle | None) -> None:
         """Show ``text`` in the message line; a refusal also pops up for ``client``.

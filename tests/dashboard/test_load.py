@@ -60,7 +60,7 @@ def test_ten_clients_churning_while_playing_at_real_time() -> None:
     # memory stays flat: no RSS climb, no Python objects left behind per connection,
     # bounded chart trace and replay buffer
     assert r.rss_growth_mb < 30.0, report
-    # a forgotten connection leaves ~8 viser/websockets objects (its handle, protocol, state);
+    # a forgotten connection leaves ~8 objects of its own (its handle, camera, state, buffer);
     # the total moves with caches and the rolling chart history: it gets a per-connection bound
     assert r.connection_objects_after <= r.connection_objects_before, report
     assert r.py_objects_after - r.py_objects_before < 5 * r.connections, report
