@@ -62,10 +62,17 @@ def _rss_mb() -> float:
     return float(psutil.Process().memory_info().rss / MB)
 
 
+def _pool_threads() -> int:
+    """Worker threads of thread pools (viser runs callbacks on a pool of up to 32 per server
+    that starts its threads on demand: they may appear during a churn, up to that bound)."""
+    return sum(t.name.startswith("ThreadPoolExecutor-") for t in threading.enumerate())
+
+
 def _threads() -> int:
+    """Threads of this process (native ones included), less the pools' workers."""
     import psutil
 
-    return int(psutil.Process().num_threads())
+    return int(psutil.Process().num_threads()) - _pool_threads()
 
 
 # ---------------------------------------------------------------------- worker process
@@ -269,6 +276,7 @@ def run_class(students: int = 30, browsers: int = 3, private: int = 10, seconds:
         result["churn_connections"] = connections
         result["churn_errors"] = errors
         result["churn_threads"] = tuple(m[0] for m in marks)
+        result["churn_pool_threads"] = _pool_threads()
         result["churn_rss_mb"] = tuple(m[1] for m in marks)
         result["rss_mb_base"] = round(rss0, 1)
         result["threads_base"] = threads0

@@ -20,5 +20,7 @@ def test_a_small_class_keeps_pace_and_leaves_threads_flat() -> None:
     assert 0.9 <= r["teacher_pace"] <= 1.1 and r["private_pace_min"] >= 0.9, r
     assert r["changes_seen"] == "12 of 12", r
     assert r["latency_ms_p50"] < 500, r      # 150 ms in the bench; a busy CI machine
+    # flat, the callback pools aside (viser starts up to 32 workers per server on demand)
     assert len(set(r["churn_threads"])) == 1, r
+    assert r["churn_pool_threads"] <= 32 * (2 + 2), r
     assert r["churn_rss_mb"][2] - r["churn_rss_mb"][1] < 20, r
