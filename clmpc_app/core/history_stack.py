@@ -271,7 +271,7 @@ class HistoryStack:
         if self.m != UNROLLED_M:
             return self._screen_any(xs, scale)
         none: tuple[list[int], bool] = ([], True)
-        lam, q = self._lam, self._q_rows
+        q = self._q_rows
         a0, a1, a2, a3, a4, a5 = xs
         c0, c1, c2, c3, c4, c5 = q[0]
         v0 = scale * (a0 * c0 + a1 * c1 + a2 * c2 + a3 * c3 + a4 * c4 + a5 * c5)
@@ -281,20 +281,9 @@ class HistoryStack:
             return none
         d0, d1, d2, d3, d4, d5 = q[1]
         v1 = scale * (a0 * d0 + a1 * d1 + a2 * d2 + a3 * d3 + a4 * d4 + a5 * d5)
-        lam1 = lam[0]
-        v11 = lam[1] - lam1 + v1 * v1
-        v01 = v0 * v1
-        survivors = []
-        for z00, z11, z01, i in self._screen_rows[:n_alpha]:
-            delta = v11 - z11
-            if delta > 0.0:
-                alpha = v00 - z00
-                beta = v01 - z01
-                if alpha * delta > beta * beta:
-                    survivors.append(i)
+        survivors = self._interlacing(n_alpha, v0, v1)
         if not survivors:
             return none
-        survivors.sort()
         inv = self._inv_gaps
         if inv is None:
             return survivors, False       # λ₁ (nearly) repeated: let the eigenvalues decide
@@ -315,19 +304,13 @@ class HistoryStack:
                 certain = certain and value < 1.0 - 1e-6
         return slots, certain
 
-    def _screen_any(self, xs: tuple[float, ...], scale: float) -> tuple[list[int], bool]:
-        """:meth:`_screen` for any basis length m: the same two tests, as loops."""
-        none: tuple[list[int], bool] = ([], True)
-        lam, q = self._lam, self._q_rows
-        vh = [scale * sum(map(operator.mul, xs, row)) for row in q]   # v̂ = Qᵀ v
-        v0 = vh[0]
+    def _interlacing(self, n_alpha: int, v0: float, v1: float) -> list[int]:
+        """The slots among the first ``n_alpha`` (those with α > 0) that pass the necessary
+        2 × 2 interlacing test of :meth:`_screen`, in slot order; ``v0``, ``v1``: the first two
+        coordinates of the scaled candidate in the stack's eigenbasis."""
+        lam = self._lam
         v00 = v0 * v0
-        n_alpha = bisect_left(self._z00, v00)
-        if n_alpha == 0:
-            return none
-        v1 = vh[1]
-        lam1 = lam[0]
-        v11 = lam[1] - lam1 + v1 * v1
+        v11 = lam[1] - lam[0] + v1 * v1
         v01 = v0 * v1
         survivors = []
         for z00, z11, z01, i in self._screen_rows[:n_alpha]:
@@ -337,9 +320,22 @@ class HistoryStack:
                 beta = v01 - z01
                 if alpha * delta > beta * beta:
                     survivors.append(i)
+        survivors.sort()
+        return survivors
+
+    def _screen_any(self, xs: tuple[float, ...], scale: float) -> tuple[list[int], bool]:
+        """:meth:`_screen` for any basis length m: the same two tests, as loops."""
+        none: tuple[list[int], bool] = ([], True)
+        q = self._q_rows
+        vh = [scale * sum(map(operator.mul, xs, row)) for row in q]   # v̂ = Qᵀ v
+        v0 = vh[0]
+        v00 = v0 * v0
+        n_alpha = bisect_left(self._z00, v00)
+        if n_alpha == 0:
+            return none
+        survivors = self._interlacing(n_alpha, v0, vh[1])
         if not survivors:
             return none
-        survivors.sort()
         inv = self._inv_gaps
         if inv is None:
             return survivors, False
