@@ -83,9 +83,8 @@ OBJECTIVES = ("switch_times[0]", "rms_cmd_post",
               *(k for k in NUMBERS if k not in ("duration_s", "steps", "dt", "rms_cmd_post")),
               *(f"count({k})" for k in LISTS))
 NONE = "none"
-#: The keys a new tune starts with (those of ``presets/tunes/quick.toml``).
-FIRST_KEYS: dict[str, dict[str, Any]] = {"switch.eps_tol": {},
-                                         "adaptive.gamma_wb": {"low": 1.0, "high": 20.0}}
+#: The built-in tune whose keys and ranges a new tune starts with (``presets/tunes/``).
+FIRST_TUNE = "quick"
 #: A label the chart may show (a metric expression; anything else is replaced).
 _LABEL = re.compile(r"^[A-Za-z0-9_\[\]().]{1,64}$")
 #: Seconds between two looks at a running tune's folder.
@@ -443,9 +442,9 @@ class TuneView:
         self.stop_button.on_click(lambda _e: self.stop())
         self.resume_button.on_click(lambda e: self.resume(e.client))
         self._show_range()
-        for key, table in FIRST_KEYS.items():   # presets/tunes/quick.toml's keys
+        for key, r in tune_spec.load(FIRST_TUNE).params.items():
             if key in self.keys:
-                self.chosen[key] = tune_spec.from_range(key, table)
+                self.chosen[key] = r
         self._show_chosen()
         self.refresh()
 
