@@ -92,8 +92,9 @@ class RecordView:
 
     @property
     def recorder(self) -> RunRecorder | None:
-        """The Record toggle's recorder, or None."""
-        return self._recorder
+        """The Record toggle's recorder, or None (once a stopped one's files are closed)."""
+        with self._record_lock:
+            return self._recorder
 
     def follow_toggle(self, client: viser.ClientHandle | None = None) -> None:
         """Start or stop recording as the Record checkbox says *now*.

@@ -339,8 +339,10 @@ def test_13_record_ticked_after_the_end_records_the_next_run_to_the_named_file(
     assert wait_for(lambda: runner.snapshot().playing and runner.snapshot().t > 0.5, 10.0)
     runner.pause()
     page.get_by_text("Record", exact=True).last.click()            # stop
-    page.get_by_text(f"recording saved to {target}", exact=False).first.wait_for(
-        timeout=20_000)
+    view = dash.panel.recording           # the view's state, not the (overwritable) line
+    assert wait_for(lambda: view.recorder is None and not view.record.value
+                    and view.armed is None, 20.0)
+    assert not view.failure
     assert sorted(p.name for p in record_dir.iterdir()) == ["after-end.rrd"]
     loaded = load_recording(target)
     assert loaded.scalar_entities                     # the run's samples are in it
@@ -535,6 +537,8 @@ def test_2_the_stack_rate_chart_shows_the_run_after_a_reset_while_hidden(
         page.get_by_role("tab", name="Plots").click()
         runner.set_speed(5.0)
         page.get_by_role("button", name="Reset", exact=True).click()   # Stack tab hidden
+        assert wait_for(lambda: runner.snapshot().t < 40.0, 10.0)      # the Reset is in
+        runner.play()                # again: on a loaded machine the run may have ended first
         assert wait_for(lambda: runner.snapshot().t > 10.0, 30.0)
         runner.pause()
         t = runner.snapshot().t
