@@ -8,11 +8,13 @@ The plant is θ̈ = δ − (g/l) sin θ − b θ̇ − μ tanh(θ̇ / v₀): gra
 Coulomb friction, all three unknown to the controller, which learns them as
 Δ(x) = W*ᵀ[sin θ, θ̇, tanh(θ̇/v₀)] with W* = [−g/l, −b, −μ] and δ the angular acceleration
 the motor applies. :class:`DampedPendulum` is the whole plugin: a
-:class:`~clmpc_app.core.plant_model.PlantModel` with its states, basis, true weights and
-limits. A preset names it as ``plant.model = "examples/custom_plant.py:DampedPendulum"``
-(the path relative to the folder ``clmpc`` runs in); this script runs it directly, prints
-what was learnt, and writes that preset to OUT_DIR (default: a new temporary folder), which
-``clmpc run OUT_DIR/pendulum.toml`` replays from the repository's folder.
+:class:`~clmpc_app.core.plant_model.PlantModel` with its states, basis, true weights,
+limits and 3D model (the shipped ``static/pendulum.obj``, hanging along −z and swinging by θ
+about +y in the dashboard's and the recording's 3D views). A preset names it as
+``plant.model = "examples/custom_plant.py:DampedPendulum"`` (the path relative to the folder
+``clmpc`` runs in); this script runs it directly, prints what was learnt, and writes that
+preset to OUT_DIR (default: a new temporary folder), which ``clmpc run OUT_DIR/pendulum.toml``
+replays from the repository's folder.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from pathlib import Path
 from clmpc_app import Params, run
 from clmpc_app.analysis import metrics
 from clmpc_app.config import presets
-from clmpc_app.core.plant_model import PlantModel, StateInfo
+from clmpc_app.core.plant_model import Model3D, PlantModel, StateInfo
 
 G_OVER_L = 9.81 / 1.0     # 1 m pendulum, 1/s²
 VISCOUS = 0.4             # b, 1/s
@@ -48,7 +50,7 @@ class DampedPendulum(PlantModel):
     w_true = (-G_OVER_L, -VISCOUS, -COULOMB)
     delta_limits = (-1500.0, 1500.0)
     rate_bound = 80.0
-    model3d = None
+    model3d = Model3D(mesh="pendulum.obj", axis=(0.0, 1.0, 0.0), title="pendulum")
 
     def basis(self, x1: float, x2: float) -> tuple[float, ...]:
         return math.sin(x1), x2, math.tanh(x2 / V0)

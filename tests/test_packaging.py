@@ -26,6 +26,7 @@ def test_wheel_contains_presets_static_and_every_subpackage(tmp_path):
     for preset in (ROOT / "presets").glob("*.toml"):
         assert f"clmpc_app/builtin_presets/{preset.name}" in names
     assert "clmpc_app/static/fighter.obj" in names
+    assert "clmpc_app/static/pendulum.obj" in names      # the custom_plant example's mesh
     for pkg in (ROOT / "clmpc_app").rglob("__init__.py"):
         rel = pkg.relative_to(ROOT).as_posix()
         assert rel in names, rel

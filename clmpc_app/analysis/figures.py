@@ -38,7 +38,7 @@ import numpy as np
 from ..core.closed_loop import RunResult
 from ..core.params import ParamError, Params
 from ..core.plant_model import PlantModel, subscript
-from ..core.records import COLUMNS, Event, Trace, basis_length, columns
+from ..core.records import COLUMNS, PLANT_MEMBER, Event, Trace, basis_length, columns
 from ..support.atomic import write_bytes_atomic
 from . import metrics as metrics_mod
 
@@ -183,6 +183,21 @@ def read_npz(path: Path) -> tuple[dict[str, np.ndarray], bool]:
     if not lengths.pop():
         raise ParamError(f"{path}: the export has no samples")
     return cols, complete
+
+
+def npz_plant(path: Path) -> str | None:
+    """The ``plant.model`` an ``--export`` ``.npz`` names (its ``plant_model`` member), or
+    None (an export written before exports named their plant, or not a string)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if PLANT_MEMBER not in data.files:
+                return None
+            value = data[PLANT_MEMBER]
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError):
+        return None
+    if value.ndim != 0 or value.dtype.kind != "U" or len(str(value)) > 500:
+        return None
+    return str(value)
 
 
 def from_columns(columns: Mapping[str, np.ndarray], params: Params, label: str,

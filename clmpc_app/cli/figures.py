@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..analysis import compare, metrics
-from ..analysis.figures import FigureRun, from_npz, from_result, render, write
+from ..analysis.figures import FigureRun, from_npz, from_result, npz_plant, render, write
 from ..config import lessons, presets
 from ..core.closed_loop import run
 from ..core.params import ParamError, Params
@@ -84,7 +84,7 @@ def _from_npz(args: argparse.Namespace) -> tuple[FigureRun, list[FigureRun], str
         raise ParamError(f"--set {wrong[0]}: for an exported run only the limits drawn "
                          "(limits.p_max, limits.delta_min, limits.delta_max) and the plant "
                          "whose labels to use (plant.model) can be set")
-    params = Params(sets)
+    params, note = _export_plant(path, sets)
     main = from_npz(path, params)
     compared = []
     if args.compare:
@@ -94,7 +94,25 @@ def _from_npz(args: argparse.Namespace) -> tuple[FigureRun, list[FigureRun], str
                 raise ParamError(f"--compare {ctrl}: {sibling} does not exist (write it with "
                                  f"'clmpc run PRESET --compare {ctrl} --export {path}')")
             compared.append(from_npz(sibling, params, ctrl))
-    return main, compared, f"From the exported run {path.name}."
+    return main, compared, f"From the exported run {path.name}.{note}"
+
+
+def _export_plant(path: Path, sets: dict[str, object]) -> tuple[Params, str]:
+    """The parameters for an export's figures: the plant is ``--set plant.model``'s, else the
+    one the export names if that is a shipped or installed plant. A file plugin named in an
+    export is not imported (a file's text is data, never code to run): the note says so."""
+    named = npz_plant(path)
+    if "plant.model" in sets or named is None:
+        return Params(sets), ""
+    if ":" in named:
+        return Params(sets), (f" It was made with the file plugin {named!r}, which is not "
+                              "imported from an export: label it with --set "
+                              "plant.model='FILE.py:CLASS'.")
+    try:
+        return Params({**sets, "plant.model": named}), ""
+    except ParamError as exc:
+        raise ParamError(f"{path}: the export names plant.model = {named!r}, which cannot be "
+                         f"used here ({exc}); choose one with --set plant.model=NAME") from None
 
 
 def main(args: argparse.Namespace) -> int:

@@ -112,7 +112,8 @@ def write_compare_outputs(outs: dict[str, Output], comparison: Any, main: str,
                 compare.compared_export(out.path, run_.controller)
             try:
                 export.write_columns(path, run_.result.columns,
-                                     complete=not (run_.result.diverged or interrupted))
+                                     complete=not (run_.result.diverged or interrupted),
+                                     plant=run_.result.params["plant.model"])
             except OSError as exc:
                 failures.append(Output(out.flag, path).error(exc))
     if recorder is not None:

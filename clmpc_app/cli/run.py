@@ -189,7 +189,8 @@ def _run_headless(args: argparse.Namespace, stop: StopOnSignal) -> int:
     if "--record" in outs:
         os.environ.setdefault("RUST_LOG", "off")   # failures are reported here, in one line
     online = metrics.Online(params if lesson is None else lesson.lesson.steps[-1].params)
-    writer = (export.ColumnWriter(outs["--export"].path, columns(params.plant.m))
+    writer = (export.ColumnWriter(outs["--export"].path, columns(params.plant.m),
+                                  params["plant.model"])
               if "--export" in outs else None)
 
     def write_chunk(cols: dict[str, Any], _events: Any) -> None:

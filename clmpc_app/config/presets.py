@@ -142,9 +142,11 @@ def parse_value(text: str, key: str | None = None, *, validate: bool = True) -> 
     """One value as typed in ``--set KEY=VALUE`` or a dashboard text field.
 
     ``text`` is a TOML value (``0.05``, ``[1.0, 2.0]``, ``true``, ``"text"``); a bare word
-    (letters, digits, ``-``, ``_``) is taken as a string. The same limits as a preset file
-    apply (:func:`check_limits`). With ``key`` (and ``validate``), the value is checked
-    against the parameter spec and returned in canonical form (:func:`coerce`).
+    (letters, digits, ``-``, ``_``) is taken as a string, and so is anything without quotes,
+    brackets, ``=`` or ``#`` for a text key (``plant.model=my_plants/p.py:P``). The same
+    limits as a preset file apply (:func:`check_limits`). With ``key`` (and ``validate``),
+    the value is checked against the parameter spec and returned in canonical form
+    (:func:`coerce`).
 
     Raises
     ------
@@ -162,10 +164,16 @@ def parse_value(text: str, key: str | None = None, *, validate: bool = True) -> 
     try:
         doc = tomllib.loads(f"v = {text}")
     except tomllib.TOMLDecodeError:
-        if not text.replace("_", "").replace("-", "").isalnum():
+        spec = SPEC_BY_KEY.get(key) if key is not None else None
+        plain = spec is not None and spec.kind == "text" and \
+            not any(c in text for c in "\"'[]{}=#\n")
+        if plain:         # a text key takes the rest as typed: plant.model=my.py:MyPlant
+            value: Any = text
+        elif not text.replace("_", "").replace("-", "").isalnum():
             raise ParamError(f"{where}={text}: not a TOML value (numbers like 0.05, lists "
                              "like [1.0, 2.0], true/false, or a bare word)") from None
-        value: Any = text
+        else:
+            value = text
     except (RecursionError, ValueError) as exc:
         raise ParamError(f"{where}: cannot be parsed: {exc}") from None
     else:
@@ -223,12 +231,31 @@ def flatten(doc: Mapping[str, Any]) -> dict[str, Any]:
     return flat
 
 
-def from_toml(text: str, source: str = "preset") -> Params:
-    """Parse and validate a preset document (limits of :func:`check_limits` first)."""
+def plugin_beside(reference: Any, folder: Path | None) -> Any:
+    """``plant.model = "my_plant.py:MyPlant"`` read from a preset file in ``folder``: a
+    relative file path that exists next to the preset file becomes that file's absolute path;
+    otherwise the reference is kept as written (looked up from the folder ``clmpc`` runs in)."""
+    if folder is None or not isinstance(reference, str):
+        return reference
+    where, sep, attr = reference.strip().rpartition(":")
+    if not sep or not where.endswith(".py") or Path(where).is_absolute():
+        return reference
+    beside = folder / where
+    return f"{beside.resolve()}:{attr}" if beside.is_file() else reference
+
+
+def from_toml(text: str, source: str = "preset", folder: Path | None = None) -> Params:
+    """Parse and validate a preset document (limits of :func:`check_limits` first).
+
+    ``folder``: where the preset file is; a file plugin's relative path (``plant.model``) is
+    looked up there first (:func:`plugin_beside`).
+    """
     doc = parse_toml(text, source)
     lesson = doc.pop("lesson", None)  # a lesson's steps: validated by lessons.parse below
     try:
         flat = flatten(doc)
+        if "plant.model" in flat:
+            flat["plant.model"] = plugin_beside(flat["plant.model"], folder)
         # With kind = "chirp" the default is no segments (docs/contracts.md).
         if flat.get("command.kind") == "chirp" and "command.segments" not in flat:
             flat["command.segments"] = []
@@ -253,8 +280,9 @@ def load(name_or_path: str) -> Params:
         if found.path.suffix != ".toml":
             raise ParamError(f"preset file '{name_or_path}' must end in .toml")
         text = read_preset_file(found.path, f"preset file '{name_or_path}'")
-        return from_toml(text, str(found.path))
-    return from_toml(read_preset_file(found.path, found.source), found.source)
+        return from_toml(text, str(found.path), found.path.parent)
+    return from_toml(read_preset_file(found.path, found.source), found.source,
+                     found.path.parent)
 
 
 def describe(name: str) -> str:

@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
 from typing import ClassVar
 
 #: Relative step of the central differences of :meth:`PlantModel.basis_dx2`.
@@ -153,8 +155,17 @@ class PlantModel:
         return len(self.terms)
 
     def w_names(self) -> tuple[str, ...]:
-        """Display names of the weights: ``W*ᵢ · term``."""
+        """Display names of the weights: ``Wᵢ · term``."""
         return tuple(f"W{subscript(i)} · {t}" for i, t in enumerate(self.terms))
+
+    def w_true_names(self) -> tuple[str, ...]:
+        """Display names of the true weights: ``W*ᵢ · term``."""
+        return tuple(f"W*{subscript(i)} · {t}" for i, t in enumerate(self.terms))
+
+    @property
+    def input_unit(self) -> str:
+        """Display unit of δ and ν: deg per time unit² (``"deg/s²"``)."""
+        return f"deg/{self.time_unit}²"
 
     def uncertainty(self, x1: float, x2: float, w: Sequence[float]) -> float:
         """Δ(x) = Wᵀφ(x) (the form of eq. 39), rad per time unit²."""
@@ -200,6 +211,71 @@ def subscript(i: int) -> str:
     return "".join(_SUB[int(c)] for c in str(i))
 
 
+def static_path(name: str) -> Path:
+    """Path of a file shipped in ``static/`` (package ``clmpc_app.static``)."""
+    try:
+        path = Path(str(resources.files("clmpc_app.static") / name))
+        if path.is_file():
+            return path
+    except (ModuleNotFoundError, TypeError):
+        pass
+    return Path(__file__).resolve().parents[2] / "static" / name
+
+
+def mesh_path(name: str) -> Path:
+    """Path of the OBJ mesh ``name`` (a file name, no folders) in ``static/``.
+
+    Raises
+    ------
+    PlantError
+        One line, if ``name`` is not a plain ``.obj`` file name or no such file is shipped.
+    """
+    if not isinstance(name, str) or not name.lower().endswith(".obj") \
+            or Path(name).name != name or "\\" in name:
+        raise PlantError(f"model3d.mesh = {name!r}: expected the file name of an OBJ mesh "
+                         "in clmpc_app/static/ (e.g. 'fighter.obj')")
+    path = static_path(name)
+    if not path.is_file():
+        raise PlantError(f"model3d.mesh = {name!r}: no such mesh in clmpc_app/static/")
+    return path
+
+
+def unit_axis(axis: Sequence[float]) -> tuple[float, float, float]:
+    """``axis`` (3 finite floats, not all 0) scaled to unit length; a unit axis is returned
+    as it is (bit for bit, so +x stays ``(1.0, 0.0, 0.0)``).
+
+    Raises
+    ------
+    PlantError
+        If ``axis`` is not three finite numbers or is the zero vector.
+    """
+    try:
+        ax, ay, az = (float(a) for a in axis)
+    except (TypeError, ValueError):
+        raise PlantError(f"model3d.axis = {axis!r}: expected three numbers") from None
+    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    if not math.isfinite(norm) or norm == 0.0:
+        raise PlantError(f"model3d.axis = {axis!r}: expected a finite, nonzero vector")
+    if norm == 1.0:
+        return (ax, ay, az)
+    return (ax / norm, ay / norm, az / norm)
+
+
+def _check_model3d(who: str, model3d: object) -> None:
+    """Refuse a 3D model that is not a :class:`Model3D` with a shipped mesh and a usable
+    axis (one line naming the plant)."""
+    if model3d is None:
+        return
+    if not isinstance(model3d, Model3D):
+        raise PlantError(f"{who}: model3d must be a Model3D or None, got "
+                         f"{type(model3d).__name__}")
+    try:
+        mesh_path(model3d.mesh)
+        unit_axis(model3d.axis)
+    except PlantError as exc:
+        raise PlantError(f"{who}: {exc}") from None
+
+
 def check_model(model: PlantModel) -> None:
     """Refuse a plant whose declaration is inconsistent, with one line naming it.
 
@@ -229,6 +305,7 @@ def check_model(model: PlantModel) -> None:
         raise PlantError(f"{who}: delta_limits must be (negative, positive), got {(lo, hi)}")
     if not model.rate_bound > 0.0:
         raise PlantError(f"{who}: rate_bound must be positive, got {model.rate_bound!r}")
+    _check_model3d(who, model.model3d)
     rad = math.pi / 180.0
     for x in ((model.x0[0] * rad, model.x0[1] * rad), (0.3, -0.2)):
         try:

@@ -35,6 +35,9 @@ def basis_length(names: Sequence[str]) -> int:
 
 #: The export columns of the default plant (the paper's wing rock, m = len(PAPER_W)).
 COLUMNS: tuple[str, ...] = columns(len(PAPER_W))
+#: The member of an ``--export`` ``.npz`` that names the run's ``plant.model`` (beside
+#: ``complete``; docs/contracts.md).
+PLANT_MEMBER = "plant_model"
 
 _EMPTY = np.zeros(0)
 

@@ -65,8 +65,9 @@ SCENE_LEGEND = ("**3D view**: grey aircraft = the plant's roll angle φ · trans
 def scene_legend(plant: PlantModel) -> str:
     """The 3D view's legend in the plant's words (:data:`SCENE_LEGEND` for the wing rock)."""
     s1 = plant.states[0]
-    what = "grey aircraft" if plant.model3d is not None else \
-        "grey aircraft (the plant has no 3D model of its own: the fighter turns by x₁)"
+    what = "grey aircraft (the plant has no 3D model of its own: the fighter turns by x₁)" \
+        if plant.model3d is None else "grey aircraft" if plant.model3d.mesh == "fighter.obj" \
+        else f"grey {plant.model3d.title}"
     return (f"**3D view**: {what} = the plant's {s1.label} {s1.symbol} · translucent blue "
             f"ghost = the reference model's {s1.symbol}_rm · orange line across the roll dial "
             f"(ticks every 15°) = the commanded {s1.label} r · coloured ghosts = compared runs.")
@@ -190,7 +191,7 @@ class Dashboard:
                 gui.add_markdown(glossary_markdown())
         charts_panel.dock_left()
         charts_panel.set_width(560)
-        self.scene = Scene(server)
+        self.scene = Scene(server, runner.params.plant.model3d)
         self._compared_shown: tuple[str, ...] = ()
         self.plans = PlanTracker()
         with plots_tab:
@@ -397,6 +398,7 @@ class Dashboard:
             self.panel.event_log.clear_events()
             self.timeline.new_run(float(new_run["sim.duration"]))
             self.charts.set_plant(new_run.plant)
+            self.scene.set_model(new_run.plant.model3d)
             self.scene_legend.content = scene_legend(new_run.plant)
             self.charts.new_run()
             self.compare.new_run(new_run["controller"], self.runner.compared, new_run)

@@ -21,7 +21,7 @@ from typing import BinaryIO
 
 import numpy as np
 
-from ..core.records import COLUMNS, basis_length
+from ..core.records import COLUMNS, PLANT_MEMBER, basis_length
 from ..core.records import columns as columns_for
 from ..support.atomic import AtomicFile, writable_target, write_text_atomic
 
@@ -43,6 +43,9 @@ class ColumnWriter:
     columns
         Column names, in order (the contract's :data:`COLUMNS`, or
         :func:`~clmpc_app.core.records.columns` of the plant's basis length).
+    plant
+        The run's ``plant.model``; an ``.npz`` stores it as ``plant_model`` (a 0-d string
+        array) so that ``clmpc figures`` labels the run with its plant. None: not stored.
 
     Raises
     ------
@@ -53,8 +56,10 @@ class ColumnWriter:
         the temporary files are removed first and the target is left as it was.
     """
 
-    def __init__(self, path: Path | str, columns: Sequence[str] = COLUMNS) -> None:
+    def __init__(self, path: Path | str, columns: Sequence[str] = COLUMNS,
+                 plant: str | None = None) -> None:
         self.path = Path(path)
+        self.plant = plant
         self.suffix = self.path.suffix.lower()
         if self.suffix not in SUFFIXES:
             raise ValueError(f"unsupported export suffix {self.path.suffix!r}")
@@ -147,6 +152,9 @@ class ColumnWriter:
                 _npy_member(zf, c, fh, self.rows, "<f8")
             with zf.open("complete.npy", "w") as member:
                 np.lib.format.write_array(member, np.array(int(complete)), allow_pickle=False)
+            if self.plant is not None:
+                with zf.open(f"{PLANT_MEMBER}.npy", "w") as member:
+                    np.lib.format.write_array(member, np.array(self.plant), allow_pickle=False)
         return out.target
 
     def _cleanup(self) -> None:
@@ -173,8 +181,9 @@ def _npy_member(zf: zipfile.ZipFile, name: str, src: BinaryIO, n: int, descr: st
 
 
 def write_columns(path: Path | str, columns: Mapping[str, np.ndarray],
-                  complete: bool = True) -> Path:
-    """Write one row per sample with the columns of docs/contracts.md (``.npz`` or ``.csv``)."""
-    writer = ColumnWriter(path, columns_for(basis_length(list(columns))))
+                  complete: bool = True, plant: str | None = None) -> Path:
+    """Write one row per sample with the columns of docs/contracts.md (``.npz`` or ``.csv``);
+    an ``.npz`` also names ``plant`` (the run's ``plant.model``) if given."""
+    writer = ColumnWriter(path, columns_for(basis_length(list(columns))), plant)
     writer.write(columns)
     return writer.close(complete)

@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from clmpc_app.cli.command import main
+from clmpc_app.config import presets
 from clmpc_app.core.closed_loop import Simulation, run
 from clmpc_app.core.params import ParamError, Params
 from clmpc_app.core.plant_loader import ENTRY_POINT_GROUP, available, resolve
@@ -190,6 +192,17 @@ def test_a_plant_from_a_file(tmp_path):
     ("class Bad(Spring):\n    def basis(self, x1, x2):\n        return (math.nan, x2)\n", "Bad",
      "is not finite"),
     ("Bad = 3\n", "Bad", "int is not a clmpc_app.core.plant_model.PlantModel"),
+    ("from clmpc_app.core.plant_model import Model3D\n"
+     "class Bad(Spring):\n    model3d = Model3D(mesh='nope.obj')\n", "Bad",
+     "model3d.mesh = 'nope.obj': no such mesh in clmpc_app/static/"),
+    ("from clmpc_app.core.plant_model import Model3D\n"
+     "class Bad(Spring):\n    model3d = Model3D(mesh='../pyproject.toml')\n", "Bad",
+     "expected the file name of an OBJ mesh"),
+    ("from clmpc_app.core.plant_model import Model3D\n"
+     "class Bad(Spring):\n    model3d = Model3D(axis=(0.0, 0.0, 0.0))\n", "Bad",
+     "expected a finite, nonzero vector"),
+    ("class Bad(Spring):\n    model3d = 'fighter.obj'\n", "Bad",
+     "model3d must be a Model3D or None, got str"),
     ("class Bad:\n    pass\n", "Bad", "the class Bad is not a clmpc_app"),
 ])
 def test_a_broken_plugin_is_one_error_line(tmp_path, body, attr, message):
@@ -291,3 +304,41 @@ def test_params_of_a_file_plant_pickle_by_reference(tmp_path):
     q = pickle.loads(data)
     assert q == p and q.plant.name == p.plant.name and q["plant.W"] == (-2.0, -0.5)
 
+
+
+def test_a_presets_relative_plugin_path_is_read_next_to_the_preset_file(tmp_path, monkeypatch):
+    """``model = "spring.py:Spring"`` in ``folder/p.toml`` is ``folder/spring.py`` wherever
+    clmpc runs; a path that is not next to the preset is still read from the cwd."""
+    folder = tmp_path / "study"
+    folder.mkdir()
+    write(folder, "spring.py", "")
+    preset = folder / "p.toml"
+    preset.write_text('[plant]\nmodel = "spring.py:Spring"\n[adaptive]\nstack_size = 4\n')
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    p = presets.load(str(preset))
+    assert p["plant.model"] == f"{(folder / 'spring.py').resolve()}:Spring"
+    assert p.plant.terms == ("x", "v")
+    assert main(["run", str(preset), "--quiet", "--set", "sim.duration=1"]) == 0
+    (elsewhere / "cwd.py").write_text(GOOD)           # not beside the preset: from the cwd
+    preset.write_text('[plant]\nmodel = "cwd.py:Spring"\n[adaptive]\nstack_size = 4\n')
+    assert presets.load(str(preset))["plant.model"] == "cwd.py:Spring"
+    preset.write_text('[plant]\nmodel = "gone.py:Spring"\n')
+    with pytest.raises(ParamError, match=r"gone\.py") as info:
+        presets.load(str(preset))
+    assert "\n" not in str(info.value)
+
+
+def test_set_takes_a_plugin_reference_unquoted(tmp_path, monkeypatch):
+    """``--set plant.model=my_plants/spring.py:Spring`` (as docs/plants.md writes it) works
+    without TOML quotes; other keys still refuse what is not a TOML value."""
+    (tmp_path / "my_plants").mkdir()
+    write(tmp_path / "my_plants", "spring.py", "")
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "m.json"
+    assert main(["run", "paper", "--quiet", "--set", "plant.model=my_plants/spring.py:Spring",
+                 "--set", "adaptive.stack_size=4", "--set", "sim.duration=1",
+                 "--metrics", str(out)]) == 0
+    assert out.is_file()
+    assert main(["run", "paper", "--quiet", "--set", "controller=my/x.py:Y"]) == 2

@@ -51,6 +51,7 @@ def test_blueprint_has_each_view_with_its_entities(plant_change) -> None:
     assert ("StateTimeline", "/state") in by_origin
     assert ("TextLog", "/events") in by_origin
     assert ("TextDocument", "/params") in by_origin
+    assert ("TextDocument", "/plant") in by_origin     # beside it, the plant in words
     assert ("2D", "/mpc/prediction") in by_origin and ("2D", "/learning/stack") in by_origin
     for v in by_origin.values():
         assert v.contents == ("$origin/**",), v
@@ -65,7 +66,7 @@ def test_blueprint_has_each_view_with_its_entities(plant_change) -> None:
     # every per-sample series is plotted, except the 0/1 mode (a state lane shows it) and the
     # measured state (φ and p in one entity: no one axis fits; it is in the data)
     assert plotted == {s.path for s in SERIES} - {"/mode", "/roll/measured"}
-    assert len(views) == 17
+    assert len(views) == 18
 
 
 def test_blueprint_styling_legends_and_tabs() -> None:

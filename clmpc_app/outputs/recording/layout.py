@@ -35,7 +35,11 @@ entity                        series (names)                        unit
 ``/learning/stack/replaced``  rr.Points2D: the last point replaced  deg, deg/s
 ``/learning/stack/bounds``    rr.LineStrips2D: ±p_max               deg/s
 ``/params``                   rr.TextDocument (static): the preset  –
+``/plant``                    rr.TextDocument (static): the plant   –
 ============================  ====================================  =====================
+
+The stored series names are the export columns for every plant; the blueprint shows them in
+the plant's words (view titles, ``SeriesLines:names`` overrides: :mod:`.plant_names`).
 
 The MPC plan is drawn in a 2D view: x is the time ahead of the solve in hundredths of a
 second (:data:`PLAN_X_PER_S` units per second; the first point is the measured state at the
@@ -67,7 +71,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ...config.presets import to_toml
+from ...core.plant_loader import DEFAULT_PLANT, resolve
+from ...core.plant_model import PlantModel
 from ...core.records import COLUMNS, basis_length, columns
+from .plant_names import PLANT_DOC, PlantWords, display_names
 
 TIMELINE_TIME = "sim_time"
 TIMELINE_STEP = "step"
@@ -232,6 +239,17 @@ PLAN_LABELS = ("φ plan (deg)", "p plan (deg/s)", "ν_avail plan (deg)")
 GUIDE_COLORS: tuple[Color, ...] = (DARK, RED, RED)
 GUIDE_LABELS = ("r (deg)", "+p_max (deg/s)", "-p_max (deg/s)")
 
+
+def plan_labels(plant: PlantModel | None = None) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The labels of the plan's strips and of its guides in ``plant``'s symbols and units
+    (:data:`PLAN_LABELS`, :data:`GUIDE_LABELS` for the default plant)."""
+    if plant is None or plant.name == DEFAULT_PLANT:
+        return PLAN_LABELS, GUIDE_LABELS
+    w = PlantWords.of(plant)
+    return ((f"{w.x1} plan ({w.x1_unit})", f"{w.x2} plan ({w.x2_unit})",
+             f"ν_avail plan ({w.x1_unit})"),
+            (f"r ({w.x1_unit})", f"+{w.x2}_max ({w.x2_unit})", f"-{w.x2}_max ({w.x2_unit})"))
+
 #: Class ids of the ``/learning/stack`` points: (id, label, colour, radius in UI points).
 STACK_STORED, STACK_NEWEST, STACK_NEWEST_REPLACING = 0, 1, 2
 STACK_CLASSES: tuple[tuple[int, str, Color, float], ...] = (
@@ -244,7 +262,8 @@ REPLACED_COLOR, REPLACED_RADIUS = GRAY, 6.0
 
 
 @functools.cache
-def static_styling(m: int = DEFAULT_M) -> tuple[tuple[str, Any], ...]:
+def static_styling(m: int = DEFAULT_M, plant: PlantModel | None = None
+                   ) -> tuple[tuple[str, Any], ...]:
     """Every static (entity, archetype) pair: series styling and plan legends (cached).
 
     The stack's points and the plan's strips carry no labels of their own (ten "stored
@@ -253,10 +272,11 @@ def static_styling(m: int = DEFAULT_M) -> tuple[tuple[str, Any], ...]:
     """
     items: list[tuple[str, Any]] = [(s.path, s.styling()) for s in series_for(m)]
     radius = rr.Radius.ui_points(1.5)
+    plan, guides = plan_labels(plant)
     items.append((PLAN, rr.LineStrips2D.from_fields(
-        colors=list(PLAN_COLORS), labels=list(PLAN_LABELS), radii=radius, show_labels=False)))
+        colors=list(PLAN_COLORS), labels=list(plan), radii=radius, show_labels=False)))
     items.append((PLAN_GUIDES, rr.LineStrips2D.from_fields(
-        colors=list(GUIDE_COLORS), labels=list(GUIDE_LABELS), radii=rr.Radius.ui_points(0.75),
+        colors=list(GUIDE_COLORS), labels=list(guides), radii=rr.Radius.ui_points(0.75),
         show_labels=False)))
     items.append((STACK, rr.AnnotationContext(
         [rr.AnnotationInfo(id=i, label=label, color=color)
@@ -266,7 +286,8 @@ def static_styling(m: int = DEFAULT_M) -> tuple[tuple[str, Any], ...]:
         colors=[REPLACED_COLOR], radii=rr.Radius.ui_points(REPLACED_RADIUS),
         labels=[REPLACED_LABEL], show_labels=False)))
     items.append((STACK_BOUNDS, rr.LineStrips2D.from_fields(
-        colors=[RED, RED], labels=["+p_max", "-p_max"], radii=rr.Radius.ui_points(0.75),
+        colors=[RED, RED], labels=[guides[1].split(" ")[0], guides[2].split(" ")[0]],
+        radii=rr.Radius.ui_points(0.75),
         show_labels=False)))
     return tuple(items)
 
@@ -284,13 +305,16 @@ def _stack_bounds(p_max: float) -> tuple[list[float], list[float]]:
     return [-230.0, 95.0], [-y_end, y_end]
 
 
-def legends(horizon_s: float = 1.5, p_max: float = 80.0) -> tuple[tuple[str, Any], ...]:
+def legends(horizon_s: float = 1.5, p_max: float = 80.0, plant: PlantModel | None = None
+            ) -> tuple[tuple[str, Any], ...]:
     """The static legends of the plan and stack views: one labelled marker per class, in the
-    views' top-left corner (:data:`PLAN_LEGEND`, :data:`STACK_LEGEND`)."""
+    views' top-left corner (:data:`PLAN_LEGEND`, :data:`STACK_LEGEND`), in ``plant``'s
+    symbols and units."""
     (x0, x1), (y0, y1) = _plan_bounds(horizon_s)
     dx, dy = (x1 - x0), (y1 - y0)
-    plan_entries = [*zip(PLAN_LABELS, PLAN_COLORS, strict=True), ("r (deg)", DARK),
-                    ("±p_max (deg/s)", RED)]
+    plan, guides = plan_labels(plant)
+    plan_entries = [*zip(plan, PLAN_COLORS, strict=True), (guides[0], DARK),
+                    ("±" + guides[1][1:], RED)]
     strips = [[[x0 + 0.10 * dx, y0 + (0.06 + 0.07 * k) * dy],
                [x0 + 0.16 * dx, y0 + (0.06 + 0.07 * k) * dy]] for k in range(len(plan_entries))]
     plan = rr.LineStrips2D(strips, colors=[c for _, c in plan_entries],
@@ -313,22 +337,26 @@ def params_document(params: Mapping[str, Any]) -> rr.TextDocument:
     return rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN)
 
 
-def _plot(name: str, *paths: str, y_range: tuple[float, float] | None = None
-          ) -> rrb.TimeSeriesView:
+def _plot(name: str, *paths: str, y_range: tuple[float, float] | None = None,
+          names: Mapping[str, tuple[str, ...]] | None = None) -> rrb.TimeSeriesView:
     """A time-series view whose series are named in its title (the legend, which would sit
-    on the curves, is hidden; hovering a curve names it too)."""
+    on the curves, is hidden; hovering a curve names it too, with ``names``: entity ->
+    the series names to show instead of the stored ones)."""
     axis = rrb.ScalarAxis(range=y_range) if y_range is not None else None
+    overrides = {path: rr.SeriesLines.from_fields(names=list(names[path]))
+                 for path in paths if names is not None and path in names}
     return rrb.TimeSeriesView(
         name=name, origin="/", contents=list(paths), axis_y=axis,
-        plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=False))
+        plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=False),
+        overrides=overrides or None)
 
 
 def blueprint(horizon_s: float = 1.5, p_max: float = 80.0,
-              active_tab: int | str = 0) -> rrb.Blueprint:
+              active_tab: int | str = 0, plant: PlantModel | None = None) -> rrb.Blueprint:
     """The default layout (1600 × 1000 in mind): on top the run summary, the aircraft in 3D,
     the state lanes and the events; below, in tabs (:data:`TABS`), the tracking plots, the
     learning diagnostics with the stack's phase plane, the MPC plan with the switch residual,
-    and the parameters.
+    and the parameters with the plant.
 
     Parameters
     ----------
@@ -338,19 +366,25 @@ def blueprint(horizon_s: float = 1.5, p_max: float = 80.0,
         Roll-rate bound, deg/s; sets the stack view's y range.
     active_tab
         The tab shown first (index into :data:`TABS` or its name).
+    plant
+        The run's plant (the default plant if None): the view titles and the series names
+        the views show are in its symbols, units and terms (:mod:`.plant_names`).
     """
+    plant = plant if plant is not None else resolve(DEFAULT_PLANT)
+    w, names = PlantWords.of(plant), display_names(plant)
     (px, py), (sx, sy) = _plan_bounds(horizon_s), _stack_bounds(p_max)
     plan = rrb.Spatial2DView(
         name="MPC plan at the last solve (x: time ahead in 1/100 s)", origin=PLAN,
         contents=["$origin/**"], visual_bounds=rrb.VisualBounds2D(x_range=px, y_range=py))
     stack = rrb.Spatial2DView(
-        name="History stack: φ (deg) →, p (deg/s) ↑, ±p_max red",
+        name=f"History stack: {w.x1} ({w.x1_unit}) →, {w.x2} ({w.x2_unit}) ↑, ±{w.x2}_max red",
         origin=STACK, contents=["$origin/**"],
         visual_bounds=rrb.VisualBounds2D(x_range=sx, y_range=sy))
     top = rrb.Horizontal(
         rrb.TextDocumentView(name="Run summary", origin=SUMMARY),
         rrb.Spatial3DView(
-            name="Aircraft φ (grey), reference φ_rm (blue ghost), command r (orange)",
+            name=f"{w.mesh_title.capitalize()}: {w.x1} (grey), reference {w.x1}_rm (blue ghost), "
+                 "command r (orange)",
             origin=SCENE, contents=["$origin/**"], line_grid=rrb.LineGrid3D(visible=False),
             eye_controls=rrb.EyeControls3D(position=[-4.2, -1.2, 1.4],
                                            look_target=[0.4, 0.0, 0.0], eye_up=[0, 0, 1])),
@@ -362,22 +396,25 @@ def blueprint(horizon_s: float = 1.5, p_max: float = 80.0,
         column_shares=[1.25, 1.0, 1.35],
     )
     tracking = rrb.Vertical(
-        _plot("Roll angle (deg): φ blue, φ_rm orange, command r black", "/roll/angle"),
-        _plot("Roll rate (deg/s): p blue, p_rm orange, ±p_max red", "/roll/rate",
-              "/roll/rate_limits"),
-        _plot("Input (deg/s²): δ applied blue, δ_cmd light blue, adaptive ν_ad green, limits red",
-              "/control/delta", "/control/delta_cmd", "/control/nu_ad", "/control/delta_limits"),
+        _plot(f"{w.x1_label.capitalize()} ({w.x1_unit}): {w.x1} blue, {w.x1}_rm orange, "
+              "command r black", "/roll/angle", names=names),
+        _plot(f"{w.x2_label.capitalize()} ({w.x2_unit}): {w.x2} blue, {w.x2}_rm orange, "
+              f"±{w.x2}_max red", "/roll/rate", "/roll/rate_limits", names=names),
+        _plot(f"Input ({w.input_unit}): δ applied blue, δ_cmd light blue, adaptive ν_ad green, "
+              "limits red", "/control/delta", "/control/delta_cmd", "/control/nu_ad",
+              "/control/delta_limits"),
         name=TABS[0])
     learning = rrb.Horizontal(
         rrb.Vertical(
-            _plot("Weights W₀…W₅ (thin lines) and W* (wide pale bands, same colour)",
-                  "/weights/W", "/weights/W_true"),
+            _plot(f"Weights {w.w_range} on [{', '.join(w.terms)}] (thin lines) and W* "
+                  "(wide pale bands, same colour)", "/weights/W", "/weights/W_true",
+                  names=names),
             rrb.Horizontal(
                 _plot("σ_min(Z) of the history stack", "/learning/sigma_min"),
                 _plot("Rank (grey) and points stored (black)", "/learning/rank",
                       "/learning/stack_points"),
             ),
-            _plot("Convergence rate (1/s): predicted Γ λ_min/p green, observed blue",
+            _plot(f"Convergence rate (1/{w.time_unit}): predicted Γ λ_min/p green, observed blue",
                   RATE_PREDICTED, RATE_OBSERVED),
             row_shares=[1.3, 1.0, 1.0]),
         stack,
@@ -385,14 +422,18 @@ def blueprint(horizon_s: float = 1.5, p_max: float = 80.0,
     mpc = rrb.Horizontal(
         plan,
         rrb.Vertical(
-            _plot("Switch residual (blue) against ε_tol green, ε_back red (rad/s²)",
+            _plot(f"Switch residual (blue) against ε_tol green, ε_back red (rad/{w.time_unit}²)",
                   "/switch/residual", "/switch/thresholds"),
             _plot("QP solve time (µs; 0: no QP)", "/mpc/qp_us"),
-            _plot("Roll rate p (blue) against the MPC's bound ±p_max (red), deg/s",
-                  "/roll/rate", "/roll/rate_limits"),
+            _plot(f"{w.x2_label.capitalize()} {w.x2} (blue) against the MPC's bound "
+                  f"±{w.x2}_max (red), {w.x2_unit}", "/roll/rate", "/roll/rate_limits",
+                  names=names),
         ),
         column_shares=[1.3, 1.0], name=TABS[2])
-    params = rrb.TextDocumentView(name=TABS[3], origin=PARAMS_DOC)
+    params = rrb.Horizontal(
+        rrb.TextDocumentView(name="Parameters (TOML)", origin=PARAMS_DOC),
+        rrb.TextDocumentView(name=f"Plant {plant.name}", origin=PLANT_DOC),
+        column_shares=[1.0, 1.0], name=TABS[3])
     return rrb.Blueprint(
         rrb.Vertical(top, rrb.Tabs(tracking, learning, mpc, params, active_tab=active_tab),
                      row_shares=[1.2, 1.8]),

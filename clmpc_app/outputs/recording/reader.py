@@ -8,6 +8,7 @@ every chunk of the file's recording (also a file without footer, e.g. one cut sh
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -206,6 +207,9 @@ class BlueprintView:
     kind: str
     origin: str
     contents: tuple[str, ...]
+    #: Entity -> the series names the view shows instead of the stored ones (its
+    #: ``SeriesLines:names`` override).
+    series_names: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 def _latest(batch: pa.RecordBatch, column: str, many: bool = False) -> Any:
@@ -231,6 +235,15 @@ def load_blueprint_views(path: str | Path) -> list[BlueprintView]:
             continue
         batch = chunk.to_record_batch()
         view = views[entity.split("/")[2]]
+        _, _, tail = entity.partition("/ViewContents/overrides")
+        if tail and "/visualizers/" in tail:
+            given = batch.column("SeriesLines:names").to_pylist() \
+                if "SeriesLines:names" in batch.schema.names else []
+            names = next((n for n in reversed(given) if n is not None), None)
+            if names is not None:
+                target = tail.split("/visualizers/")[0]
+                view.setdefault("series_names", {})[target] = tuple(names)
+            continue
         for key, column in (("name", "ViewBlueprint:display_name"),
                             ("kind", "ViewBlueprint:class_identifier"),
                             ("origin", "ViewBlueprint:space_origin"),
@@ -239,7 +252,8 @@ def load_blueprint_views(path: str | Path) -> list[BlueprintView]:
             if value is not None:
                 view[key] = value
     return [BlueprintView(v.get("name", ""), v.get("kind", ""), v.get("origin", "/"),
-                          tuple(v.get("contents") or ())) for v in views.values()]
+                          tuple(v.get("contents") or ()), v.get("series_names", {}))
+            for v in views.values()]
 
 
 def load_recording(path: str | Path) -> LoadedRecording:

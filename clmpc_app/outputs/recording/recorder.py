@@ -19,6 +19,8 @@ from typing import Any, Literal
 import rerun as rr
 
 from ...analysis.aircraft import COMPARE_COLORS
+from ...core.plant_loader import resolve
+from ...core.plant_model import PlantModel
 from ...core.records import Event, StepRecord
 from ...support.atomic import writable_target
 from .batch import SampleBuffer, send_batch, send_events
@@ -33,8 +35,9 @@ from .layout import (
     static_styling,
 )
 from .learning import LearningLog
+from .plant_names import PLANT_DOC, plant_document
 from .review import RunReview, compared_lane_static, lane_static, summary_document
-from .scene import compared_static, scene_static
+from .scene import compared_static, plant_model3d, scene_static
 from .streams import close_stream, open_stream
 
 #: Address the live stream binds; never anything else (docs/contracts.md).
@@ -260,19 +263,25 @@ class Recorder:
     def _new_stream(self, sink: Any) -> rr.RecordingStream:
         return open_stream(APPLICATION_ID, self._run_id, [sink], self._blueprint())
 
+    def _plant(self) -> PlantModel:
+        """The plant of the recorded run (``plant.model``)."""
+        plant = getattr(self._params, "plant", None)
+        return plant if isinstance(plant, PlantModel) else resolve(self._params["plant.model"])
+
     def _blueprint(self) -> Any:
         p = self._params
-        return blueprint(p["mpc.horizon"] * p["mpc.dt"], p["limits.p_max"])
+        return blueprint(p["mpc.horizon"] * p["mpc.dt"], p["limits.p_max"], plant=self._plant())
 
     def _init_stream(self, stream: rr.RecordingStream) -> None:
         stream.send_recording_name(f"{self._params['name']} · run {self._run}")
-        m = len(self._params["plant.W"])
-        for path, archetype in static_styling(m):
+        m, plant = len(self._params["plant.W"]), self._plant()
+        for path, archetype in static_styling(m, plant):
             stream.log(path, archetype, static=True)
         stream.log(PARAMS_DOC, params_document(self._params), static=True)
+        stream.log(PLANT_DOC, plant_document(plant, self._params["plant.W"]), static=True)
         p = self._params
-        for path, archetype in (*scene_static(), *lane_static(m),
-                                *legends(p["mpc.horizon"] * p["mpc.dt"], p["limits.p_max"])):
+        for path, archetype in (*scene_static(plant_model3d(self._params)), *lane_static(m),
+                                *legends(p["mpc.horizon"] * p["mpc.dt"], p["limits.p_max"], plant)):
             stream.log(path, archetype, static=True)
         stream.log(SUMMARY, summary_document(self._params, None, self._run, final=False),
                    static=True)
@@ -423,7 +432,7 @@ class Recorder:
                 for path, archetype in static_styling(len(self._params["plant.W"])):
                     sink.active.log(prefix + path, archetype, static=True)
                 color = COMPARE_COLORS.get(controller, "#808080")
-                for path, archetype in (*compared_static(controller),
+                for path, archetype in (*compared_static(controller, plant_model3d(self._params)),
                                         *compared_lane_static(controller, color)):
                     sink.active.log(path, archetype, static=True)
         review = self._compared_review.get(controller)

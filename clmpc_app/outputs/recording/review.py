@@ -32,7 +32,7 @@ from ...core.plant_loader import DEFAULT_PLANT
 from ...core.records import MODE_NAMES, StepRecord, columns
 from ...core.text import show
 from .layout import LANE_MODE, LANE_PLANT, LANE_RANK, STATE_COMPARE, TIMELINE_STEP, TIMELINE_TIME
-from .scene import ROLLS, compared_path, transform_fields
+from .scene import ROLLS, compared_path, plant_model3d, transform_fields
 
 FULL_RANK = "full rank"
 
@@ -94,6 +94,7 @@ class RunReview:
         self.controller = controller
         self.m = m = len(params["plant.W"])
         self._columns = columns(m)
+        self.axis = plant_model3d(params).axis     # the 3D rolls turn about it
         if controller is None:
             self.rolls: tuple[tuple[str, str], ...] = ROLLS
             self.lanes: tuple[str, ...] = (LANE_MODE, LANE_RANK, LANE_PLANT)
@@ -123,7 +124,8 @@ class RunReview:
         """
         if self._t0 is None:
             self._t0 = time.perf_counter()
-        out = [transform_fields(path, src[:, index[name]]) for path, name in self.rolls]
+        out = [transform_fields(path, src[:, index[name]], self.axis)
+               for path, name in self.rolls]
         steps, times = src[:, index["step"]], src[:, index["t"]]
         mode = src[:, index["mode"]]
         self._queue(self.lanes[0], steps, times, mode,
@@ -218,37 +220,58 @@ def _f(value: Any, spec: str = ".2f", unit: str = "") -> str:
     return "—" if value is None else f"{value:{spec}}{unit}"
 
 
-def _times(ts: Sequence[float]) -> str:
-    return ", ".join(f"{t:.2f} s" for t in ts) if ts else "never"
+def _times(ts: Sequence[float], unit: str = "s") -> str:
+    return ", ".join(f"{t:.2f} {unit}" for t in ts) if ts else "never"
 
 
-#: Metrics rows of the summary: (label, key, format, unit).
+#: Metrics rows of the summary: (label, key, format, unit); ``{x1}``, ``{x2}``, ``{u1}``,
+#: ``{u2}``, ``{ud}`` are the plant's symbols and units (:func:`_metric_rows`).
 _METRICS: tuple[tuple[str, str, str, str], ...] = (
-    ("full rank at", "t_full_rank", ".2f", " s"),
-    ("RMS(φ − r)", "rms_cmd", ".3f", " deg"),
-    ("RMS before the switch", "rms_cmd_pre", ".3f", " deg"),
-    ("RMS after it", "rms_cmd_post", ".3f", " deg"),
+    ("full rank at", "t_full_rank", ".2f", " {tu}"),
+    ("RMS({x1} − r)", "rms_cmd", ".3f", " {u1}"),
+    ("RMS before the switch", "rms_cmd_pre", ".3f", " {u1}"),
+    ("RMS after it", "rms_cmd_post", ".3f", " {u1}"),
     ("within 2° after it", "frac_within_2deg_post", ".1%", ""),
     ("‖W − W*‖ at the switch", "w_err_at_switch", ".3f", ""),
     ("‖W − W*‖ at the end", "w_err_final", ".3f", ""),
-    ("max \\|p\\|", "max_abs_p", ".1f", " deg/s"),
-    ("p excess in MPC", "p_excess_max_mpc", ".2f", " deg/s"),
-    ("δ excess in MPC", "delta_excess_max_mpc", ".2f", " deg/s²"),
+    ("max \\|{x2}\\|", "max_abs_p", ".1f", " {u2}"),
+    ("{x2} excess in MPC", "p_excess_max_mpc", ".2f", " {u2}"),
+    ("δ excess in MPC", "delta_excess_max_mpc", ".2f", " {ud}"),
     ("time in MPC", "mpc_fraction", ".1%", ""),
     ("QP median / p99", "qp_us_p50", ".0f", " µs"),
 )
 
+
+def _words(plant: Any) -> dict[str, str]:
+    """The plant's symbols and units for the summary's templates, markdown-escaped (the
+    wing rock's if None)."""
+    if plant is None:
+        words = {"x1": "φ", "x2": "p", "u1": "deg", "u2": "deg/s", "ud": "deg/s²", "tu": "s"}
+    else:
+        s1, s2 = plant.states
+        words = {"x1": s1.symbol, "x2": s2.symbol, "u1": s1.unit, "u2": s2.unit,
+                 "ud": plant.input_unit, "tu": plant.time_unit}
+    return {k: v.replace("|", "\\|") for k, v in words.items()}
+
+
+def _metric_rows(plant: Any) -> list[tuple[str, str, str, str]]:
+    """:data:`_METRICS` in ``plant``'s symbols and units."""
+    md = _words(plant)
+    return [(label.format(**md), key, spec, unit.format(**md))
+            for label, key, spec, unit in _METRICS]
+
+
 #: Parameters of the summary (the whole preset is the ``/params`` document).
 _PARAMS: tuple[tuple[str, str], ...] = (
     ("duration", "sim.duration"), ("Δt", "sim.dt"), ("command", "command.kind"),
-    ("p_max (deg/s)", "limits.p_max"), ("δ (deg/s²)", "limits.delta_min"),
+    ("{x2}_max ({u2})", "limits.p_max"), ("δ ({ud})", "limits.delta_min"),
     ("Γ_W, Γ_Wb", "adaptive.gamma_w"), ("stack", "adaptive.stack_size"),
     ("ε_tol, ε_back (rad/s²)", "switch.eps_tol"), ("window", "switch.window"),
     ("MPC", "mpc.horizon"), ("noise", "plant.noise"), ("plant changes", "plant.changes"),
 )
 
 
-def _param(params: Mapping[str, Any], key: str) -> str:
+def _param(params: Mapping[str, Any], key: str, tu: str = "s") -> str:
     p = params.get
     if key == "limits.delta_min":
         return f"{show(p(key))} … {show(p('limits.delta_max'))}"
@@ -258,16 +281,18 @@ def _param(params: Mapping[str, Any], key: str) -> str:
         back = show(p("switch.eps_back")) if p("switch.switch_back") else "off"
         return f"{show(p(key))}, {back}"
     if key == "mpc.horizon":
-        return f"N_p {show(p(key))} × {show(p('mpc.dt'))} s"
+        return f"N_p {show(p(key))} × {show(p('mpc.dt'))} {tu}"
     if key in ("sim.duration", "sim.dt", "switch.window"):
-        return f"{show(p(key))} s"
+        return f"{show(p(key))} {tu}"
     if key == "plant.changes":
         return str(len(p(key) or ()))
     return show(p(key))
 
 
-def _params_line(params: Mapping[str, Any]) -> str:
-    return " · ".join(f"{label} {_param(params, key)}" for label, key in _PARAMS
+def _params_line(params: Mapping[str, Any], plant: Any = None) -> str:
+    md = _words(plant)
+    return " · ".join(f"{label.format(**md)} {_param(params, key, md['tu'])}"
+                      for label, key in _PARAMS
                       if key in params)
 
 
@@ -284,10 +309,11 @@ def summary_document(params: Mapping[str, Any], metrics: Mapping[str, Any] | Non
     if desc:
         lines += [f"*{desc}*", ""]
     plant = getattr(params, "plant", None)
+    tu = _words(plant)["tu"]
     if plant is not None and params.get("plant.model") != DEFAULT_PLANT:
         lines += [f"**Plant:** `{plant.name}`, {plant.m} weights W on "
-                  f"[{', '.join(plant.terms)}] (series W0 … W{plant.m - 1}; time in "
-                  f"{plant.time_unit}).", ""]
+                  f"[{', '.join(plant.terms)}] (series W0 … W{plant.m - 1}; the *Parameters* "
+                  f"tab says which is which; time in {plant.time_unit}).", ""]
     if metrics is None or not final:
         lines += ["**Metrics:** the run is being recorded; its metrics are written here when "
                   "the recording closes.", ""]
@@ -296,12 +322,12 @@ def summary_document(params: Mapping[str, Any], metrics: Mapping[str, Any] | Non
         state = "DIVERGED" if m.get("diverged") else \
             "interrupted" if m.get("interrupted") else "complete"
         lines += [
-            f"**{state}**: {m['duration_s']:.2f} s simulated, {m['steps']} samples; switches "
-            f"to MPC at {_times(m['switch_times'])}; back to adaptive: "
-            f"{_times(m['switch_back_times'])}; QP {m['qp_solves']} solves, "
+            f"**{state}**: {m['duration_s']:.2f} {tu} simulated, {m['steps']} samples; switches "
+            f"to MPC at {_times(m['switch_times'], tu)}; back to adaptive: "
+            f"{_times(m['switch_back_times'], tu)}; QP {m['qp_solves']} solves, "
             f"{m['qp_failures']} failures.", ""]
         cells = []
-        for label, key, spec, unit in _METRICS:
+        for label, key, spec, unit in _metric_rows(plant):
             value = _f(m.get(key), spec, unit)
             if key == "qp_us_p50":
                 value += f" / {_f(m.get('qp_us_p99'), spec, unit)}"
@@ -311,7 +337,7 @@ def summary_document(params: Mapping[str, Any], metrics: Mapping[str, Any] | Non
         lines += ["| metric | value | metric | value |", "| --- | --- | --- | --- |"]
         lines += [f"| {a} | {b} |" for a, b in zip(left, right, strict=False)]
         lines.append("")
-    lines += [f"**Parameters:** {_params_line(params)}. The whole preset (TOML) is the "
+    lines += [f"**Parameters:** {_params_line(params, plant)}. The whole preset (TOML) is the "
               "`/params` document (tab *Parameters*).", ""]
     if comparison:
         lines += ["**Compared on the same plant, command and noise:**", "", "```",
