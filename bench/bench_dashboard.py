@@ -7,7 +7,8 @@ own browser context; never a downloaded browser) it measures:
   the runner fell behind by more than its ``max_lag`` and dropped the backlog (slips);
 - **fastest speed**: the same rate with the speed set to as fast as possible;
 - **slider latency**: from the ``keydown`` event in the page (a key press on the p_max slider
-  thumb) to the first simulation step that uses the new value;
+  thumb) to the first simulation step that uses the new value, at 1× and again while the run
+  plays as fast as it can (the issue's "a click lands within 200 ms at any speed");
 - **websocket bytes/s per client**: everything the server sent on each websocket while
   playing at 1× (counted in the server: viser's client keeps its websocket in a web worker,
   which Playwright's websocket events do not see).
@@ -61,6 +62,8 @@ class Result:
     latency_ms_max: float
     bytes_per_s_mean: float
     bytes_per_s_max: float
+    fastest_latency_ms_p50: float = math.nan
+    fastest_latency_ms_max: float = math.nan
 
 
 def free_port() -> int:
@@ -142,8 +145,9 @@ def rate_over(runner: Runner, seconds: float) -> tuple[float, int]:
 def slider_latencies(tab: Tab, runner: Runner, watch: StepWatch, presses: int) -> list[float]:
     """Key presses on the p_max slider; latency from keydown to the first step using it."""
     page = tab.page
-    page.get_by_text("Limits", exact=True).first.click()
     label = page.locator("label").filter(has_text=re.compile(f"^{re.escape(SLIDER_LABEL)}$"))
+    if not label.first.is_visible():                  # open its folder (once)
+        page.get_by_text("Limits", exact=True).first.click()
     uid = label.first.get_attribute("for")
     thumb = page.locator(f'[id="{uid}"] [role="slider"]')
     thumb.wait_for(timeout=10_000)
@@ -186,6 +190,7 @@ def measure(clients: int, browser: Any, window: float, presses: int) -> Result:
         runner.set_speed(SPEED_FASTEST)
         time.sleep(0.5)
         fastest, _ = rate_over(runner, min(window, 4.0))
+        fast_latencies = slider_latencies(tabs[0], runner, watch, presses) if tabs else []
         runner.set_speed(1.0)
     finally:
         for tab in tabs:
@@ -197,7 +202,9 @@ def measure(clients: int, browser: Any, window: float, presses: int) -> Result:
         statistics.median(latencies) if latencies else math.nan,
         max(latencies) if latencies else math.nan,
         statistics.fmean(per_client) if per_client else math.nan,
-        max(per_client) if per_client else math.nan)
+        max(per_client) if per_client else math.nan,
+        statistics.median(fast_latencies) if fast_latencies else math.nan,
+        max(fast_latencies) if fast_latencies else math.nan)
 
 
 def table(results: list[Result]) -> str:
@@ -205,12 +212,13 @@ def table(results: list[Result]) -> str:
         return "—" if math.isnan(x) else format(x, spec)
 
     head = ("browsers", "1× measured", "slips", "fastest", "slider p50", "slider max",
-            "ws/client mean", "ws/client max")
+            "ws/client mean", "ws/client max", "slider p50 fastest", "slider max fastest")
     rows = [head] + [(
         str(r.clients), f(r.realtime_rate, ".3f") + "×", str(r.slips),
         f(r.fastest_rate, ".1f") + "×", f(r.latency_ms_p50, ".0f") + " ms",
         f(r.latency_ms_max, ".0f") + " ms", f(r.bytes_per_s_mean / 1e3, ".0f") + " kB/s",
-        f(r.bytes_per_s_max / 1e3, ".0f") + " kB/s") for r in results]
+        f(r.bytes_per_s_max / 1e3, ".0f") + " kB/s", f(r.fastest_latency_ms_p50, ".0f") + " ms",
+        f(r.fastest_latency_ms_max, ".0f") + " ms") for r in results]
     widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
     lines = [" | ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
     lines.insert(1, "-+-".join("-" * w for w in widths))

@@ -8,6 +8,10 @@ widgets a browser is editing and hands each one to ``commit`` once:
 - when the widget has been quiet for ``settle_s`` seconds (the debounce; the last value
   wins; :data:`SLIDER_SETTLE_S` for a slider), or at the latest ``max_wait_s`` after the
   first unapplied value (so a long slider drag still shows its effect while it goes on);
+- a slider (``leading=True``, every value it sends is on its grid and whole) also applies
+  its first value at once, when it has been quiet for its settle time: an arrow key or a
+  click on the track lands within one simulation step, not after the debounce, and a drag
+  then applies its last value when it stops (issue 22: a click within 200 ms);
 - at once on :meth:`Settler.flush` — the dashboard calls it when the user presses Enter in a
   widget (viser's form submit).
 
@@ -44,6 +48,7 @@ class _Edit:
     last: float
     client: Any
     settle: float
+    leading: bool = False
 
 
 class Settler:
@@ -76,6 +81,8 @@ class Settler:
         self.max_wait_s = max(max_wait_s, settle_s)
         self._clock = clock
         self._edits: dict[str, _Edit] = {}
+        #: When each key's last value arrived (for the leading edge: quiet since then?).
+        self._touched: dict[str, float] = {}
         self._now: list[str] = []
         self._cond = threading.Condition()
         self._busy: str | None = None
@@ -85,17 +92,23 @@ class Settler:
         self._thread = threading.Thread(target=self._loop, name="clmpc-commit", daemon=True)
         self._thread.start()
 
-    def touch(self, key: str, client: Any = None, settle_s: float | None = None) -> None:
+    def touch(self, key: str, client: Any = None, settle_s: float | None = None,
+              leading: bool = False) -> None:
         """A new value of ``key`` arrived from ``client``: (re)start its quiet time
-        (``settle_s``, default :attr:`settle_s`)."""
+        (``settle_s``, default :attr:`settle_s`). ``leading``: if the key had been quiet for
+        that long, apply this value at once (the first click or arrow key of a slider)."""
         now = self._clock.now()
         with self._cond:
             edit = self._edits.get(key)
             settle = -1.0 if settle_s is None else settle_s
             if edit is None:
-                self._edits[key] = _Edit(now, now, client, settle)
+                quiet = now - self._touched.get(key, -float("inf"))
+                at_once = leading and key != self._busy and \
+                    quiet >= (self.settle_s if settle < 0 else min(settle, self.settle_s))
+                self._edits[key] = _Edit(now, now, client, settle, at_once)
             else:
                 edit.last, edit.client, edit.settle = now, client, settle
+            self._touched[key] = now
             self.touches += 1
             self._cond.notify_all()
 
@@ -131,6 +144,8 @@ class Settler:
             self._thread.join(2.0)
 
     def _due(self, edit: _Edit) -> float:
+        if edit.leading:
+            return edit.first
         settle = self.settle_s if edit.settle < 0 else min(edit.settle, self.settle_s)
         return min(edit.last + settle, edit.first + self.max_wait_s)
 

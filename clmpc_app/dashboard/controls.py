@@ -540,7 +540,7 @@ class Controls:
             if immediate:
                 self.submit(control.spec.key, event.client)
             else:
-                self.settler.touch(control.spec.key, event.client, settle)
+                self.settler.touch(control.spec.key, event.client, settle, leading=slider)
 
         return changed
 

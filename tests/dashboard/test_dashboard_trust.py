@@ -198,18 +198,24 @@ def test_a_typed_number_is_applied_once_with_its_final_value(timed: tuple[Any, .
     assert numbers(dash.controls.controls["limits.p_max"]) == (40.0, 40.0)
 
 
-def test_a_slider_value_is_applied_0_25_s_after_it_arrived(timed: tuple[Any, ...]) -> None:
+def test_a_slider_applies_a_click_at_once_and_a_drag_0_25_s_after_it_stops(
+        timed: tuple[Any, ...]) -> None:
     dash, clock, client = timed
     control = dash.controls.controls["limits.p_max"]
     target = uuid(client, str(control.handles[1].label))          # its practical slider
     before = dash.controls.settler.touches
-    send(client, target, control.slider_value(50.0))
+    send(client, target, control.slider_value(50.0))               # a click: at once
     assert wait_for(lambda: dash.controls.settler.touches == before + 1)
-    clock.advance(0.249)
-    assert dash.runner.params["limits.p_max"] == 80.0
-    clock.advance(0.001)
+    assert dash.controls.settled()                                 # no clock move needed
     assert dash.runner.params["limits.p_max"] == pytest.approx(50.0)
-    assert numbers(control) == pytest.approx((50.0, 50.0))
+    clock.advance(0.1)
+    send(client, target, control.slider_value(60.0))               # the drag goes on
+    assert wait_for(lambda: dash.controls.settler.touches == before + 2)
+    clock.advance(0.249)
+    assert dash.runner.params["limits.p_max"] == pytest.approx(50.0)
+    clock.advance(0.001)                                           # 0.25 s after it
+    assert dash.runner.params["limits.p_max"] == pytest.approx(60.0)
+    assert numbers(control) == pytest.approx((60.0, 60.0))
 
 
 def test_n_p_typed_over_n_c_is_checked_with_its_final_value(fresh: Dashboard,

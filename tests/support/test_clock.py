@@ -131,6 +131,40 @@ def test_a_slider_value_is_applied_exactly_0_25_s_after_it_arrived(rec: Recorder
     assert len(rec.done) == 1                 # once
 
 
+def test_a_sliders_first_value_is_applied_at_once_and_a_drag_when_it_stops(
+        rec: Recorder, clock: FakeClock) -> None:
+    """Issue 22: a click or an arrow key on a slider lands at once (leading edge); values
+    that follow within the settle time are debounced as before (trailing edge)."""
+    key = "limits.p_max"
+    rec.settler.touch(key, settle_s=SLIDER_SETTLE_S, leading=True)
+    assert rec.settler.idle(5.0)              # due now: no clock move needed
+    assert rec.done == [(key, 100.0)]
+    clock.advance_to(100.1)
+    rec.settler.touch(key, settle_s=SLIDER_SETTLE_S, leading=True)   # the drag goes on
+    clock.advance_to(100.349)
+    assert rec.done == [(key, 100.0)] and rec.settler.is_waiting(key)
+    clock.advance_to(100.35)                  # 0.25 s after its last value
+    assert rec.done == [(key, 100.0), (key, 100.35)]
+    clock.advance_to(100.5)          # quiet for 0.4 s since its last value: a new gesture
+    rec.settler.touch(key, settle_s=SLIDER_SETTLE_S, leading=True)
+    assert rec.settler.idle(5.0)
+    assert rec.done[-1] == (key, 100.5) and len(rec.done) == 3
+    clock.advance_to(100.6)          # 0.1 s later: debounced again
+    rec.settler.touch(key, settle_s=SLIDER_SETTLE_S, leading=True)
+    clock.advance_to(100.849)
+    assert len(rec.done) == 3
+    clock.advance_to(100.85)
+    assert rec.done[-1] == (key, 100.85) and len(rec.done) == 4
+    clock.advance_to(101.0)
+    assert len(rec.done) == 4
+    rec.settler.touch("mpc.eps")              # a typed value has no leading edge
+    assert rec.settler.is_waiting("mpc.eps")
+    clock.advance_to(101.599)
+    assert rec.done[-1][0] == key
+    clock.advance_to(101.6)
+    assert rec.done[-1] == ("mpc.eps", 101.6)
+
+
 def test_a_typed_number_is_applied_0_6_s_after_the_last_keystroke(rec: Recorder,
                                                                  clock: FakeClock) -> None:
     rec.settler.touch("limits.p_max")         # "4"
