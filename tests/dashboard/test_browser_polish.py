@@ -228,8 +228,8 @@ def test_5_keyboard_commands_drive_the_run(
     assert wait_for(lambda: not runner.snapshot().playing, 5.0)
     time.sleep(0.5)
     assert not runner.snapshot().playing
-    # Next and Back only in a lesson
-    assert dash.commands.handles["Next step"].disabled
+    # Next and Back only in a lesson (the last test's lesson is closed by its UI thread)
+    assert wait_for(lambda: dash.commands.handles["Next step"].disabled, 5.0)
     press(page, "n")
     assert dash.lesson.view.lesson is None
     runner.set_speed(SPEED_FASTEST)
@@ -238,8 +238,12 @@ def test_5_keyboard_commands_drive_the_run(
         assert wait_for(lambda: not dash.commands.handles["Next step"].disabled, 5.0)
         runner.play()
         assert wait_for(lambda: dash.lesson.view.status == "reached", 30.0)
+        next_button = page.get_by_role("button", name="Next", exact=True)
+        assert wait_for(next_button.is_enabled, 5.0)     # the page knows Next is on
         press(page, "n")
         assert wait_for(lambda: dash.lesson.view.number == 2, 5.0)
+        back_button = page.get_by_role("button", name="Back", exact=True)
+        assert wait_for(back_button.is_enabled, 5.0)
         press(page, "b")
         assert wait_for(lambda: dash.lesson.view.number == 1, 5.0)
     finally:
@@ -335,10 +339,14 @@ def test_13_record_ticked_after_the_end_records_the_next_run_to_the_named_file(
     page.get_by_text("starts with the next run", exact=False).first.wait_for(timeout=5_000)
     assert dash.panel.recording.armed == target
     assert not target.exists()                # nothing is written for the ended run
+    generation = runner.snapshot().generation
     press(page, "Space")                      # Play restarts the run at t = 0
-    assert wait_for(lambda: runner.snapshot().playing and runner.snapshot().t > 0.5, 10.0)
+    # the new run, not the ended one (Play is on before its rebuild, with t still 60 s)
+    assert wait_for(lambda: (s := runner.snapshot()).generation > generation and s.playing
+                    and 0.5 < s.t < 30.0, 10.0)
     runner.pause()
-    page.get_by_text("Record", exact=True).last.click()            # stop
+    record = helpers.labelled_input(page, "Record")
+    record.uncheck(timeout=10_000)             # stop (Playwright checks that it took)
     view = dash.panel.recording           # the view's state, not the (overwritable) line
     assert wait_for(lambda: view.recorder is None and not view.record.value
                     and view.armed is None, 20.0)
