@@ -15,6 +15,9 @@ from clmpc_app.core.closed_loop import run
 from clmpc_app.core.records import PLANT_MEMBER
 from clmpc_app.outputs import export
 
+#: each test runs and exports a preset, then renders its figures
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

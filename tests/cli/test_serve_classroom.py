@@ -16,6 +16,9 @@ from pathlib import Path
 import pytest
 from helpers import ROOT, free_port
 
+#: each test starts `clmpc serve --classroom` in a subprocess
+pytestmark = pytest.mark.slow
+
 LINK = re.compile(r"^\s+(teacher|student): (http://\S+)$", re.M)
 
 

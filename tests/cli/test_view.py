@@ -89,6 +89,7 @@ def _listening(procs: list[psutil.Process]) -> list:
     return out
 
 
+@pytest.mark.slow
 def test_headless_opens_the_web_viewer_on_loopback(rrd: Path) -> None:
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")

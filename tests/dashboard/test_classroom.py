@@ -31,6 +31,9 @@ from clmpc_app.dashboard.controls import control_label
 from clmpc_app.dashboard.tokens import ClassTokens, TokenFileError, load_or_create, new_token
 from clmpc_app.runner import Runner
 
+#: three viser servers per class, connected students, 1–3 s a test
+pytestmark = pytest.mark.slow
+
 bench_load = bench_module("bench_load")
 LESSON = "lesson_1_excitation"
 TOKENS = ClassTokens(new_token(), new_token())

@@ -235,6 +235,7 @@ def test_failed_qps_are_counted_logged_recorded_and_the_run_continues(serve) -> 
 
 
 @pytest.mark.patches_core
+@pytest.mark.slow
 def test_exception_in_the_simulation_thread_is_shown_recorded_and_reset_recovers(
         serve, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     step = Simulation.step

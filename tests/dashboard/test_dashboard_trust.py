@@ -327,6 +327,7 @@ def _random_text(rng: random.Random, spec: ParamSpec) -> str:
     return f"{value:.3g}" if abs(value) < 1e4 else str(int(value))
 
 
+@pytest.mark.slow
 def test_after_any_sequence_of_edits_every_widget_shows_the_value_in_use(
         fresh: Dashboard, client: Any) -> None:
     rng = random.Random(12)

@@ -85,6 +85,8 @@ def test_the_script_hashes_cover_viser_s_page() -> None:
     assert len(hashes) == 2 and all(h.startswith("'sha256-") for h in hashes)
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_another_site_cannot_frame_the_dashboard(framing_site: Any) -> None:
     require_chromium()
     with dashboard_on("paper", playing=True) as (_runner, dash), chromium() as browser:
@@ -102,6 +104,8 @@ def test_another_site_cannot_frame_the_dashboard(framing_site: Any) -> None:
         assert dash.server.get_clients() == {}     # no dashboard connected from the frame
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_the_dashboard_runs_under_its_policy_with_no_violation() -> None:
     require_chromium()
     with dashboard_on("paper", playing=True) as (runner, dash), chromium() as browser:

@@ -109,6 +109,8 @@ def assert_inert(page: Any, problems: list[str], literal: list[str]) -> None:
     assert problems == []
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_a_lesson_file_shows_its_payloads_as_text(tmp_path: Path) -> None:
     require_chromium()
     path = tmp_path / "evil_lesson.toml"
@@ -130,6 +132,8 @@ def test_a_lesson_file_shows_its_payloads_as_text(tmp_path: Path) -> None:
         ])
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_a_user_preset_lesson_chosen_in_the_dropdown_shows_its_payloads_as_text(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     require_chromium()
@@ -179,6 +183,8 @@ def sweep_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_the_sweep_table_shows_file_values_and_keys_as_text(sweep_folder: Path) -> None:
     require_chromium()
     problems: list[str] = []

@@ -71,6 +71,7 @@ def record(t: float, mode: int = MODE_ADAPTIVE, events: tuple[Event, ...] = (),
 
 
 # ---------------------------------------------------------------- the learning summary
+@pytest.mark.slow
 def test_summary_numbers_equal_a_headless_run_of_paper(
         dash: Dashboard, headless: tuple[clmpc_app.RunResult, dict[str, Any]]) -> None:
     result, m = headless

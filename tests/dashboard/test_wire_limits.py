@@ -174,6 +174,7 @@ def server_process() -> Iterator[tuple[int, psutil.Process]]:
         proc.communicate(timeout=30)
 
 
+@pytest.mark.slow
 def test_big_and_many_frames_keep_memory_bounded_and_http_answering(
         server_process: tuple[int, psutil.Process]) -> None:
     port, server = server_process
@@ -215,6 +216,7 @@ def test_big_and_many_frames_keep_memory_bounded_and_http_answering(
     assert max(peak) - rss0 < RSS_BOUND_MB, (rss0, max(peak))
 
 
+@pytest.mark.slow
 def test_a_flood_of_small_frames_and_slow_requests_leave_http_answering(
         dash: Dashboard) -> None:
     slow = []
@@ -241,6 +243,7 @@ def _send_many(port: int, frame: bytes, n: int) -> None:
 
 
 # ---------------------------------------------------------------------- the log
+@pytest.mark.slow
 def test_bare_connects_are_one_line_each_then_counted(capfd: pytest.CaptureFixture[str]) -> None:
     with dashboard_on("paper", playing=False) as (_runner, d):   # no request served yet
         capfd.readouterr()
@@ -318,6 +321,7 @@ def test_an_origin_with_a_wildcard_or_port_0_is_refused(text: str, why: str) -> 
         parse_origin(text)
 
 
+@pytest.mark.slow
 def test_clmpc_serve_refuses_a_wildcard_origin_in_one_line() -> None:
     import subprocess
     import sys

@@ -27,6 +27,9 @@ from clmpc_app.dashboard.sweep_browser import SweepCatalog
 from clmpc_app.sweep import store, summary
 from clmpc_app.sweep.spec import SweepError
 
+#: each test writes and reads a sweep folder with real runs
+pytestmark = pytest.mark.slow
+
 SWEEP = """\
 name = "damage"
 base = "paper"

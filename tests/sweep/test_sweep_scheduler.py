@@ -22,6 +22,9 @@ from pathlib import Path
 
 import pytest
 
+#: each test starts a sweep in a subprocess or waits on a socket
+pytestmark = pytest.mark.slow
+
 pytest.importorskip("distributed")
 
 SWEEP = """\
