@@ -112,6 +112,18 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-quic"]
 
 
+def clmpc_run_to(out: Path, flag: str, preset: str, duration: float, *sets: str) -> Path:
+    """``clmpc run PRESET FLAG OUT --quiet`` in process for ``duration`` s with ``--set`` of
+    each of ``sets`` (``--record``, ``--export``, ``--metrics``); returns ``out``."""
+    from clmpc_app.cli.command import main
+
+    args = ["run", preset, flag, str(out), "--quiet", "--set", f"sim.duration={duration}"]
+    for s in sets:
+        args += ["--set", s]
+    assert main(args) == 0, args
+    return out
+
+
 def wait_for(pred: Callable[[], Any], timeout: float = 10.0, every: float = 0.01) -> Any:
     """Poll ``pred`` until it returns something truthy or ``timeout`` s pass; return its value."""
     deadline = time.monotonic() + timeout

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import clmpc_run_to
 
 from clmpc_app.analysis.figures import npz_plant
 from clmpc_app.cli.command import main
@@ -22,12 +23,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def exported(tmp: Path, preset: str, *sets: str) -> Path:
-    path = tmp / f"{preset}.npz"
-    args = ["run", preset, "--export", str(path), "--quiet", "--set", "sim.duration=4"]
-    for s in sets:
-        args += ["--set", s]
-    assert main(args) == 0
-    return path
+    return clmpc_run_to(tmp / f"{preset}.npz", "--export", preset, 4.0, *sets)
 
 
 def test_an_export_names_its_plant_and_the_figures_use_it(tmp_path: Path) -> None:

@@ -9,8 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from helpers import clmpc_run_to
 
-from clmpc_app.cli.command import main
 from clmpc_app.core.plant_loader import resolve
 from clmpc_app.outputs.recording import load_blueprint_views, load_recording
 from clmpc_app.outputs.recording.layout import series_for
@@ -20,12 +20,7 @@ PENDULUM = f"{ROOT / 'examples' / 'custom_plant.py'}:DampedPendulum"
 
 
 def record(tmp: Path, name: str, preset: str, *sets: str) -> Path:
-    path = tmp / f"{name}.rrd"
-    args = ["run", preset, "--record", str(path), "--quiet", "--set", "sim.duration=3"]
-    for s in sets:
-        args += ["--set", s]
-    assert main(args) == 0
-    return path
+    return clmpc_run_to(tmp / f"{name}.rrd", "--record", preset, 3.0, *sets)
 
 
 @pytest.fixture(scope="module")
