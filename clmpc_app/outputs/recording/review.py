@@ -43,6 +43,12 @@ def compared_lane(controller: str) -> str:
     return f"{STATE_COMPARE}/{controller}/mode"
 
 
+def _rgba(colors: list[int]) -> np.ndarray:
+    """0xRRGGBBAA colours as rerun reads them unambiguously (a list of four ints could be
+    one colour's four channels: the pendulum's three weights give four rank states)."""
+    return np.asarray(colors, dtype=np.uint32)
+
+
 def lane_static(m: int) -> tuple[tuple[str, Any], ...]:
     """The static ``rr.StateConfiguration`` s (labels and colours of the known states) of a
     plant with m weights."""
@@ -50,10 +56,10 @@ def lane_static(m: int) -> tuple[tuple[str, Any], ...]:
     return (
         (LANE_MODE, rr.StateConfiguration(
             values=list(MODE_NAMES.values()), labels=["adaptive (CL-MRAC)", "MPC"],
-            colors=[0x1F77B4FF, 0xFF7F0EFF])),
+            colors=_rgba([0x1F77B4FF, 0xFF7F0EFF]))),
         (LANE_RANK, rr.StateConfiguration(
             values=[*ranks, FULL_RANK], labels=[*ranks, f"full rank ({m} of {m})"],
-            colors=[0xBBBBBBFF] * m + [0x2CA02CFF])),
+            colors=_rgba([0xBBBBBBFF] * m + [0x2CA02CFF]))),
     )
 
 
@@ -62,7 +68,7 @@ def compared_lane_static(controller: str, color: str) -> tuple[tuple[str, Any], 
     rgba = int(color[1:7], 16) << 8 | 0xFF
     return ((compared_lane(controller), rr.StateConfiguration(
         values=list(MODE_NAMES.values()), labels=["adaptive", "MPC"],
-        colors=[0xBBBBBBFF, rgba])),)
+        colors=_rgba([0xBBBBBBFF, rgba]))),)
 
 
 @dataclass(frozen=True, slots=True)
