@@ -64,6 +64,12 @@ _CAMERA = (-4.4, -1.3, 1.5)
 _LOOK_AT = (0.4, 0.0, 0.1)
 
 
+def label_position(axis: tuple[float, float, float]) -> np.ndarray:
+    """Where the "r = …°" label sits (m, FLU): above the top of the roll dial, on the view's
+    centre line, the dial's x-axis layout turned onto ``axis``."""
+    return to_axis(np.array([_DIAL_X, 0.0, _DIAL_RADIUS + 0.12]), axis)
+
+
 class Scene:
     """The plant's model, its ghosts and the command indicator in a viser scene.
 
@@ -128,9 +134,12 @@ class Scene:
         line = np.array([[[_DIAL_X, -r, 0.0], [_DIAL_X, r, 0.0]]], np.float32)
         scene.add_line_segments("/command/line", to_axis(line, model.axis).astype(np.float32),
                                 _COMMAND, thickness=0.03)
-        label_at = to_axis(np.array([_DIAL_X, -r - 0.1, 0.0]), model.axis)
-        self.label = scene.add_label("/command/label", "r = 0°", position=tuple(label_at),
-                                     anchor="center-left")
+        # above the dial's top, not turning with the line: at 1280×720 the 3D view is about
+        # 330 px wide and the line's right end lies under the control panel (issue 22, 10)
+        self.label = scene.add_label("/command_label", "r = 0°",
+                                     position=tuple(label_position(model.axis)),
+                                     anchor="bottom-center")
+        self._nodes.append(self.label)
         self._last = [math.inf, math.inf, math.inf]
 
     def _mesh(self, name: str, v: np.ndarray, f: np.ndarray, color: tuple[int, ...],
