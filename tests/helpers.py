@@ -161,6 +161,26 @@ def served_dashboard(preset: str = "paper", dash_kw: dict[str, Any] | None = Non
 
 
 @contextmanager
+def served_with_run_records(preset: str = "paper", dash_kw: dict[str, Any] | None = None
+                            ) -> Iterator[tuple[Any, Any, list[Any]]]:
+    """:func:`served_dashboard`, paused, with the records of the current run: the list is
+    emptied when a new run starts (its sample at t = 0)."""
+    with served_dashboard(preset, dash_kw, playing=False) as (runner, dash):
+        seen: list[Any] = []
+
+        def keep(rec: Any) -> None:
+            if rec.t == 0.0:
+                seen.clear()
+            seen.append(rec)
+
+        unsubscribe = runner.records.subscribe(keep)
+        try:
+            yield runner, dash, seen
+        finally:
+            unsubscribe()
+
+
+@contextmanager
 def dashboard_on(preset: str = "paper", dash_kw: dict[str, Any] | None = None,
                  **runner_kw: Any) -> Iterator[tuple[Any, Any]]:
     """A started :class:`Runner` on ``preset`` and a :class:`Dashboard` serving it on a free

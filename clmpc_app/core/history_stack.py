@@ -144,28 +144,7 @@ class HistoryStack:
                 return False
             xa = np.array(xs)
             return self._replace(xa, xa * scale, dhat, slots, certain)
-        if not full:
-            # Gram–Schmidt against the stored span: the part of v = scale·x outside it.
-            v = [scale * a for a in xs]
-            resid = v
-            for b in self._basis:
-                c = sum(map(operator.mul, b, v))
-                resid = [ri - c * bi for ri, bi in zip(resid, b, strict=True)]
-            rn = math.sqrt(sum(map(operator.mul, resid, resid)))
-            if rn <= self.rank_tol * (1.0 if self.normalize else norm):
-                return False
-            self._basis.append(tuple(ri / rn for ri in resid))
-            xa = np.array(xs)
-            self._store(self.count, xa, xa * scale, dhat)
-            self.count += 1
-            self.rank += 1
-            self._update_sigma()
-            return True
-        xa = np.array(xs)
-        self._store(self.count, xa, xa * scale, dhat)
-        self.count += 1
-        self._update_sigma()
-        return True
+        return self._append(xs, scale, norm, dhat, full)
 
     def _offer_any(self, xs: tuple[float, ...], dhat: float) -> bool:
         """:meth:`offer` for any basis length m (the same tests, as loops)."""
@@ -194,6 +173,7 @@ class HistoryStack:
                 full: bool) -> bool:
         """Store a point that is not full-rank-and-full: rank growth or an append."""
         if not full:
+            # Gram–Schmidt against the stored span: the part of v = scale·x outside it.
             v = [scale * a for a in xs]
             resid = v
             for b in self._basis:

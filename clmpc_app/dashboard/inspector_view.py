@@ -38,9 +38,7 @@ from ..analysis.inspector import ObservedRate, predicted_rate
 from ..core.adaptive_law import STACK_CONTROLLERS
 from ..core.params import Params
 from ..core.records import StackView, StepRecord
-
-#: Updates between hiding a replaced chart and removing it.
-RETIRE_UPDATES = 10
+from .retire import Retired
 
 #: Phase-plane point series, in drawing order (later ones on top); indices into the arrays.
 PHASE_SERIES = ("trajectory", "stored", "newest", "evicted", "now")
@@ -148,8 +146,7 @@ class InspectorView:
                  rate_window_s: float = 20.0, rate_points: int = 200,
                  fit_s: float = 1.0, container: Any = None) -> None:
         self._gui, self._container = gui, container
-        self._retired: list[tuple[viser.GuiUplotHandle, int]] = []
-        self._updates = 0
+        self._retired = Retired()
         self._runs = 0
         self.trajectory_s = trajectory_s
         self.rate_window_s = rate_window_s
@@ -211,12 +208,11 @@ class InspectorView:
         Not a ``scales`` update: viser 1.1.1's browser recreates a chart whose scales change
         and keeps its x range "relative" to the data it had, so after a Reset the chart
         showed 138–177 s at t = 10 s with no curve (issue 22, item 2). The old chart is
-        hidden and removed :data:`RETIRE_UPDATES` updates later, when no update sent to it
-        can still be on its way (issue 22, item 8)."""
+        hidden and removed a few updates later, when no update sent to it can still be on
+        its way (issue 22, item 8; :mod:`.retire`)."""
         old = self.rate
         self.rate = self._rate_chart(data, y_range, old.order)
-        old.visible = False
-        self._retired.append((old, self._updates + RETIRE_UPDATES))
+        self._retired.add(old)
 
     # ------------------------------------------------------------------ runner thread
     def _reset(self, params: Params) -> None:
@@ -376,15 +372,7 @@ class InspectorView:
 
     def update(self) -> bool:
         """Send what changed since the last call; True if anything was sent."""
-        self._updates += 1
-        if self._retired:
-            keep = []
-            for handle, due in self._retired:
-                if self._updates >= due:
-                    handle.remove()
-                else:
-                    keep.append((handle, due))
-            self._retired = keep
+        self._retired.tick()
         with self._lock:
             runs = self._runs
             v_phase, v_rate, v_text = self._v_phase, self._v_rate, self._v_text
@@ -427,10 +415,9 @@ class InspectorView:
 
     def close(self) -> None:
         """Remove the elements from the GUI."""
-        for handle in (self.markdown, self.phase, self.rate,
-                       *(h for h, _ in self._retired)):
+        for handle in (self.markdown, self.phase, self.rate):
             handle.remove()
-        self._retired = []
+        self._retired.remove_all()
 
 
 def _absmax(values: Iterable[float]) -> float:

@@ -27,6 +27,7 @@ from ..analysis.aircraft import COMPARE_COLORS
 from ..core.params import Params, weight_labels
 from ..core.plant_model import PlantModel, subscript
 from .history import RunHistory, column_index
+from .retire import Retired
 
 if TYPE_CHECKING:
     from .plan_view import PlanOverlay
@@ -227,7 +228,7 @@ class Charts:
         self.plan: PlanOverlay | None = None
         self._plan_version = 0
         self._fresh = True
-        self._retired: list[tuple[viser.GuiUplotHandle, int]] = []
+        self._retired = Retired()
         with container:
             self.fast = [self._add(spec, self.height, order=100.0 + i, ranged=True)
                          for i, spec in enumerate(_fast_specs(main, (), self.plant))]
@@ -274,21 +275,9 @@ class Charts:
         return new
 
     def _retire(self, charts: Sequence[_Chart]) -> None:
-        """Hide ``charts`` now and remove them :data:`RETIRE_TICKS` updates later, when no
-        data update sent to them can still be on its way (the browser applies a batch's
-        removals before its updates)."""
+        """Hide ``charts`` now and remove them a few updates later (:mod:`.retire`)."""
         for chart in charts:
-            chart.handle.visible = False
-            self._retired.append((chart.handle, self._tick + RETIRE_TICKS))
-
-    def _remove_retired(self) -> None:
-        keep = []
-        for handle, due in self._retired:
-            if self._tick >= due:
-                handle.remove()
-            else:
-                keep.append((handle, due))
-        self._retired = keep
+            self._retired.add(chart.handle)
 
     def new_run(self) -> None:
         """A new run: the fast charts' ranges are fitted again from its data."""
@@ -344,8 +333,7 @@ class Charts:
         """
         key = (self.history.version, view, self._plan_version)
         self._tick += 1
-        if self._retired:
-            self._remove_retired()
+        self._retired.tick()
         fast = key != self._fast_key
         slow = key != self._slow_key and (self._tick % slow_every == 0 or not fast)
         if not (fast or slow):
@@ -397,12 +385,6 @@ class Charts:
         arrays = (data[:, 0].copy(), *(_column(data, c) for c in chart.columns))
         chart.handle.data = arrays
         return sum(a.nbytes for a in arrays)
-
-
-#: Chart updates between hiding a replaced chart and removing it: the browser applies a
-#: batch's removals before its updates, so a chart removed right after a data update logged
-#: "Tried to update non-existent component" (issue 22, item 8).
-RETIRE_TICKS = 10
 
 
 def _ranged_scales(scales: dict[str, Any],

@@ -28,6 +28,7 @@ import viser
 from ..analysis.aircraft import (  # re-exported: the tests import them from here
     COMPARE_COLORS,
     MESH_FILE,
+    hex_rgb,
     load_mesh,
     load_obj,
     roll_wxyz,
@@ -121,7 +122,7 @@ class Scene:
         for ctrl, color in COMPARE_COLORS.items():
             frame = scene.add_frame(f"/compare/{ctrl}", show_axes=False, visible=False)
             self._nodes.append(frame)
-            rgb = tuple(int(color[i:i + 2], 16) for i in (1, 3, 5))
+            rgb = hex_rgb(color)
             for name in ghost_parts:
                 v, f = parts[name]
                 self._mesh(f"/compare/{ctrl}/{name}", v * 0.999, f, color=rgb, opacity=0.3)

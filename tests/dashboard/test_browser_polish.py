@@ -36,18 +36,8 @@ def record_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def served(record_dir: Path) -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
-    with helpers.served_dashboard("paper", {"record_dir": record_dir},
-                                  playing=False) as (runner, dash):
-        seen: list[StepRecord] = []
-
-        def keep(rec: StepRecord) -> None:
-            if rec.t == 0.0:
-                seen.clear()        # the records of the current run only
-            seen.append(rec)
-
-        unsubscribe = runner.records.subscribe(keep)
-        yield runner, dash, seen
-        unsubscribe()
+    with helpers.served_with_run_records("paper", {"record_dir": record_dir}) as served:
+        yield served
 
 
 @pytest.fixture(scope="module")
@@ -146,6 +136,15 @@ def test_3_number_boxes_read_scientific_notation_and_refuse_the_malformed(
 
 
 # ---------------------------------------------------------------------- 4. Reset in a lesson
+def leave_lesson(runner: Runner, dash: Dashboard) -> None:
+    """End a test that opened a lesson: paused at 1×, the paper preset, no lesson."""
+    runner.pause()
+    runner.set_speed(1.0)
+    dash.session.load_preset("paper")
+    assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
+    assert runner.wait_applied()
+
+
 def test_4_reset_at_a_checkpoint_plays_the_step_again_and_15_the_line_reads(
         served: tuple[Runner, Dashboard, list[StepRecord]], page: Any) -> None:
     runner, dash, _ = served
@@ -170,11 +169,7 @@ def test_4_reset_at_a_checkpoint_plays_the_step_again_and_15_the_line_reads(
         assert wait_for(lambda: not runner.snapshot().playing, 5.0)
         assert runner.snapshot().t < 10.1
     finally:
-        runner.pause()
-        runner.set_speed(1.0)
-        dash.session.load_preset("paper")
-        assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
-        assert runner.wait_applied()
+        leave_lesson(runner, dash)
 
 
 # ---------------------------------------------------------------------- 5. keyboard commands
@@ -247,11 +242,7 @@ def test_5_keyboard_commands_drive_the_run(
         press(page, "b")
         assert wait_for(lambda: dash.lesson.view.number == 1, 5.0)
     finally:
-        runner.pause()
-        runner.set_speed(1.0)
-        dash.session.load_preset("paper")
-        assert wait_for(lambda: dash.lesson.view.lesson is None, 10.0)
-        assert runner.wait_applied()
+        leave_lesson(runner, dash)
 
 
 # ---------------------------------------------------------------------- 6. log sliders

@@ -39,17 +39,8 @@ BAND = np.array([255, 245, 214])
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[Runner, Dashboard, list[StepRecord]]]:
-    with helpers.served_dashboard("paper", playing=False) as (runner, dash):
-        seen: list[StepRecord] = []
-
-        def keep(rec: StepRecord) -> None:
-            if rec.t == 0.0:
-                seen.clear()        # the records of the current run only
-            seen.append(rec)
-
-        unsubscribe = runner.records.subscribe(keep)
-        yield runner, dash, seen
-        unsubscribe()
+    with helpers.served_with_run_records("paper") as served:
+        yield served
 
 
 @pytest.fixture(scope="module")
