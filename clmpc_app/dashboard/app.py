@@ -28,7 +28,7 @@ from ..core.records import Event, StepRecord
 from ..core.text import printable
 from ..runner import ComparedRecord, ParamsChanged, Rebuilt, Runner
 from ..support.clock import MONOTONIC, Clock
-from . import recorder_link
+from . import recorder_link, safe_text
 from .commands import Commands
 from .compare_view import ComparePanel, table_limits
 from .controls import Controls
@@ -63,14 +63,16 @@ SCENE_LEGEND = ("**3D view**: grey aircraft = the plant's roll angle φ · trans
 
 
 def scene_legend(plant: PlantModel) -> str:
-    """The 3D view's legend in the plant's words (:data:`SCENE_LEGEND` for the wing rock)."""
+    """The 3D view's legend in the plant's words (:data:`SCENE_LEGEND` for the wing rock);
+    a plugin's names are shown as plain text, never as markup."""
     s1 = plant.states[0]
+    label, symbol = safe_text.plain(s1.label), safe_text.plain(s1.symbol)
     what = "grey aircraft (the plant has no 3D model of its own: the fighter turns by x₁)" \
         if plant.model3d is None else "grey aircraft" if plant.model3d.mesh == "fighter.obj" \
-        else f"grey {plant.model3d.title}"
-    return (f"**3D view**: {what} = the plant's {s1.label} {s1.symbol} · translucent blue "
-            f"ghost = the reference model's {s1.symbol}_rm · orange line across the roll dial "
-            f"(ticks every 15°) = the commanded {s1.label} r · coloured ghosts = compared runs.")
+        else f"grey {safe_text.plain(plant.model3d.title)}"
+    return (f"**3D view**: {what} = the plant's {label} {symbol} · translucent blue "
+            f"ghost = the reference model's {symbol}_rm · orange line across the roll dial "
+            f"(ticks every 15°) = the commanded {label} r · coloured ghosts = compared runs.")
 TITLE = "clmpc · CL-MPC on wing rock"
 
 

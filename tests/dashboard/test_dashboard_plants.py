@@ -4,6 +4,7 @@ take the plant's length, names and units, and follow a preset load to another pl
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -121,3 +122,19 @@ def test_clmpc_serve_wing_rock_tarn_hsu() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_a_plugins_names_reach_the_3d_legend_as_text() -> None:
+    """A plant's title and state names come from a plugin file: never markup on the page."""
+    from clmpc_app.core.plant_model import Model3D, PlantModel, StateInfo
+    from clmpc_app.dashboard.app import scene_legend
+
+    class Crafted(PlantModel):
+        states = (StateInfo("phi", "<i>θ</i>", "[angle](javascript:alert(1))", "deg", "rad"),
+                  StateInfo("p", "ω", "rate", "deg/s", "rad/s"))
+        model3d = Model3D(mesh="pendulum.obj", title="<img src=x onerror=alert(1)>")
+
+    text = scene_legend(Crafted())
+    assert not re.search(r"(?<!\\)[<\[\]]", text), text   # every <, [ and ] escaped
+    assert "grey \\<img src\\=x onerror\\=alert\\(1\\)\\>" in text
+    assert "\\<i\\>θ\\<\\/i\\>_rm" in text
