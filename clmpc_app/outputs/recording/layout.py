@@ -235,20 +235,17 @@ def column_entity(m: int) -> dict[str, tuple[str, int]]:
 COLUMN_ENTITY: dict[str, tuple[str, int]] = column_entity(DEFAULT_M)
 
 PLAN_COLORS: tuple[Color, ...] = (BLUE, ORANGE, GREEN)
-PLAN_LABELS = ("φ plan (deg)", "p plan (deg/s)", "ν_avail plan (deg)")
 GUIDE_COLORS: tuple[Color, ...] = (DARK, RED, RED)
-GUIDE_LABELS = ("r (deg)", "+p_max (deg/s)", "-p_max (deg/s)")
 
 
 def plan_labels(plant: PlantModel | None = None) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """The labels of the plan's strips and of its guides in ``plant``'s symbols and units
-    (:data:`PLAN_LABELS`, :data:`GUIDE_LABELS` for the default plant)."""
-    if plant is None or plant.name == DEFAULT_PLANT:
-        return PLAN_LABELS, GUIDE_LABELS
-    w = PlantWords.of(plant)
+    (the default plant's if None: ``φ plan (deg)`` …, ``r (deg)``, ``+p_max (deg/s)`` …)."""
+    w = PlantWords.of(plant if plant is not None else resolve(DEFAULT_PLANT))
     return ((f"{w.x1} plan ({w.x1_unit})", f"{w.x2} plan ({w.x2_unit})",
              f"ν_avail plan ({w.x1_unit})"),
             (f"r ({w.x1_unit})", f"+{w.x2}_max ({w.x2_unit})", f"-{w.x2}_max ({w.x2_unit})"))
+
 
 #: Class ids of the ``/learning/stack`` points: (id, label, colour, radius in UI points).
 STACK_STORED, STACK_NEWEST, STACK_NEWEST_REPLACING = 0, 1, 2

@@ -28,7 +28,7 @@ import pyarrow as pa
 import rerun as rr
 
 from ...analysis.metrics import Online
-from ...core.plant_loader import DEFAULT_PLANT
+from ...core.plant_loader import DEFAULT_PLANT, resolve
 from ...core.records import MODE_NAMES, StepRecord, columns
 from ...core.text import show
 from .layout import LANE_MODE, LANE_PLANT, LANE_RANK, STATE_COMPARE, TIMELINE_STEP, TIMELINE_TIME
@@ -251,12 +251,10 @@ _METRICS: tuple[tuple[str, str, str, str], ...] = (
 def _words(plant: Any) -> dict[str, str]:
     """The plant's symbols and units for the summary's templates, markdown-escaped (the
     wing rock's if None)."""
-    if plant is None:
-        words = {"x1": "φ", "x2": "p", "u1": "deg", "u2": "deg/s", "ud": "deg/s²", "tu": "s"}
-    else:
-        s1, s2 = plant.states
-        words = {"x1": s1.symbol, "x2": s2.symbol, "u1": s1.unit, "u2": s2.unit,
-                 "ud": plant.input_unit, "tu": plant.time_unit}
+    plant = plant if plant is not None else resolve(DEFAULT_PLANT)
+    s1, s2 = plant.states
+    words = {"x1": s1.symbol, "x2": s2.symbol, "u1": s1.unit, "u2": s2.unit,
+             "ud": plant.input_unit, "tu": plant.time_unit}
     return {k: v.replace("|", "\\|") for k, v in words.items()}
 
 
